@@ -1,0 +1,76 @@
+"""Atomic, versioned, weights-only checkpoints.
+
+A checkpoint is one ``torch.save`` file holding only tensors, numbers, strings, lists and dicts, with
+``format`` and ``kind`` keys. It is written to a temporary file in the same folder, fsynced, then
+``os.replace``d over the old one, so a crash mid-write never leaves a half file in its place. Loading
+uses ``torch.load(weights_only=True)``: a file with a pickled object payload is refused, no code runs.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from hirl.errors import CheckpointError
+
+FORMAT_VERSION = 1
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_checkpoint(path: str | os.PathLike[str], payload: dict[str, Any], *, kind: str) -> None:
+    """Write ``payload`` (tensors and plain data only) atomically with a format header."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save({"format": FORMAT_VERSION, "kind": kind, **payload}, tmp)
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def load_checkpoint(path: str | os.PathLike[str], *, kind: str) -> dict[str, Any]:
+    """Load a checkpoint written by :func:`save_checkpoint`; refuse anything else with a clear error."""
+    p = Path(path)
+    if not p.exists():
+        raise CheckpointError(f"{p}: no such checkpoint")
+    try:
+        obj = torch.load(p, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise CheckpointError(
+            f"{p}: refused: the file holds objects other than tensors and plain data (a pickle payload?); "
+            f"hirl never unpickles code ({str(exc).splitlines()[0]})") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise CheckpointError(f"{p}: not a readable checkpoint (truncated or corrupt?): {exc}") from None
+    if not isinstance(obj, dict) or "format" not in obj or "kind" not in obj:
+        raise CheckpointError(f"{p}: not a hirl checkpoint (no format/kind header)")
+    if int(obj["format"]) > FORMAT_VERSION:
+        raise CheckpointError(
+            f"{p}: format version {obj['format']} is newer than this hirl reads ({FORMAT_VERSION}); upgrade hirl")
+    if obj["kind"] != kind:
+        raise CheckpointError(f"{p}: is a {obj['kind']!r} file, expected {kind!r}")
+    return obj

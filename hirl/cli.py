@@ -1,0 +1,205 @@
+"""The ``hirl`` command line: thin. It parses a typed config, calls the library, says where results went.
+
+    hirl demos     --env ID [--env-kwargs JSON] --episodes N --out FILE
+    hirl discover  --demos FILE [--env ID] --intentions K [--continuous] [--lambda-i X] [--steps N]
+                   [--seed S] --out DIR [--config FILE] [--resume]
+    hirl evaluate  DIR [--episodes N] [--json]
+    hirl report    DIR [DIR ...] --out DIR
+    hirl run       the main job (demos, discover with and without the intention cost, evaluate, report)
+
+``hirl COMMAND --help`` explains every option. User mistakes print one line on stderr, exit code 2.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import tyro  # noqa: E402
+
+from hirl.config import (  # noqa: E402
+    DemosConfig,
+    DiscoverConfig,
+    EvaluateConfig,
+    ReportConfig,
+    RunConfig,
+    config_from_dict,
+    read_config_file,
+)
+from hirl.errors import HirlError  # noqa: E402
+
+COMMANDS: dict[str, type] = {
+    "demos": DemosConfig,
+    "discover": DiscoverConfig,
+    "evaluate": EvaluateConfig,
+    "report": ReportConfig,
+    "run": RunConfig,
+}
+
+
+def _err(msg: str) -> None:
+    print(f"hirl: error: {msg}", file=sys.stderr)
+
+
+def _say(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+def _usage() -> str:
+    lines = ["usage: hirl COMMAND [options]   (hirl COMMAND --help for its options)", "", "commands:"]
+    for name, cls in COMMANDS.items():
+        doc = (cls.__doc__ or "").strip().splitlines()[0]
+        lines.append(f"  {name:<10}{doc}")
+    return "\n".join(lines)
+
+
+def parse(argv: Sequence[str]) -> tuple[str, Any]:
+    """Parse ``argv`` (without the program name) into (command, config)."""
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        raise SystemExit(0)
+    name, rest = argv[0], list(argv[1:])
+    if name not in COMMANDS:
+        raise HirlError(f"unknown command {name!r}; choose one of {', '.join(COMMANDS)}")
+    cls = COMMANDS[name]
+    default = None
+    if name == "discover" and "--config" in rest:
+        i = rest.index("--config")
+        if i + 1 >= len(rest):
+            raise HirlError("--config needs a file")
+        default = config_from_dict(cls, read_config_file(rest[i + 1]), source=rest[i + 1])
+        del rest[i : i + 2]
+    cfg = tyro.cli(cls, args=rest, default=default, prog=f"hirl {name}",
+                   description=(cls.__doc__ or "").strip() + (
+                       "\n\nAlso: --config FILE (TOML/JSON with these keys) gives the defaults." if name == "discover" else ""))
+    return name, cfg
+
+
+def cmd_demos(cfg: DemosConfig) -> None:
+    from hirl.config import parse_env_kwargs
+    from hirl.demos import collect_demos, load_demos, write_demos
+
+    kw = parse_env_kwargs(cfg.env_kwargs)
+    if cfg.out.exists() and not cfg.force:
+        raise HirlError(f"{cfg.out} exists; pass --force to overwrite it")
+    demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
+                          skills=list(cfg.skills) or None, progress=cfg.progress)
+    write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
+    d = load_demos(cfg.out)
+    _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}) to {cfg.out}")
+
+
+def cmd_discover(cfg: DiscoverConfig) -> Path:
+    import gymnasium as gym
+
+    from hirl.demos import load_demos
+    from hirl.evaluate import score
+    from hirl.options.trainer import IntentionGAN
+
+    lib_dir = cfg.out / "library"
+    if (lib_dir / "library.json").exists() and not (cfg.force or cfg.resume):
+        raise HirlError(f"{lib_dir} already holds an option library; pass --force to overwrite or --resume")
+    if cfg.out.exists() and (cfg.out / "checkpoint.pt").exists() and not (cfg.resume or cfg.force):
+        raise HirlError(f"{cfg.out} holds a checkpoint; pass --resume to continue it or --force to start over")
+    demos0 = load_demos(cfg.demos)
+    env_id = cfg.env or demos0.env_id
+    kw = cfg.env_kwargs_dict()
+    kw = demos0.env_kwargs if kw is None else kw
+    probe = gym.make(env_id, **kw)
+    demos = load_demos(cfg.demos, env=probe)
+    probe.close()
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+    gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)
+    gan.learn(resume=cfg.resume)
+    lib = gan.to_library()
+    lib.save(lib_dir)
+    if cfg.eval_episodes:
+        lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos))
+    m = lib.metrics
+    if m:
+        _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "
+             f"segmentation NMI {m.get('segmentation_nmi', float('nan')):.2f}")
+    _say(f"option library: {lib_dir}   tensorboard: tensorboard --logdir {cfg.out / 'tb'}")
+    return lib_dir
+
+
+def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
+    from hirl.demos import load_demos
+    from hirl.evaluate import format_table, score
+    from hirl.options.library import OptionLibrary
+
+    lib_dir = cfg.library / "library" if (cfg.library / "library" / "library.json").exists() else cfg.library
+    lib = OptionLibrary.load(lib_dir)
+    demos = None
+    demo_path = lib.config.get("demos")
+    if demo_path and Path(demo_path).exists():
+        demos = load_demos(demo_path, env=lib.make_env())
+    m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos)
+    if cfg.json:
+        print(json.dumps(m))
+    else:
+        print(format_table(m))
+    return m
+
+
+def cmd_report(cfg: ReportConfig) -> Path:
+    from hirl.report import write_report
+
+    if not cfg.libraries:
+        raise HirlError("name at least one option library directory")
+    path = write_report(list(cfg.libraries), cfg.out, episodes=cfg.episodes, seed=cfg.seed)
+    _say(f"report: {path}")
+    return path
+
+
+def cmd_run(cfg: RunConfig) -> Path:
+    from hirl.config import parse_env_kwargs
+
+    out = cfg.out
+    demos = out / "demos.hdf5"
+    kw = parse_env_kwargs(cfg.env_kwargs)
+    if not demos.exists() or cfg.force:
+        cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
+                              seed=cfg.seed, force=True))
+    base = read_config_file(cfg.config) if cfg.config else {}
+    libs = []
+    runs = [("intention", cfg.lambda_i)] + ([("gail", 0.0)] if cfg.baseline else [])
+    for tag, lam in runs:
+        run_dir = out / f"discover_{tag}"
+        values = {**base, "demos": str(demos), "out": str(run_dir), "env": cfg.env, "env_kwargs": json.dumps(kw),
+                  "intentions": cfg.intentions, "lambda_i": lam, "steps": cfg.steps, "seed": cfg.seed,
+                  "generator": cfg.generator, "eval_episodes": cfg.eval_episodes,
+                  "resume": cfg.resume and (run_dir / "checkpoint.pt").exists(), "force": cfg.force}
+        if (run_dir / "library" / "library.json").exists() and not cfg.force:
+            _say(f"{run_dir}/library exists; reusing it (pass --force to retrain)")
+        else:
+            values["force"] = True if not values["resume"] else cfg.force
+            cmd_discover(config_from_dict(DiscoverConfig, values, source="hirl run"))
+        libs.append(run_dir / "library")
+    return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        name, cfg = parse(argv)
+        {"demos": cmd_demos, "discover": cmd_discover, "evaluate": cmd_evaluate, "report": cmd_report,
+         "run": cmd_run}[name](cfg)
+    except (HirlError, FileExistsError) as exc:
+        _err(str(exc))
+        return 2
+    except KeyboardInterrupt:
+        _err("interrupted; a discover run continues with --resume from its last checkpoint")
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

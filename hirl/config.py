@@ -1,0 +1,294 @@
+"""Typed configurations. One dataclass per command; one docstring line per field (shown by ``--help``).
+
+A config file (TOML or JSON) gives defaults, command-line flags override them; unknown keys and values
+out of range are a :class:`~hirl.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import tyro
+
+from hirl.errors import ConfigError
+
+Generator = Literal["ppo", "trpo", "sac"]
+RewardForm = Literal["gail", "logd", "logit"]
+
+
+@dataclass
+class DiscoverConfig:
+    """Discover options from unlabelled demonstrations with the multi-modal imitation GAN."""
+
+    demos: Path = Path("demos.hdf5")
+    """Demonstration file (HDF5, made by `hirl demos` or robomimic-style)."""
+    out: Path = Path("runs/discover")
+    """Output directory: the option library, checkpoints, tensorboard logs."""
+    env: str | None = None
+    """Gymnasium env id; default: the one recorded in the demo file."""
+    env_kwargs: str | None = None
+    """JSON object of env keyword arguments; default: the demo file's."""
+    intentions: int = 2
+    """Number of categorical intentions K (ignored with --continuous)."""
+    continuous: bool = False
+    """Use one continuous intention, uniform on [-1, 1], instead of K categories."""
+    lambda_i: float = 1.0
+    """Weight of the latent intention cost log p(i|s,a); 0 is the plain GAIL baseline."""
+    steps: int = 300_000
+    """Environment steps of generator training."""
+    seed: int = 0
+    """Random seed (envs, networks, sampling)."""
+    generator: Generator = "ppo"
+    """RL learner of the policy: ppo, trpo (sb3-contrib, as in the paper) or sac (off-policy, relabelled)."""
+    n_envs: int = 2
+    """Parallel environments (DummyVecEnv)."""
+    reward_form: RewardForm = "gail"
+    """GAIL reward from D: gail = -log(1-D), logd = log D, logit = log D - log(1-D)."""
+    policy_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the policy (and value/critic) networks."""
+    disc_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the discriminator D(s,a)."""
+    posterior_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the intention posterior p(i|s,a)."""
+    disc_lr: float = 3e-4
+    """Adam learning rate of the discriminator."""
+    posterior_lr: float = 1e-3
+    """Adam learning rate of the posterior."""
+    disc_batch: int = 256
+    """Pairs of each kind (expert, policy) per discriminator/posterior minibatch."""
+    disc_updates: int = 4
+    """Discriminator minibatch steps per update (per rollout for ppo/trpo, per --disc-every steps for sac)."""
+    posterior_updates: int = 8
+    """Posterior minibatch steps per update."""
+    disc_every: int = 256
+    """sac only: env steps between discriminator/posterior updates."""
+    noise_start: float = 1.0
+    """Instance-noise std (normalised input units) added to D's inputs at the start of training."""
+    noise_end: float = 0.05
+    """Instance-noise std at the end of the annealing."""
+    noise_anneal: float = 0.8
+    """Fraction of training over which the noise anneals linearly from start to end."""
+    grad_penalty: float = 0.0
+    """Gradient-penalty weight on D (0 = off)."""
+    learning_rate: float = 3e-4
+    """Learning rate of the RL learner."""
+    n_steps: int = 1024
+    """ppo/trpo: rollout length per env."""
+    batch_size: int = 256
+    """ppo/sac minibatch size."""
+    n_epochs: int = 10
+    """ppo: epochs per rollout."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """ppo/trpo: GAE lambda."""
+    ent_coef: float = 0.0
+    """ppo: entropy coefficient (the paper's lambda_H)."""
+    log_std_init: float = -0.5
+    """ppo/trpo: initial log std of the Gaussian policy."""
+    buffer_size: int = 300_000
+    """sac: replay buffer size."""
+    learning_starts: int = 2_000
+    """sac: env steps before learning starts."""
+    checkpoint_every: int = 50_000
+    """Env steps between checkpoints (atomic; --resume continues from the last one)."""
+    eval_episodes: int = 20
+    """Episodes per intention for the evaluation written into the library (0 = skip)."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 is fastest for these small nets on 2 cores)."""
+    progress: bool = True
+    """Show a progress bar."""
+    resume: bool = False
+    """Continue from the last checkpoint in --out."""
+    force: bool = False
+    """Overwrite an existing option library in --out."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        def need(cond: bool, key: str, msg: str) -> None:
+            if not cond:
+                raise ConfigError(f"{key}: {msg}")
+
+        need(self.intentions >= 1, "intentions", f"K must be >= 1, got {self.intentions}")
+        need(self.lambda_i >= 0, "lambda_i", f"must be >= 0 (0 is the GAIL baseline), got {self.lambda_i}")
+        need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
+        need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
+        need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
+        need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
+             f"{self.reward_form!r}")
+        for key in ("disc_lr", "posterior_lr", "learning_rate"):
+            need(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
+        for key in ("disc_batch", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "buffer_size",
+                    "disc_every", "torch_threads"):
+            need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
+        for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts"):
+            need(getattr(self, key) >= 0, key, f"must be >= 0, got {getattr(self, key)}")
+        need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
+        need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
+        need(0 < self.gamma <= 1, "gamma", f"must be in (0, 1], got {self.gamma}")
+        if self.env_kwargs is not None:
+            parse_env_kwargs(self.env_kwargs)
+
+    def env_kwargs_dict(self) -> dict[str, Any] | None:
+        return None if self.env_kwargs is None else parse_env_kwargs(self.env_kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        for k, v in d.items():
+            if isinstance(v, Path):
+                d[k] = str(v)
+            elif isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+
+def parse_env_kwargs(text: str | None) -> dict[str, Any]:
+    if text is None or text == "":
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"env_kwargs: not valid JSON ({exc}); example: --env-kwargs '{{\"num_targets\": 2}}'") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"env_kwargs: must be a JSON object, got {type(value).__name__}")
+    return value
+
+
+def read_config_file(path: str | Path) -> dict[str, Any]:
+    """Read a TOML or JSON config file into a dict (keys as in the dataclass, '-' or '_')."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"config file {p} does not exist")
+    try:
+        raw = tomllib.loads(p.read_text()) if p.suffix.lower() == ".toml" else json.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot parse ({exc})") from None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{p}: the config must be a table/object of keys")
+    return {str(k).replace("-", "_"): v for k, v in raw.items()}
+
+
+def config_from_dict(cls: type, values: dict[str, Any], *, source: str = "config") -> Any:
+    """Build ``cls`` from ``values``, refusing unknown keys by name."""
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - set(names))
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {unknown}; known keys: {sorted(names)}")
+    kwargs = {}
+    for k, v in values.items():
+        f = names[k]
+        if f.type in ("Path", "Path | None") and v is not None:
+            v = Path(v)
+        elif isinstance(v, list):
+            v = tuple(v)
+        elif k == "env_kwargs" and isinstance(v, dict):
+            v = json.dumps(v)
+        kwargs[k] = v
+    return cls(**kwargs)
+
+
+@dataclass
+class DemosConfig:
+    """Roll out the env's scripted experts, skills in turn, and write a mixed demonstration file."""
+
+    env: str = "hirl/MultiReacher-v0"
+    """Gymnasium env id (a hirl multi-skill env)."""
+    out: Path = Path("demos.hdf5")
+    """Output HDF5 file."""
+    episodes: int = 200
+    """Number of demonstrations (split evenly over the skills)."""
+    env_kwargs: str | None = None
+    """JSON object of env keyword arguments, e.g. '{"num_targets": 2}'."""
+    seed: int = 0
+    """Random seed (reset seeds and expert noise)."""
+    skills: tuple[int, ...] = ()
+    """Skills to include (default: all)."""
+    force: bool = False
+    """Overwrite an existing file."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
+        parse_env_kwargs(self.env_kwargs)
+
+
+@dataclass
+class EvaluateConfig:
+    """Score an option library: what each intention does, coverage, per-skill success, NMI."""
+
+    library: tyro.conf.Positional[Path] = field(default=Path("runs/discover"))
+    """Option library directory (made by `hirl discover`)."""
+    episodes: int = 50
+    """Evaluation episodes per intention."""
+    seed: int = 10_000
+    """Seed of the first evaluation episode (the same seeds for every intention)."""
+    json: bool = False
+    """Print the metrics as one JSON object on stdout."""
+    deterministic: bool = True
+    """Use the policy's mean action."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
+
+
+@dataclass
+class ReportConfig:
+    """Figures that mirror the paper's from one or more option libraries (e.g. with and without λ_I)."""
+
+    libraries: tyro.conf.Positional[tuple[Path, ...]] = ()
+    """Option library directories; the first is the main one, the others are compared beside it."""
+    out: Path = Path("runs/report")
+    """Directory for the figures and report.md."""
+    episodes: int = 10
+    """Episodes per intention for the rollout figures."""
+    seed: int = 20_000
+    """Seed of the first rollout episode."""
+
+
+@dataclass
+class RunConfig:
+    """The main job: demos -> discover (with the intention cost and the λ_I = 0 baseline) -> evaluate -> report."""
+
+    env: str = "hirl/MultiReacher-v0"
+    """Gymnasium env id."""
+    env_kwargs: str | None = '{"num_targets": 2}'
+    """JSON env kwargs."""
+    out: Path = Path("runs/main")
+    """Output directory (demos, libraries, report)."""
+    episodes: int = 200
+    """Expert demonstrations."""
+    intentions: int = 2
+    """Categorical intentions K."""
+    lambda_i: float = 0.2
+    """Intention-cost weight of the main run (the baseline uses 0)."""
+    steps: int = 300_000
+    """Env steps per discover run."""
+    generator: Generator = "ppo"
+    """RL learner of the policy."""
+    seed: int = 0
+    """Random seed."""
+    baseline: bool = True
+    """Also run the λ_I = 0 GAIL baseline."""
+    eval_episodes: int = 50
+    """Evaluation episodes per intention."""
+    config: Path | None = None
+    """Optional discover config file (TOML/JSON) for the other settings."""
+    resume: bool = False
+    """Resume interrupted discover runs."""
+    force: bool = False
+    """Overwrite existing outputs."""
+
+    def __post_init__(self) -> None:
+        if self.steps <= 0 or self.episodes < 1 or self.intentions < 1 or self.lambda_i < 0:
+            raise ConfigError("steps > 0, episodes >= 1, intentions >= 1 and lambda_i >= 0 are required")
+        parse_env_kwargs(self.env_kwargs)

@@ -1,0 +1,322 @@
+"""Demonstration files: write a mixture of expert demos, read and validate them.
+
+Layout (compatible with robomimic's HDF5 convention)::
+
+    /                     attrs: hirl_format (int), skill_names (JSON), observation_space (JSON),
+                                 action_space (JSON)
+    /data                 attrs: env_args (JSON: {"env_name", "env_kwargs", "type"}), total (int)
+    /data/demo_0/obs      (T, obs_dim) float  -- or a robomimic group of per-key datasets, see below
+    /data/demo_0/next_obs (T, obs_dim)
+    /data/demo_0/actions  (T, act_dim) float
+    /data/demo_0/rewards  (T,)   /data/demo_0/dones (T,)
+    /data/demo_0          attrs: num_samples, skill (hidden label, scoring only), skill_name, seed
+
+robomimic writes ``obs`` as a group ``obs/<key>``; such files are read by concatenating the keys named
+in ``data`` attr ``obs_keys`` (JSON list) or, failing that, in sorted order.
+
+Training only ever sees :meth:`DemoSet.shuffled_pairs`: state-action pairs with no time order and no
+label. The labels stay in the :class:`DemoSet` for scoring.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import h5py
+import numpy as np
+from tqdm.auto import tqdm
+
+from hirl.envs.base import skill_info
+from hirl.errors import DemoFileError
+from hirl.spaces import describe_space, space_str, spaces_match
+
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class DemoSet:
+    """Expert state-action pairs read from a demo file (validated on construction)."""
+
+    obs: np.ndarray
+    """(N, obs_dim) float32 observations."""
+    actions: np.ndarray
+    """(N, act_dim) float32 actions."""
+    labels: np.ndarray
+    """(N,) int hidden skill label of each pair (-1 if unknown); for scoring only."""
+    episode: np.ndarray
+    """(N,) int index of the demo each pair came from; for scoring only."""
+    skill_names: tuple[str, ...]
+    env_id: str
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    path: str = "<memory>"
+
+    def __post_init__(self) -> None:
+        n = len(self.obs)
+        for name in ("actions", "labels", "episode"):
+            if len(getattr(self, name)) != n:
+                raise DemoFileError(self.path, f"{name} has {len(getattr(self, name))} rows, obs has {n}",
+                                    key=name)
+        if self.obs.ndim != 2 or self.actions.ndim != 2:
+            raise DemoFileError(self.path, "obs and actions must be 2-D (pairs x features)")
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+    @property
+    def num_episodes(self) -> int:
+        return int(len(np.unique(self.episode)))
+
+    def shuffled_pairs(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """All (s, a) pairs in a random order: what the discovery stage trains on."""
+        idx = rng.permutation(len(self))
+        return self.obs[idx], self.actions[idx]
+
+    def check_env(self, env: gym.Env) -> None:
+        """Raise a :class:`DemoFileError` unless the demos fit ``env``'s spaces."""
+        obs_space, act_space = env.observation_space, env.action_space
+        assert isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
+        if self.obs.shape[1:] != obs_space.shape:
+            raise DemoFileError(
+                self.path, f"observations have shape {self.obs.shape[1:]} but the env's observation space is "
+                f"{obs_space}", key="obs", fix="pass the --env/--env-kwargs the demos were made with "
+                f"(the file says {self.env_id} {json.dumps(self.env_kwargs)})")
+        if self.actions.shape[1:] != act_space.shape:
+            raise DemoFileError(
+                self.path, f"actions have shape {self.actions.shape[1:]} but the env's action space is "
+                f"{act_space}", key="actions", fix="use demos recorded on this env")
+        low, high = act_space.low - 1e-6, act_space.high + 1e-6
+        bad = np.where(np.any((self.actions < low) | (self.actions > high), axis=1))[0]
+        if bad.size:
+            ep = int(self.episode[bad[0]])
+            raise DemoFileError(
+                self.path, f"{bad.size} actions lie outside the action space {act_space} "
+                f"(first: {self.actions[bad[0]].tolist()})", demo=f"demo_{ep}", key="actions",
+                fix="clip the actions to the env's bounds or record them on the right env")
+
+
+def _atomic_h5(path: Path):
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    return tmp
+
+
+def collect_demos(
+    env_id: str,
+    *,
+    episodes: int,
+    env_kwargs: dict[str, Any] | None = None,
+    seed: int = 0,
+    skills: list[int] | None = None,
+    only_successful: bool = True,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Roll out the env's experts, skills in turn, and return the demos (dicts of arrays and labels).
+
+    Episode ``e`` resets with seed ``seed + e`` and its expert draws noise from ``seed``'s stream, so the
+    same arguments give the same demos. With ``only_successful`` a failed expert episode is replaced.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    env = gym.make(env_id, **(env_kwargs or {}))
+    base = skill_info(env)
+    names = base.skill_names
+    skills = list(range(len(names))) if skills is None else [int(s) for s in skills]
+    rng = np.random.default_rng(seed)
+    demos: list[dict[str, Any]] = []
+    attempt = 0
+    bar = tqdm(total=episodes, desc=f"demos {env_id}", disable=not progress, unit="ep")
+    while len(demos) < episodes:
+        if attempt > 10 * episodes + 100:
+            raise RuntimeError(f"experts of {env_id} keep failing: {len(demos)} good demos in {attempt} tries")
+        skill = skills[len(demos) % len(skills)]
+        ep_seed = seed + attempt
+        attempt += 1
+        expert = base.make_expert(skill, rng)
+        obs, _ = env.reset(seed=ep_seed)
+        rec: dict[str, list[Any]] = {"obs": [], "next_obs": [], "actions": [], "rewards": [], "dones": []}
+        done = False
+        info: dict[str, Any] = {}
+        while not done:
+            action = expert(obs)
+            nxt, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            rec["obs"].append(obs)
+            rec["next_obs"].append(nxt)
+            rec["actions"].append(action)
+            rec["rewards"].append(float(info["skill_rewards"][skill]))
+            rec["dones"].append(bool(terminated))
+            obs = nxt
+        success = bool(info["skill_success"][skill])
+        if only_successful and not success:
+            continue
+        demos.append({
+            **{k: np.asarray(v) for k, v in rec.items()},
+            "skill": skill, "skill_name": names[skill], "seed": ep_seed, "success": success,
+        })
+        bar.update(1)
+    bar.close()
+    env.close()
+    return demos
+
+
+def write_demos(
+    path: str | os.PathLike[str],
+    demos: list[dict[str, Any]],
+    *,
+    env_id: str,
+    env_kwargs: dict[str, Any] | None = None,
+    force: bool = False,
+) -> Path:
+    """Write ``demos`` (as from :func:`collect_demos`) to an HDF5 file, atomically."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise FileExistsError(f"{path} exists; pass --force (force=True) to overwrite it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    env = gym.make(env_id, **(env_kwargs or {}))
+    names = skill_info(env).skill_names
+    tmp = _atomic_h5(path)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["hirl_format"] = FORMAT_VERSION
+            f.attrs["skill_names"] = json.dumps(list(names))
+            f.attrs["observation_space"] = json.dumps(describe_space(env.observation_space))
+            f.attrs["action_space"] = json.dumps(describe_space(env.action_space))
+            data = f.create_group("data")
+            data.attrs["env_args"] = json.dumps(
+                {"env_name": env_id, "env_kwargs": env_kwargs or {}, "type": "hirl"})
+            total = 0
+            for i, d in enumerate(demos):
+                g = data.create_group(f"demo_{i}")
+                for key in ("obs", "next_obs", "actions", "rewards", "dones"):
+                    g.create_dataset(key, data=d[key], compression="gzip", compression_opts=4)
+                g.attrs["num_samples"] = len(d["actions"])
+                g.attrs["skill"] = int(d["skill"])
+                g.attrs["skill_name"] = str(d["skill_name"])
+                g.attrs["seed"] = int(d["seed"])
+                g.attrs["success"] = bool(d["success"])
+                total += len(d["actions"])
+            data.attrs["total"] = total
+            f.flush()
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    env.close()
+    return path
+
+
+def _read_obs(path: str, demo: str, g: h5py.Group, obs_keys: list[str] | None) -> np.ndarray:
+    if "obs" not in g:
+        raise DemoFileError(path, "missing dataset", demo=demo, key="obs",
+                            fix="every demo needs obs and actions")
+    node = g["obs"]
+    if isinstance(node, h5py.Dataset):
+        arr = node[()]
+    else:  # robomimic: a group of per-key datasets
+        keys = obs_keys or sorted(node.keys())
+        missing = [k for k in keys if k not in node]
+        if missing:
+            raise DemoFileError(path, f"obs group lacks keys {missing}", demo=demo, key="obs",
+                                fix="list the low-dim keys in data attr 'obs_keys'")
+        parts = [np.asarray(node[k][()]).reshape(len(node[k]), -1) for k in keys]
+        arr = np.concatenate(parts, axis=1) if parts else np.zeros((0, 0))
+    return np.asarray(arr)
+
+
+def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> DemoSet:
+    """Read and validate a demo file; with ``env``, also check it against the env's spaces.
+
+    Every problem is a :class:`~hirl.errors.DemoFileError` naming the file, the demo and the key.
+    """
+    p = str(path)
+    if not os.path.exists(p):
+        raise DemoFileError(p, "no such file", fix="make one with `hirl demos --env ID --episodes N --out FILE`")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise DemoFileError(p, f"not a readable HDF5 file ({exc})",
+                            fix="the file is truncated or not a demo file; re-create it with `hirl demos`") from None
+    with f:
+        if "data" not in f:
+            raise DemoFileError(p, "no 'data' group", key="data", fix="demo files hold data/demo_k groups")
+        data = f["data"]
+        if "env_args" not in data.attrs:
+            raise DemoFileError(p, "missing env metadata", key="data.attrs['env_args']",
+                                fix="add a JSON env_args attribute {\"env_name\": ID, \"env_kwargs\": {...}}")
+        try:
+            env_args = json.loads(data.attrs["env_args"])
+            env_id = str(env_args["env_name"])
+            env_kwargs = dict(env_args.get("env_kwargs", {}))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise DemoFileError(p, f"env_args is not valid JSON with env_name ({exc})",
+                                key="data.attrs['env_args']") from None
+        version = int(f.attrs.get("hirl_format", FORMAT_VERSION))
+        if version > FORMAT_VERSION:
+            raise DemoFileError(p, f"format version {version} is newer than this hirl reads ({FORMAT_VERSION})",
+                                key="hirl_format", fix="upgrade hirl")
+        names: tuple[str, ...] = tuple(json.loads(f.attrs["skill_names"])) if "skill_names" in f.attrs else ()
+        obs_keys = json.loads(data.attrs["obs_keys"]) if "obs_keys" in data.attrs else None
+        demo_names = sorted((k for k in data.keys() if k.startswith("demo_")), key=lambda s: int(s.split("_")[1]))
+        if not demo_names:
+            raise DemoFileError(p, "the file holds no demos", key="data",
+                                fix="re-create it with `hirl demos ... --episodes N` (N >= 1)")
+        obs_l, act_l, lab_l, ep_l = [], [], [], []
+        for i, name in enumerate(demo_names):
+            g = data[name]
+            obs = _read_obs(p, name, g, obs_keys)
+            if "actions" not in g:
+                raise DemoFileError(p, "missing dataset", demo=name, key="actions")
+            act = np.asarray(g["actions"][()])
+            for key, arr in (("obs", obs), ("actions", act)):
+                if arr.ndim != 2 or len(arr) == 0:
+                    raise DemoFileError(p, f"expected a non-empty (T, dim) array, got shape {arr.shape}",
+                                        demo=name, key=key)
+                if not np.issubdtype(arr.dtype, np.floating):
+                    raise DemoFileError(p, f"expected floats, got dtype {arr.dtype}", demo=name, key=key,
+                                        fix="store observations and actions as float32/float64")
+                if not np.all(np.isfinite(arr)):
+                    row = int(np.where(~np.all(np.isfinite(arr), axis=1))[0][0])
+                    raise DemoFileError(p, f"non-finite value (NaN/inf) at step {row}", demo=name, key=key,
+                                        fix="drop or re-record this demo")
+            if len(obs) != len(act):
+                raise DemoFileError(p, f"{len(obs)} observations but {len(act)} actions", demo=name, key="actions")
+            if obs_l and (obs.shape[1] != obs_l[0].shape[1] or act.shape[1] != act_l[0].shape[1]):
+                raise DemoFileError(p, f"shape {obs.shape[1:]}/{act.shape[1:]} differs from the first demo's "
+                                    f"{obs_l[0].shape[1:]}/{act_l[0].shape[1:]}", demo=name, key="obs")
+            skill = int(g.attrs.get("skill", -1))
+            if names and not -1 <= skill < len(names):
+                raise DemoFileError(p, f"skill label {skill} outside 0..{len(names) - 1}", demo=name,
+                                    key="attrs['skill']")
+            obs_l.append(obs.astype(np.float32))
+            act_l.append(act.astype(np.float32))
+            lab_l.append(np.full(len(act), skill, dtype=np.int64))
+            ep_l.append(np.full(len(act), i, dtype=np.int64))
+        labels = np.concatenate(lab_l)
+        if names and np.all(labels >= 0):
+            counts = np.bincount(labels, minlength=len(names))
+            empty = [names[k] for k in range(len(names)) if counts[k] == 0]
+            if empty:
+                raise DemoFileError(p, f"declares skills {list(names)} but holds no demos of {empty}",
+                                    key="skill_names", fix="collect demos of every skill, or drop it from skill_names")
+        for key in ("observation_space", "action_space"):
+            if env is not None and key in f.attrs:
+                desc = json.loads(f.attrs[key])
+                space = env.observation_space if key == "observation_space" else env.action_space
+                if not spaces_match(desc, space):
+                    raise DemoFileError(p, f"made for {key} {space_str(desc)}, but the env has {space}",
+                                        key=key, fix=f"use --env {env_id} --env-kwargs '{json.dumps(env_kwargs)}'")
+    demos = DemoSet(
+        obs=np.concatenate(obs_l), actions=np.concatenate(act_l), labels=labels, episode=np.concatenate(ep_l),
+        skill_names=names, env_id=env_id, env_kwargs=env_kwargs, path=p,
+    )
+    if env is not None:
+        demos.check_env(env)
+    return demos

@@ -1,0 +1,36 @@
+"""hirl's environments, registered with gymnasium under the ``hirl/`` namespace.
+
+=====================================  ===================================================
+id                                     what
+=====================================  ===================================================
+``hirl/PointMass-v0``                  2-D point mass, K goals (``num_goals``), numpy only
+``hirl/MultiReacher-v0``               MuJoCo Reacher with N targets (``num_targets``)
+=====================================  ===================================================
+
+Every env carries its skills' ground truth in ``info`` (see :mod:`hirl.envs.base`).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from hirl.envs.base import Expert, MultiSkillEnv, SkillTaskWrapper, skill_info
+
+ENV_IDS = ("hirl/PointMass-v0", "hirl/MultiReacher-v0")
+
+
+def register_envs() -> None:
+    """Register hirl's envs with gymnasium (idempotent; done on ``import hirl``)."""
+    if "hirl/PointMass-v0" not in gym.registry:
+        gym.register(id="hirl/PointMass-v0", entry_point="hirl.envs.pointmass:PointMassEnv")
+    if "hirl/MultiReacher-v0" not in gym.registry:
+        gym.register(
+            id="hirl/MultiReacher-v0",
+            entry_point="hirl.envs.reacher:MultiTargetReacherEnv",
+            max_episode_steps=50,
+        )
+
+
+register_envs()
+
+__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "register_envs", "skill_info"]

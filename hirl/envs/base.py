@@ -1,0 +1,97 @@
+"""What every hirl environment offers beyond gymnasium: named skills, scripted experts and scoring.
+
+A *multi-skill* env is an ordinary gymnasium env whose step ``info`` also carries the ground truth of
+each skill, for scoring only (training never reads it):
+
+- ``info["skill_rewards"]``: float array of shape ``(num_skills,)``, the reward each skill's task would
+  have paid for this step;
+- ``info["skill_success"]``: bool array of shape ``(num_skills,)``, whether each skill's success test
+  holds after this step;
+- ``info["effector"]``: the xy position of what moves (point, fingertip, gripper), for figures.
+
+The env's own ``reward`` is 0: there is no single task in a mixture. :class:`SkillTaskWrapper` turns the
+env into the labelled single-skill task (reward of skill ``k``, one-hot ``k`` in the observation), which
+is how experts are trained with RL and how the labelled upper bound is measured.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+
+Expert = Callable[[np.ndarray], np.ndarray]
+"""A policy for one skill: observation in, action out (already inside the action space)."""
+
+
+@runtime_checkable
+class MultiSkillEnv(Protocol):
+    """The protocol an (unwrapped) hirl env implements."""
+
+    skill_names: tuple[str, ...]
+
+    def make_expert(self, skill: int, rng: np.random.Generator) -> Expert:
+        """A scripted (or trained) expert for ``skill`` that draws its noise from ``rng``."""
+        ...
+
+
+def skill_info(env: gym.Env) -> MultiSkillEnv:
+    """The unwrapped env as a :class:`MultiSkillEnv`, or a ``TypeError`` saying what is missing."""
+    base = env.unwrapped
+    if not isinstance(base, MultiSkillEnv):
+        raise TypeError(
+            f"{type(base).__name__} is not a hirl multi-skill env: it needs `skill_names` and "
+            "`make_expert(skill, rng)` (see hirl.envs.base.MultiSkillEnv)."
+        )
+    return base
+
+
+def check_skill(skill: int, names: tuple[str, ...]) -> int:
+    if not 0 <= int(skill) < len(names):
+        raise ValueError(f"skill {skill} out of range: this env has {len(names)} skills {list(names)}")
+    return int(skill)
+
+
+class SkillTaskWrapper(gym.Wrapper):
+    """The labelled single-skill task: reward of skill ``k`` and, optionally, one-hot ``k`` in the obs.
+
+    With ``skill=None`` a skill is drawn uniformly at every reset (the labelled *mixture*, whose
+    observation says which skill is asked for).
+    """
+
+    def __init__(self, env: gym.Env, skill: int | None = None, *, label_in_obs: bool = True):
+        super().__init__(env)
+        names = skill_info(env).skill_names
+        self.num_skills = len(names)
+        self.fixed_skill = None if skill is None else check_skill(skill, names)
+        self.label_in_obs = label_in_obs
+        self.skill = self.fixed_skill if self.fixed_skill is not None else 0
+        box = env.observation_space
+        assert isinstance(box, gym.spaces.Box)
+        if label_in_obs:
+            low = np.concatenate([box.low, np.zeros(self.num_skills, box.dtype)])
+            high = np.concatenate([box.high, np.ones(self.num_skills, box.dtype)])
+            self.observation_space = gym.spaces.Box(low, high, dtype=box.dtype)  # type: ignore[assignment]
+
+    def _obs(self, obs: np.ndarray) -> np.ndarray:
+        if not self.label_in_obs:
+            return obs
+        onehot = np.zeros(self.num_skills, obs.dtype)
+        onehot[self.skill] = 1
+        return np.concatenate([obs, onehot])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        if self.fixed_skill is None:
+            self.skill = int(self.env.unwrapped.np_random.integers(self.num_skills))
+        info["skill"] = self.skill
+        return self._obs(obs), info
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = self.env.step(action)
+        reward = float(info["skill_rewards"][self.skill])
+        info["skill"] = self.skill
+        info["is_success"] = bool(info["skill_success"][self.skill])
+        return self._obs(obs), reward, terminated, truncated, info

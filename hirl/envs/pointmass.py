@@ -1,0 +1,134 @@
+"""A 2-D point mass with K goals: pure numpy, thousands of steps per second, for learning tests.
+
+The mass starts near the origin; K goals lie on a circle of radius ``goal_radius`` (evenly spaced, or
+at random angles with ``random_goals=True``). Every goal is visible in the observation; which one an
+expert heads for is not. Skill ``k`` is "reach goal k": its reward is minus the distance to goal k and
+it succeeds when the mass ends within ``success_radius`` of it.
+
+Observation: ``[x, y, vx, vy, g1x, g1y, ..., gKx, gKy]``; action: acceleration in ``[-1, 1]^2``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from hirl.envs.base import Expert, check_skill
+
+
+class PointMassEnv(gym.Env):
+    """K-goal point mass (see module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        num_goals: int = 2,
+        *,
+        random_goals: bool = False,
+        goal_radius: float = 1.0,
+        success_radius: float = 0.5,
+        horizon: int = 30,
+        dt: float = 0.1,
+        damping: float = 0.5,
+        accel: float = 3.0,
+        render_mode: str | None = None,
+    ):
+        if num_goals < 1:
+            raise ValueError(f"num_goals must be >= 1, got {num_goals}")
+        if horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {horizon}")
+        self.num_goals = int(num_goals)
+        self.random_goals = bool(random_goals)
+        self.goal_radius = float(goal_radius)
+        self.success_radius = float(success_radius)
+        self.horizon = int(horizon)
+        self.dt = float(dt)
+        self.damping = float(damping)
+        self.accel = float(accel)
+        self.render_mode = render_mode
+        self.skill_names = tuple(f"goal{k}" for k in range(self.num_goals))
+        lim = 2.0 * self.goal_radius + 1.0
+        n = 4 + 2 * self.num_goals
+        self.observation_space = gym.spaces.Box(-lim * 5, lim * 5, shape=(n,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self._pos = np.zeros(2)
+        self._vel = np.zeros(2)
+        self._goals = self._even_goals()
+        self._t = 0
+
+    def _even_goals(self) -> np.ndarray:
+        ang = 2 * np.pi * np.arange(self.num_goals) / self.num_goals
+        return self.goal_radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+
+    @property
+    def goals(self) -> np.ndarray:
+        """Goal positions, shape ``(K, 2)``."""
+        return self._goals.copy()
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._pos.copy()
+
+    def _obs(self) -> np.ndarray:
+        return np.concatenate([self._pos, self._vel, self._goals.ravel()]).astype(np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        if self.random_goals:
+            ang = rng.uniform(0, 2 * np.pi) + 2 * np.pi * np.arange(self.num_goals) / self.num_goals
+            ang = ang + rng.uniform(-0.3, 0.3, size=self.num_goals)
+            self._goals = self.goal_radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        else:
+            self._goals = self._even_goals()
+        self._pos = rng.uniform(-0.1, 0.1, size=2)
+        self._vel = np.zeros(2)
+        self._t = 0
+        return self._obs(), {}
+
+    def _skill_terms(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dist = np.linalg.norm(self._goals - self._pos, axis=1)
+        rewards = -dist - 0.01 * float(np.sum(action**2))
+        return rewards, dist < self.success_radius
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self._vel = (1.0 - self.damping * self.dt) * self._vel + self.accel * self.dt * a
+        self._pos = self._pos + self.dt * self._vel
+        self._t += 1
+        rewards, success = self._skill_terms(a)
+        info = {"skill_rewards": rewards, "skill_success": success, "effector": self._pos.copy()}
+        truncated = self._t >= self.horizon
+        return self._obs(), 0.0, False, truncated, info
+
+    def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
+        """A PD controller towards goal ``skill`` whose actions mostly stay inside the bounds."""
+        k = check_skill(skill, self.skill_names)
+        kp, kd = 1.2, 1.0
+
+        def expert(obs: np.ndarray) -> np.ndarray:
+            pos, vel = obs[0:2], obs[2:4]
+            goal = obs[4 + 2 * k : 6 + 2 * k]
+            a = kp * (goal - pos) - kd * vel + noise * rng.standard_normal(2)
+            return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+        return expert
+
+    def render(self):
+        """A small top-down image: goals red, mass blue."""
+        size = 96
+        img = np.full((size, size, 3), 255, np.uint8)
+        scale = size / (2.6 * self.goal_radius)
+
+        def px(p):
+            return np.clip((np.asarray(p) * scale + size / 2).astype(int), 0, size - 1)
+
+        for g in self._goals:
+            x, y = px(g)
+            img[max(y - 2, 0) : y + 3, max(x - 2, 0) : x + 3] = (220, 40, 40)
+        x, y = px(self._pos)
+        img[max(y - 2, 0) : y + 3, max(x - 2, 0) : x + 3] = (30, 60, 220)
+        return img[::-1]

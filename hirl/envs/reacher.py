@@ -1,0 +1,179 @@
+"""The paper's multi-target Reacher: gymnasium's 2-link MuJoCo arm with N targets at random positions.
+
+Every target is visible in the observation; which one to reach is not. Skill ``j`` is "reach target j":
+its reward is Reacher-v5's (minus the fingertip distance, minus 0.1 times the squared torque) and it
+succeeds when the fingertip ends within ``success_radius`` (0.03 m) of target j.
+
+Observation (``8 + 4N`` floats): ``cos q (2), sin q (2), dq (2), fingertip xy (2)``, then for each
+target its ``xy`` (2N) and the vector ``fingertip - target`` (2N). Action: two torques in ``[-1, 1]``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+
+from hirl.envs.base import Expert, check_skill
+
+ASSET = Path(__file__).parent / "assets" / "multi_reacher.xml"
+LINK1, LINK2 = 0.1, 0.11
+_COLORS = [
+    "0.9 0.2 0.2 1", "0.2 0.3 0.9 1", "0.1 0.7 0.2 1", "0.9 0.6 0.1 1",
+    "0.6 0.2 0.8 1", "0.2 0.8 0.8 1", "0.5 0.5 0.5 1", "0.8 0.4 0.6 1",
+]
+
+
+def fingertip_position(q: np.ndarray) -> np.ndarray:
+    """Forward kinematics of the arm: joint angles -> fingertip xy."""
+    return np.array(
+        [LINK1 * np.cos(q[0]) + LINK2 * np.cos(q[0] + q[1]), LINK1 * np.sin(q[0]) + LINK2 * np.sin(q[0] + q[1])]
+    )
+
+
+def inverse_kinematics(target: np.ndarray, q_now: np.ndarray) -> np.ndarray:
+    """Joint angles that put the fingertip on ``target``: of the two elbow solutions, the nearer one."""
+    x, y = float(target[0]), float(target[1])
+    r2 = x * x + y * y
+    c = np.clip((r2 - LINK1**2 - LINK2**2) / (2 * LINK1 * LINK2), -1.0, 1.0)
+    best, best_d = None, np.inf
+    for q1 in (np.arccos(c), -np.arccos(c)):
+        q0 = np.arctan2(y, x) - np.arctan2(LINK2 * np.sin(q1), LINK1 + LINK2 * np.cos(q1))
+        # joint0 is unlimited: take the turn nearest the current angle
+        q0 = q_now[0] + (q0 - q_now[0] + np.pi) % (2 * np.pi) - np.pi
+        d = abs(q0 - q_now[0]) + abs(q1 - q_now[1])
+        if d < best_d:
+            best, best_d = np.array([q0, q1]), d
+    assert best is not None
+    return best
+
+
+class MultiTargetReacherEnv(MujocoEnv):
+    """Reacher with ``num_targets`` targets (see module docstring)."""
+
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        num_targets: int = 2,
+        *,
+        success_radius: float = 0.03,
+        min_target_radius: float = 0.05,
+        max_target_radius: float = 0.2,
+        min_separation: float = 0.1,
+        frame_skip: int = 2,
+        render_mode: str | None = None,
+        width: int = 240,
+        height: int = 240,
+    ):
+        if num_targets < 1:
+            raise ValueError(f"num_targets must be >= 1, got {num_targets}")
+        self.num_targets = int(num_targets)
+        self.success_radius = float(success_radius)
+        self.min_target_radius = float(min_target_radius)
+        self.max_target_radius = float(max_target_radius)
+        self.min_separation = float(min_separation)
+        self.skill_names = tuple(f"target{j}" for j in range(self.num_targets))
+        self._targets = np.zeros((self.num_targets, 2))
+        obs_dim = 8 + 4 * self.num_targets
+        obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float64)
+        MujocoEnv.__init__(
+            self,
+            str(ASSET),
+            frame_skip,
+            observation_space=obs_space,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            default_camera_config={"trackbodyid": 0, "distance": 0.75, "elevation": -90.0},
+        )
+        self._target_sites = [
+            mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"target{j}") for j in range(self.num_targets)
+        ]
+        self._fingertip = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "fingertip")
+
+    def _initialize_simulation(self):
+        sites = "\n".join(
+            f'<site name="target{j}" pos="0 0 .01" size=".012" type="sphere" rgba="{_COLORS[j % len(_COLORS)]}"/>'
+            for j in range(self.num_targets)
+        )
+        xml = ASSET.read_text().replace("<!-- TARGETS -->", sites)
+        model = mujoco.MjModel.from_xml_string(xml)
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    # -- state -------------------------------------------------------------------------------------------
+    @property
+    def targets(self) -> np.ndarray:
+        """Target positions, shape ``(N, 2)``."""
+        return self._targets.copy()
+
+    @property
+    def fingertip(self) -> np.ndarray:
+        return self.data.xpos[self._fingertip][:2].copy()
+
+    def _sample_targets(self) -> np.ndarray:
+        rng = self.np_random
+        out = np.zeros((self.num_targets, 2))
+        for j in range(self.num_targets):
+            for _ in range(1000):
+                r = np.sqrt(rng.uniform(self.min_target_radius**2, self.max_target_radius**2))
+                a = rng.uniform(-np.pi, np.pi)
+                p = np.array([r * np.cos(a), r * np.sin(a)])
+                if j == 0 or np.min(np.linalg.norm(out[:j] - p, axis=1)) >= self.min_separation:
+                    break
+            out[j] = p
+        return out
+
+    def reset_model(self):
+        rng = self.np_random
+        qpos = self.init_qpos + rng.uniform(-0.1, 0.1, size=self.model.nq)
+        qvel = self.init_qvel + rng.uniform(-0.005, 0.005, size=self.model.nv)
+        self._targets = self._sample_targets()
+        for j, sid in enumerate(self._target_sites):
+            self.model.site_pos[sid, :2] = self._targets[j]
+        self.set_state(qpos, qvel)
+        return self._get_obs()
+
+    def _get_obs(self) -> np.ndarray:
+        q = self.data.qpos[:2]
+        tip = self.fingertip
+        return np.concatenate(
+            [np.cos(q), np.sin(q), self.data.qvel[:2], tip, self._targets.ravel(), (tip - self._targets).ravel()]
+        )
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self.do_simulation(a, self.frame_skip)
+        obs = self._get_obs()
+        dist = np.linalg.norm(self.fingertip - self._targets, axis=1)
+        rewards = -dist - 0.1 * float(np.sum(a**2))
+        info = {"skill_rewards": rewards, "skill_success": dist < self.success_radius, "effector": self.fingertip}
+        if self.render_mode == "human":
+            self.render()
+        return obs, 0.0, False, False, info
+
+    # -- experts -----------------------------------------------------------------------------------------
+    def make_expert(
+        self, skill: int, rng: np.random.Generator, noise: float = 0.03, kp: float = 0.3, kd: float = 0.075
+    ) -> Expert:
+        """IK + joint-space PD towards target ``skill``; gains keep most torques inside [-1, 1]."""
+        j = check_skill(skill, self.skill_names)
+
+        def expert(obs: np.ndarray) -> np.ndarray:
+            q = np.arctan2(obs[2:4], obs[0:2])
+            dq = obs[4:6]
+            target = obs[8 + 2 * j : 10 + 2 * j]
+            q_star = inverse_kinematics(target, q)
+            a = kp * (q_star - q) - kd * dq + noise * rng.standard_normal(2)
+            return np.clip(a, -1.0, 1.0).astype(np.float32)
+
+        return expert
+
+    def state_summary(self) -> dict[str, Any]:
+        return {"fingertip": self.fingertip, "targets": self.targets}

@@ -1,0 +1,214 @@
+"""Scoring a discovered option library against the hidden skills (labels are used here only).
+
+- Generation: roll out pi(.|., i) for every intention (every category, or a grid over [-1, 1]) on the
+  same seeded episodes; classify each rollout by which skill's success test holds at its end; build the
+  intention x skill success matrix; match intentions to skills (Hungarian, maximising success).
+  **coverage** = skills whose matched intention succeeds in at least half its episodes / skills;
+  **per-skill success** = success rate of the matched intention; **normalized return** =
+  (R - R_random) / (R_expert - R_random) of the matched intention, and its **minimum** over skills;
+  **generation NMI** between intention and outcome over all rollouts.
+- Segmentation: argmax p(i|s,a) on the demonstration pairs vs their hidden labels: NMI and
+  Hungarian-matched accuracy (continuous intentions: k-means of the posterior mean into as many groups
+  as skills).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from scipy.optimize import linear_sum_assignment
+from sklearn.metrics import normalized_mutual_info_score
+
+from hirl.envs.base import skill_info
+from hirl.options.library import OptionLibrary
+
+COVERAGE_THRESHOLD = 0.5
+
+
+@dataclass
+class Rollouts:
+    """Batched rollouts: ``success[p, e, k]``, ``returns[p, e, k]``, ``effector[p, e, t, 2]``."""
+
+    codes: np.ndarray
+    success: np.ndarray
+    returns: np.ndarray
+    effector: np.ndarray
+    scenes: list[dict[str, Any]]
+
+
+def _scene(env: gym.Env) -> dict[str, Any]:
+    base = env.unwrapped
+    for attr in ("targets", "goals"):
+        if hasattr(base, attr):
+            return {"targets": np.asarray(getattr(base, attr)).tolist()}
+    return {}
+
+
+def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int,
+                     *, same_scene: bool = False) -> Rollouts:
+    """Run ``policy_fn(obs_batch, code_batch) -> actions`` for every code on episodes seeded
+    ``seed .. seed+episodes-1`` (the same scenes for every code; all ``seed`` with ``same_scene``),
+    all in lockstep."""
+    jobs = [(p, e) for p in range(len(codes)) for e in range(episodes)]
+    envs = [make_env() for _ in jobs]
+    obs = np.stack([env.reset(seed=seed + (0 if same_scene else e))[0]
+                    for env, (_, e) in zip(envs, jobs, strict=True)])
+    scenes = [_scene(envs[i]) for i in range(episodes)]
+    code_arr = np.stack([codes[p] for p, _ in jobs]).astype(np.float32)
+    k = len(skill_info(envs[0]).skill_names)
+    returns = np.zeros((len(jobs), k))
+    success = np.zeros((len(jobs), k), bool)
+    alive = np.ones(len(jobs), bool)
+    eff: list[np.ndarray] = []
+    while alive.any():
+        actions = policy_fn(obs, code_arr)
+        step_eff = np.full((len(jobs), 2), np.nan)
+        for j in np.flatnonzero(alive):
+            o, _, term, trunc, info = envs[j].step(actions[j])
+            obs[j] = o
+            returns[j] += info["skill_rewards"]
+            success[j] = info["skill_success"]
+            if "effector" in info:
+                step_eff[j] = np.asarray(info["effector"])[:2]
+            if term or trunc:
+                alive[j] = False
+        eff.append(step_eff)
+    for env in envs:
+        env.close()
+    P = len(codes)
+    effector = np.stack(eff, 1).reshape(P, episodes, -1, 2)
+    return Rollouts(codes=np.stack(codes), success=success.reshape(P, episodes, k),
+                    returns=returns.reshape(P, episodes, k), effector=effector, scenes=scenes)
+
+
+def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
+                    per_dim: int = 11) -> Rollouts:
+    codes = library.intention.evaluation_points(per_dim)
+    return run_policy_batch(library.make_env, lambda o, c: library.act_codes(o, c, deterministic=deterministic),
+                            codes, episodes, seed)
+
+
+def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int, seed: int) -> dict[str, list[float]]:
+    """Mean return of each skill's expert and of uniform random actions, on the evaluation seeds."""
+    env = gym.make(env_id, **env_kwargs)
+    base = skill_info(env)
+    k = len(base.skill_names)
+    rng = np.random.default_rng(seed)
+    experts = [base.make_expert(s, rng) for s in range(k)]
+    env.close()
+    act_space = env.action_space
+
+    def expert_fn(obs, codes):
+        return np.stack([experts[int(np.argmax(c))](o) for o, c in zip(obs, codes, strict=True)])
+
+    def random_fn(obs, codes):
+        return np.stack([rng.uniform(act_space.low, act_space.high).astype(np.float32) for _ in obs])
+
+    eye = [np.eye(k, dtype=np.float32)[s] for s in range(k)]
+    ex = run_policy_batch(lambda: gym.make(env_id, **env_kwargs), expert_fn, eye, episodes, seed)
+    rnd = run_policy_batch(lambda: gym.make(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed)
+    return {
+        "expert": [float(ex.returns[s, :, s].mean()) for s in range(k)],
+        "expert_success": [float(ex.success[s, :, s].mean()) for s in range(k)],
+        "random": [float(rnd.returns[0, :, s].mean()) for s in range(k)],
+    }
+
+
+def outcome_labels(r: Rollouts) -> np.ndarray:
+    """Per rollout, the skill achieved at the end (highest return among those whose test holds), or -1."""
+    ret = np.where(r.success, r.returns, -np.inf)
+    lab = ret.argmax(-1)
+    return np.where(r.success.any(-1), lab, -1)
+
+
+def matched_accuracy(pred: np.ndarray, truth: np.ndarray) -> float:
+    """Accuracy after the best one-to-one relabelling of ``pred`` onto ``truth`` (Hungarian)."""
+    pv, tv = np.unique(pred), np.unique(truth)
+    m = np.zeros((len(pv), len(tv)))
+    for i, p in enumerate(pv):
+        for j, t in enumerate(tv):
+            m[i, j] = np.sum((pred == p) & (truth == t))
+    rows, cols = linear_sum_assignment(-m)
+    return float(m[rows, cols].sum() / len(truth))
+
+
+def segmentation_scores(library: OptionLibrary, obs: np.ndarray, actions: np.ndarray,
+                        labels: np.ndarray) -> dict[str, float]:
+    with torch.no_grad():
+        pred = library.posterior.predict(torch.as_tensor(obs), torch.as_tensor(actions)).numpy()
+    if not library.intention.categorical:
+        from sklearn.cluster import KMeans
+
+        k = len(np.unique(labels))
+        pred = KMeans(n_clusters=k, n_init=4, random_state=0).fit_predict(pred.reshape(len(pred), -1))
+    return {"segmentation_nmi": float(normalized_mutual_info_score(labels, pred)),
+            "segmentation_accuracy": matched_accuracy(pred, labels)}
+
+
+def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
+          demos: Any | None = None, rollouts: Rollouts | None = None) -> dict[str, Any]:
+    """All the metrics of the module docstring, as one JSON-able dict."""
+    r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic)
+    P, E, K = r.success.shape
+    S = r.success.mean(1)  # (P, K)
+    R = r.returns.mean(1)
+    rows, cols = linear_sum_assignment(-S)
+    matched = {int(k): int(p) for p, k in zip(rows, cols, strict=True)}
+    ref = reference_returns(library.env_id, library.env_kwargs, episodes=min(episodes, 20), seed=seed)
+    per_skill_success, norm_ret = [], []
+    for k in range(K):
+        p = matched.get(k)
+        per_skill_success.append(float(S[p, k]) if p is not None else 0.0)
+        denom = ref["expert"][k] - ref["random"][k]
+        nr = (R[p, k] - ref["random"][k]) / denom if p is not None and abs(denom) > 1e-9 else 0.0
+        norm_ret.append(float(nr))
+    coverage = int(sum(s >= COVERAGE_THRESHOLD for s in per_skill_success))
+    outcomes = outcome_labels(r)
+    intent = np.repeat(np.arange(P), E)
+    metrics: dict[str, Any] = {
+        "env_id": library.env_id, "env_kwargs": library.env_kwargs, "skills": list(library.skill_names),
+        "intentions": [c.tolist() for c in r.codes], "episodes": E, "seed": seed, "deterministic": deterministic,
+        "coverage": coverage, "num_skills": K, "coverage_fraction": coverage / K,
+        "per_skill_success": per_skill_success,
+        "matched_intention": [matched.get(k) for k in range(K)],
+        "normalized_return": norm_ret, "min_normalized_return": float(min(norm_ret)),
+        "generation_nmi": float(normalized_mutual_info_score(intent, outcomes.reshape(-1))),
+        "success_matrix": S.round(4).tolist(), "return_matrix": R.round(4).tolist(),
+        "outcome_counts": [[int(np.sum(outcomes[p] == k)) for k in [*range(K), -1]] for p in range(P)],
+        "expert_return": ref["expert"], "expert_success": ref["expert_success"], "random_return": ref["random"],
+        "lambda_i": library.config.get("lambda_i"), "generator": library.generator,
+        "train_env_steps": library.history.get("env_steps"), "train_wall_time_s": library.history.get("wall_time"),
+    }
+    if demos is not None:
+        metrics.update(segmentation_scores(library, demos.obs, demos.actions, demos.labels))
+    return metrics
+
+
+def format_table(m: dict[str, Any]) -> str:
+    """A readable text table of :func:`score`'s metrics."""
+    lines = [f"{m['env_id']} {m['env_kwargs']}  generator={m['generator']}  λ_I={m['lambda_i']}  "
+             f"trained {m.get('train_env_steps')} env steps in {float(m.get('train_wall_time_s') or 0):.0f} s",
+             f"evaluation: {m['episodes']} episodes per intention, seeds {m['seed']}..{m['seed'] + m['episodes'] - 1}"]
+    skills = m["skills"]
+    head = "intention".ljust(12) + "".join(s[:10].rjust(11) for s in skills)
+    lines += ["success rate per intention x skill:", head]
+    for code, row in zip(m["intentions"], m["success_matrix"], strict=True):
+        name = str(int(np.argmax(code))) if len(code) > 1 else f"{code[0]:+.1f}"
+        lines.append(name.ljust(12) + "".join(f"{v:11.2f}" for v in row))
+    lines.append("")
+    lines.append("skill".ljust(12) + "matched".rjust(9) + "success".rjust(9) + "norm.ret".rjust(10))
+    for k, s in enumerate(skills):
+        mi = m["matched_intention"][k]
+        lines.append(s[:12].ljust(12) + str(mi).rjust(9) + f"{m['per_skill_success'][k]:9.2f}"
+                     + f"{m['normalized_return'][k]:10.2f}")
+    lines.append("")
+    lines.append(f"coverage {m['coverage']}/{m['num_skills']}   min normalized return "
+                 f"{m['min_normalized_return']:.2f}   generation NMI {m['generation_nmi']:.2f}")
+    if "segmentation_nmi" in m:
+        lines.append(f"segmentation of the demos by p(i|s,a): NMI {m['segmentation_nmi']:.2f}, "
+                     f"matched accuracy {m['segmentation_accuracy']:.2f}")
+    return "\n".join(lines)

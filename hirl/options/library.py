@@ -1,0 +1,228 @@
+"""OptionLibrary: the frozen intention-conditioned policy pi(a|s,i) with its posterior and metadata.
+
+On disk, a directory::
+
+    library.json   format, env id and kwargs, spaces, intention space, generator, policy kwargs,
+                   skill names, the discover config, metrics
+    weights.pt     tensors only (policy, discriminator, posterior), loaded with weights_only=True
+    history.json   what training logged (for the report)
+
+Later stages (``hirl compose``, ``hirl evaluate``, ``hirl report``) load it with
+:meth:`OptionLibrary.load`, which refuses a library whose spaces do not match the env it is given.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.sac.policies import SACPolicy
+
+from hirl.checkpoint import atomic_write_bytes, load_checkpoint, save_checkpoint
+from hirl.errors import CheckpointError
+from hirl.options.intention import IntentionSpace, IntentionWrapper
+from hirl.options.networks import Discriminator, IntentionPosterior
+from hirl.spaces import describe_space, space_str, spaces_match
+
+FORMAT_VERSION = 1
+WEIGHTS_KIND = "hirl-option-library"
+
+
+def _box(desc: dict[str, Any]) -> gym.spaces.Box:
+    shape = tuple(desc["shape"])
+    low = np.array([np.nan if v is None else v for v in desc["low"]], dtype=np.float64).reshape(shape)
+    high = np.array([np.nan if v is None else v for v in desc["high"]], dtype=np.float64).reshape(shape)
+    return gym.spaces.Box(low.astype(desc["dtype"]), high.astype(desc["dtype"]), dtype=np.dtype(desc["dtype"]))
+
+
+def build_policy(generator: str, obs_space: gym.spaces.Box, act_space: gym.spaces.Box,
+                 policy_kwargs: dict[str, Any]) -> BasePolicy:
+    """An untrained SB3 policy of the generator's class (weights are loaded separately)."""
+    kw = dict(policy_kwargs)
+    if generator in ("ppo", "trpo"):
+        return ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, **kw)
+    if generator == "sac":
+        return SACPolicy(obs_space, act_space, lambda _: 0.0, **kw)
+    raise CheckpointError(f"unknown generator {generator!r} in option library")
+
+
+class OptionLibrary:
+    """A library of K options (one per intention) over one env."""
+
+    def __init__(self, *, env_id: str, env_kwargs: dict[str, Any], intention: IntentionSpace, generator: str,
+                 policy_kwargs: dict[str, Any], policy: BasePolicy, discriminator: Discriminator,
+                 posterior: IntentionPosterior, observation_space: gym.spaces.Box, action_space: gym.spaces.Box,
+                 skill_names: tuple[str, ...], config: dict[str, Any], metrics: dict[str, Any] | None = None,
+                 history: dict[str, Any] | None = None, path: str | None = None):
+        self.env_id, self.env_kwargs, self.intention = env_id, dict(env_kwargs), intention
+        self.generator, self.policy_kwargs = generator, dict(policy_kwargs)
+        self.policy, self.discriminator, self.posterior = policy, discriminator, posterior
+        self.observation_space, self.action_space = observation_space, action_space
+        self.skill_names = tuple(skill_names)
+        self.config = dict(config)
+        self.metrics = dict(metrics or {})
+        self.history = dict(history or {})
+        self.path = path
+        self.freeze()
+
+    # -- construction ----------------------------------------------------------------------------------
+    @classmethod
+    def from_trainer(cls, gan: Any) -> OptionLibrary:
+        from hirl.options.trainer import policy_kwargs_of
+
+        obs_space = gym.spaces.Box(
+            gan.venv.observation_space.low, gan.venv.observation_space.high, dtype=gan.venv.observation_space.dtype)
+        pk = policy_kwargs_of(gan.config)
+        policy = build_policy(gan.config.generator, obs_space, gan.env_action_space, pk)
+        policy.load_state_dict(gan.learner.policy.state_dict())
+        disc = Discriminator(gan.obs_dim, gan.act_dim, gan.config.disc_hidden)
+        disc.load_state_dict(gan.discriminator.state_dict())
+        post = IntentionPosterior(gan.obs_dim, gan.act_dim, hidden=gan.config.posterior_hidden,
+                                  num_intentions=gan.posterior.num_intentions,
+                                  continuous_dim=gan.posterior.continuous_dim)
+        post.load_state_dict(gan.posterior.state_dict())
+        return cls(env_id=gan.env_id, env_kwargs=gan.env_kwargs, intention=gan.space, generator=gan.config.generator,
+                   policy_kwargs=pk, policy=policy, discriminator=disc, posterior=post,
+                   observation_space=gan.env_observation_space, action_space=gan.env_action_space,
+                   skill_names=gan.demos.skill_names, config=gan.config.to_dict(),
+                   history={**gan.history.to_dict(), "wall_time": gan.wall_time,
+                            "env_steps": int(gan.learner.num_timesteps)})
+
+    def freeze(self) -> None:
+        """Options are frozen: no gradients, eval mode."""
+        for net in (self.policy, self.discriminator, self.posterior):
+            net.eval()
+            for p in net.parameters():
+                p.requires_grad_(False)
+
+    # -- use ---------------------------------------------------------------------------------------------
+    @property
+    def num_options(self) -> int:
+        return self.intention.num_intentions if self.intention.categorical else 0
+
+    def policy_obs(self, obs: np.ndarray, code: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        code = np.asarray(code, dtype=np.float32)
+        if obs.ndim == 2 and code.ndim == 1:
+            code = np.broadcast_to(code, (len(obs), len(code)))
+        return np.concatenate([obs, code], axis=-1)
+
+    def act(self, obs: np.ndarray, intention: int | float | np.ndarray, *, deterministic: bool = True) -> np.ndarray:
+        """The option's action for env observation(s) ``obs`` under ``intention`` (index or value)."""
+        code = self.intention.encode(intention)
+        action, _ = self.policy.predict(self.policy_obs(obs, code), deterministic=deterministic)
+        return np.asarray(action)
+
+    def act_codes(self, obs: np.ndarray, codes: np.ndarray, *, deterministic: bool = True) -> np.ndarray:
+        """Batched: one code per row of ``obs``."""
+        action, _ = self.policy.predict(self.policy_obs(obs, codes), deterministic=deterministic)
+        return np.asarray(action)
+
+    def make_env(self, **env_kwargs: Any) -> gym.Env:
+        """The library's env (its recorded kwargs, overridable), unwrapped by intentions."""
+        return gym.make(self.env_id, **{**self.env_kwargs, **env_kwargs})
+
+    def make_intention_env(self) -> IntentionWrapper:
+        return IntentionWrapper(self.make_env(), self.intention)
+
+    def check_env(self, env: gym.Env) -> None:
+        """Refuse an env whose spaces differ from the library's, naming both."""
+        for what, mine, theirs in (("observation", self.observation_space, env.observation_space),
+                                   ("action", self.action_space, env.action_space)):
+            if not spaces_match(describe_space(mine), theirs):
+                raise CheckpointError(
+                    f"option library {self.path or ''} was trained on {self.env_id} with {what} space "
+                    f"{space_str(describe_space(mine))}, but this env has {theirs}; "
+                    "use options discovered on this env")
+
+    # -- disk --------------------------------------------------------------------------------------------
+    def meta(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_VERSION, "kind": WEIGHTS_KIND, "env_id": self.env_id, "env_kwargs": self.env_kwargs,
+            "intention": self.intention.to_dict(), "generator": self.generator, "policy_kwargs": self.policy_kwargs,
+            "observation_space": describe_space(self.observation_space),
+            "action_space": describe_space(self.action_space), "skill_names": list(self.skill_names),
+            "config": self.config, "metrics": self.metrics,
+        }
+
+    def save(self, directory: str | os.PathLike[str]) -> Path:
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(d / "weights.pt", {"policy": self.policy.state_dict(),
+                                           "discriminator": self.discriminator.state_dict(),
+                                           "posterior": self.posterior.state_dict()}, kind=WEIGHTS_KIND)
+        atomic_write_bytes(d / "history.json", json.dumps(self.history).encode())
+        atomic_write_bytes(d / "library.json", json.dumps(self.meta(), indent=1).encode())
+        self.path = str(d)
+        return d
+
+    def save_metrics(self, metrics: dict[str, Any]) -> None:
+        self.metrics = dict(metrics)
+        if self.path:
+            atomic_write_bytes(Path(self.path) / "library.json", json.dumps(self.meta(), indent=1).encode())
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike[str], env: gym.Env | None = None) -> OptionLibrary:
+        d = Path(directory)
+        meta_path = d / "library.json"
+        if not meta_path.exists():
+            raise CheckpointError(f"{d}: not an option library (no library.json); make one with `hirl discover`")
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise CheckpointError(f"{meta_path}: not valid JSON ({exc})") from None
+        if not isinstance(meta, dict) or meta.get("kind") != WEIGHTS_KIND:
+            raise CheckpointError(f"{meta_path}: not a hirl option library (kind {meta.get('kind') if isinstance(meta, dict) else None!r})")
+        if int(meta.get("format", 0)) > FORMAT_VERSION:
+            raise CheckpointError(f"{meta_path}: format {meta['format']} is newer than this hirl reads "
+                                  f"({FORMAT_VERSION}); upgrade hirl")
+        try:
+            intention = IntentionSpace(**meta["intention"])
+            obs_space, act_space = _box(meta["observation_space"]), _box(meta["action_space"])
+            cfg = meta["config"]
+            generator = meta["generator"]
+            pk = meta["policy_kwargs"]
+            skill_names = tuple(meta["skill_names"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"{meta_path}: missing or malformed field ({exc})") from None
+        w = load_checkpoint(d / "weights.pt", kind=WEIGHTS_KIND)
+        lo = 0.0 if intention.categorical else -1.0
+        pol_space = gym.spaces.Box(np.concatenate([obs_space.low, np.full(intention.code_dim, lo)]).astype(obs_space.dtype),
+                                   np.concatenate([obs_space.high, np.ones(intention.code_dim)]).astype(obs_space.dtype),
+                                   dtype=obs_space.dtype)
+        obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
+        policy = build_policy(generator, pol_space, act_space, pk)
+        disc = Discriminator(obs_dim, act_dim, tuple(cfg.get("disc_hidden", (64, 64))))
+        post = IntentionPosterior(obs_dim, act_dim, hidden=tuple(cfg.get("posterior_hidden", (64, 64))),
+                                  num_intentions=intention.num_intentions if intention.categorical else 0,
+                                  continuous_dim=intention.continuous_dim)
+        try:
+            policy.load_state_dict(w["policy"])
+            disc.load_state_dict(w["discriminator"])
+            post.load_state_dict(w["posterior"])
+        except (RuntimeError, KeyError) as exc:
+            raise CheckpointError(f"{d / 'weights.pt'}: weights do not match library.json ({exc})") from None
+        history: dict[str, Any] = {}
+        if (d / "history.json").exists():
+            try:
+                history = json.loads((d / "history.json").read_text())
+            except ValueError:
+                history = {}
+        lib = cls(env_id=meta["env_id"], env_kwargs=meta.get("env_kwargs", {}), intention=intention,
+                  generator=generator, policy_kwargs=pk, policy=policy, discriminator=disc, posterior=post,
+                  observation_space=obs_space, action_space=act_space, skill_names=skill_names, config=cfg,
+                  metrics=meta.get("metrics", {}), history=history, path=str(d))
+        if env is not None:
+            lib.check_env(env)
+        return lib
+
+    def state_fingerprint(self) -> float:
+        """Sum of all policy parameters (a cheap test that frozen weights never change)."""
+        with torch.no_grad():
+            return float(sum(p.double().sum() for p in self.policy.parameters()))

@@ -1,0 +1,476 @@
+"""IntentionGAN: the multi-modal imitation GAN of Hausman et al. (2017), composed around an SB3 learner.
+
+Pieces (each small and replaceable):
+
+- the generator: any stable-baselines3 learner -- PPO (default), sb3-contrib TRPO (the paper's), or
+  SAC (off-policy, rewards relabelled at sample time) -- training pi(a | s, i) on ``[s, code(i)]``;
+- :class:`~hirl.options.intention.IntentionWrapper` draws i ~ p(i) per episode;
+- :class:`~hirl.options.networks.Discriminator` D(s,a) with annealed Gaussian instance noise;
+- :class:`~hirl.options.networks.IntentionPosterior` p(i|s,a), trained on the policy's own pairs;
+- :class:`~hirl.options.reward.LearnedReward` = D-reward + lambda_I log p(i|s,a).
+
+The :class:`_GANCallback` hooks them into the learner: it trains D and the posterior on each rollout
+(on-policy) or every ``disc_every`` steps (off-policy), relabels rewards, logs the paper's two
+instability signs (discriminator accuracy, posterior loss), keeps the per-intention ground-truth returns
+for the figures (scoring only), shows progress and writes atomic checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from tqdm.auto import tqdm
+
+from hirl.checkpoint import load_checkpoint, save_checkpoint
+from hirl.config import DiscoverConfig
+from hirl.demos import DemoSet
+from hirl.errors import CheckpointError, HirlError, NonFiniteError
+from hirl.options.intention import IntentionSpace, IntentionWrapper
+from hirl.options.networks import Discriminator, IntentionPosterior
+from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
+
+CHECKPOINT_KIND = "hirl-discover-checkpoint"
+
+
+def intention_space_of(config: DiscoverConfig) -> IntentionSpace:
+    if config.continuous:
+        return IntentionSpace(num_intentions=0, continuous_dim=1)
+    return IntentionSpace(num_intentions=config.intentions)
+
+
+def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: IntentionSpace) -> gym.Env:
+    return IntentionWrapper(gym.make(env_id, **env_kwargs), space)
+
+
+def policy_kwargs_of(config: DiscoverConfig) -> dict[str, Any]:
+    """JSON-able policy kwargs (the library rebuilds the policy from these)."""
+    arch = list(config.policy_hidden)
+    if config.generator == "sac":
+        return {"net_arch": arch}
+    return {"net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
+
+
+def build_learner(config: DiscoverConfig, venv: VecEnv, tb_dir: str | None) -> BaseAlgorithm:
+    common: dict[str, Any] = {"seed": config.seed, "device": "cpu", "verbose": 0, "tensorboard_log": tb_dir,
+                              "policy_kwargs": policy_kwargs_of(config), "gamma": config.gamma,
+                              "learning_rate": config.learning_rate}
+    if config.generator == "ppo":
+        return PPO("MlpPolicy", venv, n_steps=config.n_steps, batch_size=config.batch_size,
+                   n_epochs=config.n_epochs, gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, **common)
+    if config.generator == "trpo":
+        from sb3_contrib import TRPO
+
+        return TRPO("MlpPolicy", venv, n_steps=config.n_steps, gae_lambda=config.gae_lambda,
+                    batch_size=min(config.batch_size * 4, config.n_steps * config.n_envs), **common)
+    if config.generator == "sac":
+        return SAC("MlpPolicy", venv, buffer_size=config.buffer_size, batch_size=config.batch_size,
+                   learning_starts=config.learning_starts, replay_buffer_class=RelabelingReplayBuffer, **common)
+    raise HirlError(f"unknown generator {config.generator!r}")
+
+
+@dataclass
+class TrainingHistory:
+    """What training logged, for the report (scoring-only fields are marked)."""
+
+    steps: list[int] = field(default_factory=list)
+    disc_accuracy: list[float] = field(default_factory=list)
+    posterior_loss: list[float] = field(default_factory=list)
+    posterior_accuracy: list[float] = field(default_factory=list)
+    noise_std: list[float] = field(default_factory=list)
+    reward_disc: list[float] = field(default_factory=list)
+    reward_intention: list[float] = field(default_factory=list)
+    # scoring only: per finished episode, the intention code and every skill's true return / success
+    episode_steps: list[int] = field(default_factory=list)
+    episode_code: list[list[float]] = field(default_factory=list)
+    episode_returns: list[list[float]] = field(default_factory=list)
+    episode_success: list[list[bool]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, list[Any]]:
+        return {k: list(v) for k, v in self.__dict__.items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainingHistory:
+        h = cls()
+        for k, v in d.items():
+            if hasattr(h, k):
+                setattr(h, k, list(v))
+        return h
+
+
+class IntentionGAN:
+    """Discover K intentions (options) from unlabelled demonstrations.
+
+    >>> gan = IntentionGAN(config=cfg, demos=load_demos(path))       # doctest: +SKIP
+    >>> gan.learn()                                                  # doctest: +SKIP
+    >>> library = gan.to_library()                                   # doctest: +SKIP
+    """
+
+    def __init__(self, *, config: DiscoverConfig, demos: DemoSet, env_id: str | None = None,
+                 env_kwargs: dict[str, Any] | None = None):
+        self.config = config
+        self.demos = demos
+        self.env_id = env_id or config.env or demos.env_id
+        kw = env_kwargs if env_kwargs is not None else config.env_kwargs_dict()
+        self.env_kwargs = dict(demos.env_kwargs if kw is None else kw)
+        self.space = intention_space_of(config)
+        self.out = Path(config.out)
+        torch.set_num_threads(config.torch_threads)
+        self._seed_everything(config.seed)
+
+        probe = gym.make(self.env_id, **self.env_kwargs)
+        demos.check_env(probe)
+        obs_space, act_space = probe.observation_space, probe.action_space
+        assert isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
+        self.env_observation_space, self.env_action_space = obs_space, act_space
+        probe.close()
+        self.obs_dim = int(obs_space.shape[0])
+        self.act_dim = int(act_space.shape[0])
+
+        fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space) for _ in range(config.n_envs)]
+        self.venv = DummyVecEnv(fns)
+        self.venv.seed(config.seed)
+        tb = str(self.out / "tb")
+        self.learner = build_learner(config, self.venv, tb)
+
+        self.discriminator = Discriminator(self.obs_dim, self.act_dim, config.disc_hidden)
+        self.posterior = IntentionPosterior(
+            self.obs_dim, self.act_dim, hidden=config.posterior_hidden,
+            num_intentions=self.space.num_intentions if self.space.categorical else 0,
+            continuous_dim=self.space.continuous_dim)
+        exp = torch.as_tensor(np.concatenate([demos.obs, demos.actions], 1))
+        self.discriminator.norm.fit(exp)
+        self.posterior.norm.fit(exp)
+        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=config.disc_lr)
+        self.post_opt = torch.optim.Adam(self.posterior.parameters(), lr=config.posterior_lr)
+        self.reward_fn = LearnedReward(self.discriminator, self.posterior, obs_dim=self.obs_dim,
+                                       lambda_i=config.lambda_i, form=config.reward_form,
+                                       action_low=act_space.low, action_high=act_space.high)
+        if isinstance(self.learner, SAC):
+            assert isinstance(self.learner.replay_buffer, RelabelingReplayBuffer)
+            low, high = act_space.low, act_space.high
+
+            def sac_reward(obs: torch.Tensor, scaled: torch.Tensor) -> torch.Tensor:
+                # SAC stores actions scaled to [-1, 1]; D and the posterior see env actions
+                act = torch.as_tensor(low) + 0.5 * (scaled + 1.0) * torch.as_tensor(high - low)
+                return self.reward_fn(obs, act)
+
+            self.learner.replay_buffer.reward_fn = sac_reward
+        self.expert_obs = torch.as_tensor(demos.obs)
+        self.expert_act = torch.as_tensor(demos.actions)
+        self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0xD15C]))
+        self.history = TrainingHistory()
+        self.last_stats: dict[str, float] = {}
+        self.updates = 0
+        self.wall_time = 0.0
+
+    # -- seeding ---------------------------------------------------------------------------------------------
+    @staticmethod
+    def _seed_everything(seed: int) -> None:
+        random.seed(seed)
+        np.random.seed(seed % 2**32)
+        torch.manual_seed(seed)
+
+    # -- the adversarial updates -------------------------------------------------------------------------------
+    def noise_std(self, step: int) -> float:
+        """Instance noise: linear from noise_start to noise_end over the first noise_anneal of training."""
+        c = self.config
+        frac = min(1.0, step / max(1.0, c.noise_anneal * c.steps))
+        return c.noise_start + frac * (c.noise_end - c.noise_start)
+
+    def update_networks(self, policy_obs: np.ndarray, actions: np.ndarray, step: int) -> dict[str, float]:
+        """Train D (expert vs policy pairs) and p(i|s,a) (policy pairs) on a batch of the policy's data."""
+        c = self.config
+        obs_t = torch.as_tensor(policy_obs, dtype=torch.float32)
+        s_all, code_all = self.reward_fn.split(obs_t)
+        a_all = self.reward_fn.clip(torch.as_tensor(actions, dtype=torch.float32))
+        n = len(obs_t)
+        noise = self.noise_std(step)
+        stats: dict[str, list[float]] = {}
+
+        def add(d: dict[str, float]) -> None:
+            for k, v in d.items():
+                stats.setdefault(k, []).append(v)
+
+        for _ in range(c.disc_updates):
+            gi = self.rng.integers(0, n, size=min(c.disc_batch, n))
+            ei = self.rng.integers(0, len(self.expert_obs), size=len(gi))
+            loss, st = self.discriminator.loss(self.expert_obs[ei], self.expert_act[ei], s_all[gi], a_all[gi],
+                                               noise_std=noise, grad_penalty=c.grad_penalty)
+            if not torch.isfinite(loss):
+                raise NonFiniteError(f"discriminator loss is {float(loss)} at env step {step}")
+            self.disc_opt.zero_grad()
+            loss.backward()
+            self.disc_opt.step()
+            add(st)
+        for _ in range(c.posterior_updates):
+            gi = self.rng.integers(0, n, size=min(c.disc_batch, n))
+            loss, st = self.posterior.loss(s_all[gi], a_all[gi], code_all[gi])
+            if not torch.isfinite(loss):
+                raise NonFiniteError(f"posterior loss is {float(loss)} at env step {step}")
+            self.post_opt.zero_grad()
+            loss.backward()
+            self.post_opt.step()
+            add(st)
+        out = {k: float(np.mean(v)) for k, v in stats.items()}
+        out["disc/noise_std"] = noise
+        self.updates += 1
+        self.last_stats = out
+        return out
+
+    def record(self, step: int, stats: dict[str, float]) -> None:
+        h = self.history
+        h.steps.append(step)
+        h.disc_accuracy.append(stats.get("disc/accuracy", float("nan")))
+        h.posterior_loss.append(stats.get("posterior/loss", float("nan")))
+        h.posterior_accuracy.append(stats.get("posterior/accuracy", float("nan")))
+        h.noise_std.append(stats.get("disc/noise_std", float("nan")))
+        h.reward_disc.append(stats.get("reward/disc", float("nan")))
+        h.reward_intention.append(stats.get("reward/intention", float("nan")))
+
+    # -- training loop -------------------------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out / "checkpoint.pt"
+
+    def learn(self, *, resume: bool = False, progress: bool | None = None) -> IntentionGAN:
+        """Train for ``config.steps`` env steps (continuing a checkpoint with ``resume``)."""
+        c = self.config
+        if resume:
+            if not self.checkpoint_path.exists():
+                raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
+            self.load_checkpoint(self.checkpoint_path)
+        done = self.learner.num_timesteps
+        remaining = c.steps - done
+        if remaining > 0:
+            cb = _GANCallback(self, progress=c.progress if progress is None else progress)
+            t0 = time.time()
+            try:
+                self.learner.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=not resume and done == 0,
+                                   tb_log_name="discover")
+            finally:
+                self.wall_time += time.time() - t0
+                cb.close_bar()
+            self.save_checkpoint()
+        return self
+
+    # -- checkpoints ---------------------------------------------------------------------------------------
+    def save_checkpoint(self, path: Path | None = None) -> Path:
+        path = path or self.checkpoint_path
+        params = self.learner.get_parameters()
+        payload: dict[str, Any] = {
+            "config": json.dumps(self.config.to_dict()),
+            "env_id": self.env_id,
+            "env_kwargs": json.dumps(self.env_kwargs),
+            "num_timesteps": int(self.learner.num_timesteps),
+            "n_updates": int(getattr(self.learner, "_n_updates", 0)),
+            "episode_num": int(getattr(self.learner, "_episode_num", 0)),
+            "learner": params,
+            "discriminator": self.discriminator.state_dict(),
+            "posterior": self.posterior.state_dict(),
+            "disc_opt": self.disc_opt.state_dict(),
+            "post_opt": self.post_opt.state_dict(),
+            "history": json.dumps(self.history.to_dict()),
+            "updates": self.updates,
+            "wall_time": self.wall_time,
+            "rng": {
+                "torch": torch.get_rng_state(),
+                "numpy_global": json.dumps(_np_state_json(np.random.get_state())),
+                "python": json.dumps(random.getstate()),
+                "gan": json.dumps(self.rng.bit_generator.state),
+                "intention_wrappers": json.dumps(self.venv.env_method("get_rng_state")),
+            },
+        }
+        rb = getattr(self.learner, "replay_buffer", None)
+        if isinstance(rb, RelabelingReplayBuffer):
+            size = rb.buffer_size if rb.full else rb.pos
+            payload["replay"] = {
+                "observations": torch.from_numpy(rb.observations[:size].copy()),
+                "next_observations": torch.from_numpy(rb.next_observations[:size].copy()),
+                "actions": torch.from_numpy(rb.actions[:size].copy()),
+                "rewards": torch.from_numpy(rb.rewards[:size].copy()),
+                "dones": torch.from_numpy(rb.dones[:size].copy()),
+                "timeouts": torch.from_numpy(rb.timeouts[:size].copy()),
+                "pos": int(rb.pos), "full": bool(rb.full),
+            }
+        save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
+        return path
+
+    def load_checkpoint(self, path: Path) -> None:
+        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+        if ck["env_id"] != self.env_id or json.loads(ck["env_kwargs"]) != self.env_kwargs:
+            raise CheckpointError(
+                f"{path}: made for env {ck['env_id']} {ck['env_kwargs']}, not {self.env_id} "
+                f"{json.dumps(self.env_kwargs)}; use a fresh --out or the same --env/--env-kwargs")
+        saved = json.loads(ck["config"])
+        for key in ("intentions", "continuous", "generator", "policy_hidden", "disc_hidden", "posterior_hidden"):
+            mine = self.config.to_dict()[key]
+            if saved.get(key) != mine:
+                raise CheckpointError(f"{path}: checkpoint has {key}={saved.get(key)!r}, this run {mine!r}; "
+                                      "resume with the same settings or use a fresh --out")
+        try:
+            self.learner.set_parameters(ck["learner"], exact_match=True)
+            self.discriminator.load_state_dict(ck["discriminator"])
+            self.posterior.load_state_dict(ck["posterior"])
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
+        self.disc_opt.load_state_dict(ck["disc_opt"])
+        self.post_opt.load_state_dict(ck["post_opt"])
+        self.learner.num_timesteps = int(ck["num_timesteps"])
+        if hasattr(self.learner, "_n_updates"):
+            self.learner._n_updates = int(ck["n_updates"])
+        self.learner._episode_num = int(ck["episode_num"])
+        self.history = TrainingHistory.from_dict(json.loads(ck["history"]))
+        self.updates = int(ck["updates"])
+        self.wall_time = float(ck["wall_time"])
+        rng = ck["rng"]
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(_np_state_from_json(json.loads(rng["numpy_global"])))
+        random.setstate(_tuples(json.loads(rng["python"])))
+        self.rng.bit_generator.state = json.loads(rng["gan"])
+        # fresh episodes, deterministically seeded from the checkpoint's step
+        self.venv.seed(self.config.seed + int(ck["num_timesteps"]))
+        self.learner._last_obs = self.venv.reset()  # type: ignore[assignment]
+        for i, st in enumerate(json.loads(rng["intention_wrappers"])):
+            self.venv.env_method("set_rng_state", st, indices=[i])
+        rb = getattr(self.learner, "replay_buffer", None)
+        if isinstance(rb, RelabelingReplayBuffer) and "replay" in ck:
+            r = ck["replay"]
+            n = len(r["observations"])
+            if n > rb.buffer_size:
+                raise CheckpointError(f"{path}: replay buffer of {n} rows exceeds buffer_size {rb.buffer_size}")
+            for key in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+                getattr(rb, key)[:n] = r[key].numpy()
+            rb.pos, rb.full = int(r["pos"]), bool(r["full"])
+
+    # -- results -------------------------------------------------------------------------------------------
+    def to_library(self):
+        """The trained policy, frozen, with D, the posterior and metadata: an option library."""
+        from hirl.options.library import OptionLibrary
+
+        return OptionLibrary.from_trainer(self)
+
+
+def _np_state_json(state: tuple) -> list[Any]:
+    name, keys, pos, has_gauss, cached = state
+    return [name, np.asarray(keys).tolist(), int(pos), int(has_gauss), float(cached)]
+
+
+def _np_state_from_json(s: list[Any]) -> tuple:
+    return (s[0], np.asarray(s[1], dtype=np.uint32), s[2], s[3], s[4])
+
+
+def _tuples(x: Any) -> Any:
+    return tuple(_tuples(v) for v in x) if isinstance(x, list) else x
+
+
+class _GANCallback(BaseCallback):
+    """Hooks D/posterior training, reward relabelling, monitoring, progress and checkpoints into SB3."""
+
+    def __init__(self, gan: IntentionGAN, *, progress: bool):
+        super().__init__()
+        self.gan = gan
+        self.progress = progress
+        self.bar: tqdm | None = None
+        self.last_ckpt = 0
+        self.last_disc = 0
+        n = gan.config.n_envs
+        self.ep_returns: np.ndarray | None = None
+        self.n_envs = n
+
+    def _on_training_start(self) -> None:
+        c = self.gan.config
+        self.last_ckpt = self.model.num_timesteps
+        self.last_disc = self.model.num_timesteps
+        if self.progress:
+            self.bar = tqdm(total=c.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
+                            desc=f"discover {c.generator} λ_I={c.lambda_i:g}", smoothing=0.05)
+
+    def close_bar(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    @property
+    def on_policy(self) -> bool:
+        return isinstance(self.model, OnPolicyAlgorithm)
+
+    def _on_step(self) -> bool:
+        gan = self.gan
+        obs_before = self.model._last_obs
+        infos = self.locals["infos"]
+        dones = self.locals["dones"]
+        if obs_before is not None:
+            if not np.all(np.isfinite(obs_before)):
+                raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
+            k = len(infos[0]["skill_rewards"]) if "skill_rewards" in infos[0] else 0
+            if k:
+                if self.ep_returns is None:
+                    self.ep_returns = np.zeros((len(infos), k))
+                self.ep_returns += np.stack([info["skill_rewards"] for info in infos])
+                for e in np.flatnonzero(dones):
+                    h = gan.history
+                    h.episode_steps.append(int(self.model.num_timesteps))
+                    h.episode_code.append(np.asarray(obs_before[e, gan.obs_dim:], float).round(4).tolist())
+                    h.episode_returns.append(self.ep_returns[e].round(4).tolist())
+                    h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
+                    self.ep_returns[e] = 0
+        if not self.on_policy:
+            step = self.model.num_timesteps
+            rb = self.model.replay_buffer  # type: ignore[attr-defined]
+            if step >= gan.config.learning_starts and step - self.last_disc >= gan.config.disc_every:
+                self.last_disc = step
+                obs, act = rb.recent(max(gan.config.disc_batch, gan.config.disc_every * gan.config.n_envs), gan.rng)
+                low, high = gan.env_action_space.low, gan.env_action_space.high
+                stats = gan.update_networks(obs, low + 0.5 * (act + 1.0) * (high - low), step)
+                self._log(stats)
+        if self.bar is not None:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+        return True
+
+    def _on_rollout_start(self) -> None:
+        gan = self.gan
+        if self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
+            self.last_ckpt = self.model.num_timesteps
+            gan.save_checkpoint()
+
+    def _on_rollout_end(self) -> None:
+        if not self.on_policy:
+            return
+        gan = self.gan
+        buf = self.model.rollout_buffer  # type: ignore[attr-defined]
+        obs = buf.observations.reshape(-1, buf.observations.shape[-1])
+        act = buf.actions.reshape(-1, buf.actions.shape[-1])
+        stats = gan.update_networks(obs, act, self.model.num_timesteps)
+        relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"])
+        stats.update(gan.reward_fn.last_stats)
+        self._log(stats)
+
+    def _log(self, stats: dict[str, float]) -> None:
+        gan = self.gan
+        stats = {**stats, **gan.reward_fn.last_stats}
+        for k, v in stats.items():
+            self.logger.record(k, v)
+        h = gan.history
+        if h.episode_returns:
+            recent = h.episode_success[-20:]
+            self.logger.record("score/any_skill_success", float(np.mean([any(s) for s in recent])))
+        gan.record(self.model.num_timesteps, stats)
+        if self.bar is not None:
+            post = {"D_acc": f"{stats.get('disc/accuracy', float('nan')):.2f}",
+                    "post_loss": f"{stats.get('posterior/loss', float('nan')):.2f}"}
+            if "posterior/accuracy" in stats:
+                post["post_acc"] = f"{stats['posterior/accuracy']:.2f}"
+            self.bar.set_postfix(post, refresh=False)

@@ -1,0 +1,200 @@
+"""Figures that mirror the paper's, and a markdown report, from one or more option libraries.
+
+- ``final_positions.png`` (Fig. 3): for a few seeded scenes, the targets (crosses) and where each
+  intention's stochastic rollouts end (circles, one colour per intention); one column per library, so
+  a run with the intention cost and its lambda_I = 0 baseline sit side by side.
+- ``rewards_per_intention.png`` (Fig. 4 left, 5): each skill's true return of the episodes run under
+  each intention during training (scoring only; training never saw it).
+- ``heatmap.png`` (Fig. 4 right): where the effector went, per intention, in one scene.
+- ``training.png``: the paper's two instability signs, discriminator accuracy and posterior loss.
+- ``report.md``: the metrics table of each library and the figures.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from hirl.evaluate import format_table, run_policy_batch  # noqa: E402
+from hirl.options.library import OptionLibrary  # noqa: E402
+
+COLORS = plt.get_cmap("tab10").colors
+
+
+def _label(lib: OptionLibrary) -> str:
+    return f"λ_I={lib.config.get('lambda_i')} ({lib.generator})"
+
+
+def _codes(lib: OptionLibrary) -> list[np.ndarray]:
+    return lib.intention.evaluation_points(per_dim=6 if not lib.intention.categorical else 11)
+
+
+def _code_color(lib: OptionLibrary, i: int, code: np.ndarray):
+    if lib.intention.categorical:
+        return COLORS[i % len(COLORS)]
+    return plt.get_cmap("coolwarm")((float(code[0]) + 1) / 2)
+
+
+def _stochastic(lib: OptionLibrary):
+    return lambda o, c: lib.act_codes(o, c, deterministic=False)
+
+
+def _square(ax, pts: np.ndarray, pad: float = 0.1) -> None:
+    """Equal, square limits around ``pts``."""
+    lo, hi = pts.min(0), pts.max(0)
+    c, half = 0.5 * (lo + hi), 0.5 * float(np.max(hi - lo)) * (1 + pad) + 1e-3
+    ax.set_xlim(c[0] - half, c[0] + half)
+    ax.set_ylim(c[1] - half, c[1] + half)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def final_positions(libs: list[OptionLibrary], path: Path, *, scenes: int = 3, episodes: int = 8,
+                    seed: int = 20_000) -> Path:
+    fig, axes = plt.subplots(scenes, len(libs), figsize=(3.2 * len(libs), 3.2 * scenes), squeeze=False)
+    for col, lib in enumerate(libs):
+        codes = _codes(lib)
+        for row in range(scenes):
+            ax = axes[row, col]
+            r = run_policy_batch(lib.make_env, _stochastic(lib), codes, episodes, seed + row, same_scene=True)
+            tg = np.asarray(r.scenes[0].get("targets", []))
+            for j, t in enumerate(tg):
+                ax.scatter(t[0], t[1], marker="x", s=90, color="k", zorder=3)
+                ax.annotate(str(j), (t[0], t[1]), textcoords="offset points", xytext=(4, 4), fontsize=8)
+            for p, code in enumerate(codes):
+                end = r.effector[p, :, -1]
+                ax.scatter(end[:, 0], end[:, 1], s=22, alpha=0.8, color=_code_color(lib, p, code),
+                           label=f"i={p}" if lib.intention.categorical else f"i={code[0]:+.1f}")
+            pts = np.concatenate([r.effector[:, :, -1].reshape(-1, 2), tg.reshape(-1, 2)])
+            pts = pts[np.isfinite(pts).all(-1)]
+            _square(ax, pts)
+            if row == 0:
+                ax.set_title(_label(lib), fontsize=9)
+        axes[0, col].legend(fontsize=6, loc="lower left", ncol=2)
+    fig.suptitle("final effector position per intention (crosses: targets)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def rewards_per_intention(libs: list[OptionLibrary], path: Path, bins: int = 30) -> Path | None:
+    usable = [lib for lib in libs if lib.history.get("episode_returns") and lib.intention.categorical]
+    if not usable:
+        return None
+    k = len(usable[0].skill_names)
+    fig, axes = plt.subplots(1, len(usable), figsize=(4.5 * len(usable), 3.3), squeeze=False)
+    for col, lib in enumerate(usable):
+        h = lib.history
+        steps = np.asarray(h["episode_steps"])
+        code = np.asarray(h["episode_code"]).argmax(1)
+        ret = np.asarray(h["episode_returns"])
+        edges = np.linspace(0, steps.max() + 1, bins + 1)
+        mid = 0.5 * (edges[1:] + edges[:-1])
+        ax = axes[0, col]
+        for i in range(lib.intention.num_intentions):
+            for s in range(k):
+                vals = [ret[(code == i) & (steps >= a) & (steps < b), s].mean()
+                        if np.any((code == i) & (steps >= a) & (steps < b)) else np.nan
+                        for a, b in zip(edges[:-1], edges[1:], strict=True)]
+                ax.plot(mid, vals, color=COLORS[i % 10], ls=["-", "--", ":", "-."][s % 4],
+                        label=f"i={i}, {lib.skill_names[s]}")
+        ax.set_xlabel("env steps")
+        ax.set_ylabel("true return of skill (scoring only)")
+        ax.set_title(_label(lib), fontsize=9)
+        ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def heatmap(lib: OptionLibrary, path: Path, *, episodes: int = 40, seed: int = 20_000) -> Path:
+    codes = lib.intention.evaluation_points(per_dim=3)
+    r = run_policy_batch(lib.make_env, _stochastic(lib), codes, episodes, seed, same_scene=True)
+    eff = r.effector
+    finite = eff[np.isfinite(eff).all(-1)]
+    lo, hi = finite.min(0) - 0.02, finite.max(0) + 0.02
+    fig, axes = plt.subplots(1, len(codes), figsize=(3.2 * len(codes), 3.2), squeeze=False)
+    tg = np.asarray(r.scenes[0].get("targets", []))
+    for p, _code in enumerate(codes):
+        pts = eff[p].reshape(-1, 2)
+        pts = pts[np.isfinite(pts).all(-1)]
+        ax = axes[0, p]
+        ax.hist2d(pts[:, 0], pts[:, 1], bins=40, range=[[lo[0], hi[0]], [lo[1], hi[1]]], cmap="magma")
+        for t in tg:
+            ax.scatter(t[0], t[1], marker="x", color="cyan", s=60)
+        ax.set_title(f"intention {p}", fontsize=9)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"visited effector positions, one scene, {episodes} stochastic rollouts each", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def training_curves(libs: list[OptionLibrary], path: Path) -> Path | None:
+    usable = [lib for lib in libs if lib.history.get("steps")]
+    if not usable:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.2))
+    for i, lib in enumerate(usable):
+        h = lib.history
+        axes[0].plot(h["steps"], h["disc_accuracy"], color=COLORS[i], label=_label(lib))
+        axes[1].plot(h["steps"], h["posterior_loss"], color=COLORS[i], label=_label(lib))
+    axes[0].set_title("discriminator accuracy (high = D wins)", fontsize=9)
+    axes[1].set_title("posterior loss (high/rising = collapse)", fontsize=9)
+    for ax in axes:
+        ax.set_xlabel("env steps")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathLike[str], *, episodes: int = 10,
+                 seed: int = 20_000) -> Path:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    libs = []
+    for d in library_dirs:
+        d = Path(d)
+        libs.append(OptionLibrary.load(d / "library" if (d / "library" / "library.json").exists() else d))
+    figs: list[tuple[str, Path | None]] = [
+        ("Final positions per intention (paper Fig. 3)", final_positions(libs, out / "final_positions.png",
+                                                                          episodes=episodes, seed=seed)),
+        ("True reward per intention over training (paper Fig. 4 left)",
+         rewards_per_intention(libs, out / "rewards_per_intention.png")),
+        ("Effector heatmap per intention (paper Fig. 4 right)", heatmap(libs[0], out / "heatmap.png", seed=seed)),
+        ("Instability signs", training_curves(libs, out / "training.png")),
+    ]
+    lines = ["# hirl report", ""]
+    summary: list[dict[str, Any]] = []
+    for lib in libs:
+        lines += [f"## {lib.path}", ""]
+        if lib.metrics:
+            lines += ["```", format_table(lib.metrics), "```", ""]
+            summary.append({"library": lib.path, **{k: lib.metrics.get(k) for k in (
+                "lambda_i", "coverage", "num_skills", "per_skill_success", "min_normalized_return",
+                "generation_nmi", "segmentation_nmi", "train_env_steps", "train_wall_time_s")}})
+        else:
+            lines += ["(no metrics stored; run `hirl evaluate`)", ""]
+    for title, p in figs:
+        if p is not None:
+            lines += [f"## {title}", "", f"![{title}]({p.name})", ""]
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
