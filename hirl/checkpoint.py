@@ -58,6 +58,9 @@ def load_checkpoint(path: str | os.PathLike[str], *, kind: str) -> dict[str, Any
     p = Path(path)
     if not p.exists():
         raise CheckpointError(f"{p}: no such checkpoint")
+    if not zipfile.is_zipfile(p):
+        raise CheckpointError(f"{p}: not a readable checkpoint (not a torch archive: truncated, corrupt or "
+                              "another kind of file)")
     try:
         obj = torch.load(p, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:

@@ -21,9 +21,9 @@ from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import tyro  # noqa: E402
+import tyro
 
-from hirl.config import (  # noqa: E402
+from hirl.config import (
     DemosConfig,
     DiscoverConfig,
     EvaluateConfig,
@@ -32,7 +32,7 @@ from hirl.config import (  # noqa: E402
     config_from_dict,
     read_config_file,
 )
-from hirl.errors import HirlError  # noqa: E402
+from hirl.errors import HirlError
 
 COMMANDS: dict[str, type] = {
     "demos": DemosConfig,
@@ -75,9 +75,10 @@ def parse(argv: Sequence[str]) -> tuple[str, Any]:
             raise HirlError("--config needs a file")
         default = config_from_dict(cls, read_config_file(rest[i + 1]), source=rest[i + 1])
         del rest[i : i + 2]
-    cfg = tyro.cli(cls, args=rest, default=default, prog=f"hirl {name}",
-                   description=(cls.__doc__ or "").strip() + (
-                       "\n\nAlso: --config FILE (TOML/JSON with these keys) gives the defaults." if name == "discover" else ""))
+    desc = (cls.__doc__ or "").strip()
+    if name == "discover":
+        desc += "\n\nAlso: --config FILE (TOML/JSON with these keys) gives the defaults."
+    cfg = tyro.cli(cls, args=rest, default=default, prog=f"hirl {name}", description=desc)
     return name, cfg
 
 
@@ -190,8 +191,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         name, cfg = parse(argv)
-        {"demos": cmd_demos, "discover": cmd_discover, "evaluate": cmd_evaluate, "report": cmd_report,
-         "run": cmd_run}[name](cfg)
+        handlers: dict[str, Any] = {"demos": cmd_demos, "discover": cmd_discover, "evaluate": cmd_evaluate,
+                                    "report": cmd_report, "run": cmd_run}
+        handlers[name](cfg)
     except (HirlError, FileExistsError) as exc:
         _err(str(exc))
         return 2

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import tomllib
 import tyro
 
 from hirl.errors import ConfigError
@@ -155,7 +155,8 @@ def parse_env_kwargs(text: str | None) -> dict[str, Any]:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ConfigError(f"env_kwargs: not valid JSON ({exc}); example: --env-kwargs '{{\"num_targets\": 2}}'") from None
+        raise ConfigError(
+            f"env_kwargs: not valid JSON ({exc}); example: --env-kwargs '{{\"num_targets\": 2}}'") from None
     if not isinstance(value, dict):
         raise ConfigError(f"env_kwargs: must be a JSON object, got {type(value).__name__}")
     return value

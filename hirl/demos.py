@@ -70,7 +70,7 @@ class DemoSet:
 
     @property
     def num_episodes(self) -> int:
-        return int(len(np.unique(self.episode)))
+        return len(np.unique(self.episode))
 
     def shuffled_pairs(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """All (s, a) pairs in a random order: what the discovery stage trains on."""
@@ -268,7 +268,10 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
         if not demo_names:
             raise DemoFileError(p, "the file holds no demos", key="data",
                                 fix="re-create it with `hirl demos ... --episodes N` (N >= 1)")
-        obs_l, act_l, lab_l, ep_l = [], [], [], []
+        obs_l: list[np.ndarray] = []
+        act_l: list[np.ndarray] = []
+        lab_l: list[np.ndarray] = []
+        ep_l: list[np.ndarray] = []
         for i, name in enumerate(demo_names):
             g = data[name]
             obs = _read_obs(p, name, g, obs_keys)

@@ -101,6 +101,7 @@ def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int,
     experts = [base.make_expert(s, rng) for s in range(k)]
     env.close()
     act_space = env.action_space
+    assert isinstance(act_space, gym.spaces.Box)
 
     def expert_fn(obs, codes):
         return np.stack([experts[int(np.argmax(c))](o) for o, c in zip(obs, codes, strict=True)])

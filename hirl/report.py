@@ -20,13 +20,15 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import itertools
 
-from hirl.evaluate import format_table, run_policy_batch  # noqa: E402
-from hirl.options.library import OptionLibrary  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-COLORS = plt.get_cmap("tab10").colors
+from hirl.evaluate import format_table, run_policy_batch
+from hirl.options.library import OptionLibrary
+
+COLORS = list(plt.get_cmap("tab10").colors)  # type: ignore[attr-defined]
 
 
 def _label(lib: OptionLibrary) -> str:
@@ -105,7 +107,7 @@ def rewards_per_intention(libs: list[OptionLibrary], path: Path, bins: int = 30)
             for s in range(k):
                 vals = [ret[(code == i) & (steps >= a) & (steps < b), s].mean()
                         if np.any((code == i) & (steps >= a) & (steps < b)) else np.nan
-                        for a, b in zip(edges[:-1], edges[1:], strict=True)]
+                        for a, b in itertools.pairwise(edges)]
                 ax.plot(mid, vals, color=COLORS[i % 10], ls=["-", "--", ":", "-."][s % 4],
                         label=f"i={i}, {lib.skill_names[s]}")
         ax.set_xlabel("env steps")

@@ -21,7 +21,7 @@ from hirl.envs.base import Expert, check_skill
 class PointMassEnv(gym.Env):
     """K-goal point mass (see module docstring)."""
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
 
     def __init__(
         self,

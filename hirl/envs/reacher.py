@@ -55,7 +55,7 @@ def inverse_kinematics(target: np.ndarray, q_now: np.ndarray) -> np.ndarray:
 class MultiTargetReacherEnv(MujocoEnv):
     """Reacher with ``num_targets`` targets (see module docstring)."""
 
-    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 50}
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 50}  # noqa: RUF012
 
     def __init__(
         self,

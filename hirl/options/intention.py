@@ -108,7 +108,7 @@ class IntentionWrapper(gym.Wrapper):
         return self._obs(obs), reward, terminated, truncated, info
 
     def get_rng_state(self) -> dict[str, Any]:
-        return self._rng.bit_generator.state
+        return dict(self._rng.bit_generator.state)
 
     def set_rng_state(self, state: dict[str, Any]) -> None:
         self._rng.bit_generator.state = state

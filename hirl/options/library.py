@@ -178,7 +178,8 @@ class OptionLibrary:
         except (ValueError, UnicodeDecodeError) as exc:
             raise CheckpointError(f"{meta_path}: not valid JSON ({exc})") from None
         if not isinstance(meta, dict) or meta.get("kind") != WEIGHTS_KIND:
-            raise CheckpointError(f"{meta_path}: not a hirl option library (kind {meta.get('kind') if isinstance(meta, dict) else None!r})")
+            kind = meta.get("kind") if isinstance(meta, dict) else None
+            raise CheckpointError(f"{meta_path}: not a hirl option library (kind {kind!r})")
         if int(meta.get("format", 0)) > FORMAT_VERSION:
             raise CheckpointError(f"{meta_path}: format {meta['format']} is newer than this hirl reads "
                                   f"({FORMAT_VERSION}); upgrade hirl")
@@ -193,9 +194,10 @@ class OptionLibrary:
             raise CheckpointError(f"{meta_path}: missing or malformed field ({exc})") from None
         w = load_checkpoint(d / "weights.pt", kind=WEIGHTS_KIND)
         lo = 0.0 if intention.categorical else -1.0
-        pol_space = gym.spaces.Box(np.concatenate([obs_space.low, np.full(intention.code_dim, lo)]).astype(obs_space.dtype),
-                                   np.concatenate([obs_space.high, np.ones(intention.code_dim)]).astype(obs_space.dtype),
-                                   dtype=obs_space.dtype)
+        pol_space = gym.spaces.Box(
+            np.concatenate([obs_space.low, np.full(intention.code_dim, lo)]).astype(obs_space.dtype),
+            np.concatenate([obs_space.high, np.ones(intention.code_dim)]).astype(obs_space.dtype),
+            dtype=obs_space.dtype)
         obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
         policy = build_policy(generator, pol_space, act_space, pk)
         disc = Discriminator(obs_dim, act_dim, tuple(cfg.get("disc_hidden", (64, 64))))

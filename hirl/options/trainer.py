@@ -287,7 +287,7 @@ class IntentionGAN:
             "wall_time": self.wall_time,
             "rng": {
                 "torch": torch.get_rng_state(),
-                "numpy_global": json.dumps(_np_state_json(np.random.get_state())),
+                "numpy_global": json.dumps(_np_state_json(np.random.get_state(legacy=True))),
                 "python": json.dumps(random.getstate()),
                 "gan": json.dumps(self.rng.bit_generator.state),
                 "intention_wrappers": json.dumps(self.venv.env_method("get_rng_state")),
@@ -363,7 +363,7 @@ class IntentionGAN:
         return OptionLibrary.from_trainer(self)
 
 
-def _np_state_json(state: tuple) -> list[Any]:
+def _np_state_json(state: Any) -> list[Any]:
     name, keys, pos, has_gauss, cached = state
     return [name, np.asarray(keys).tolist(), int(pos), int(has_gauss), float(cached)]
 
@@ -410,6 +410,7 @@ class _GANCallback(BaseCallback):
     def _on_step(self) -> bool:
         gan = self.gan
         obs_before = self.model._last_obs
+        assert obs_before is None or isinstance(obs_before, np.ndarray)
         infos = self.locals["infos"]
         dones = self.locals["dones"]
         if obs_before is not None:

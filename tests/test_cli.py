@@ -1,0 +1,80 @@
+"""The command line: the documented commands work end to end; user mistakes are one clear line."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hirl.cli import main
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "hirl.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=600)
+
+
+def test_demos_discover_evaluate_report(tmp_path):
+    demos = tmp_path / "d.hdf5"
+    r = run_cli("demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes", 6,
+                "--out", demos, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "wrote 6 demos" in r.stderr
+    cfg = tmp_path / "cfg.toml"
+    cfg.write_text('n_steps = 256\nbatch_size = 64\neval_episodes = 2\nlambda_i = 0.3\n')
+    out = tmp_path / "run"
+    r = run_cli("discover", "--demos", demos, "--intentions", 2, "--steps", 1024, "--out", out, "--config", cfg,
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert (out / "library" / "library.json").exists() and (out / "tb").exists()
+    assert json.loads((out / "config.json").read_text())["lambda_i"] == 0.3  # from the config file
+    r = run_cli("evaluate", out, "--episodes", 2, "--json")
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    for key in ("coverage", "per_skill_success", "min_normalized_return", "segmentation_nmi",
+                "segmentation_accuracy", "generation_nmi"):
+        assert key in m
+    r = run_cli("evaluate", out, "--episodes", 2)
+    assert "coverage" in r.stdout and "segmentation" in r.stdout
+    r = run_cli("report", out, "--out", tmp_path / "rep", "--episodes", 2)
+    assert r.returncode == 0, r.stderr
+    for f in ("final_positions.png", "rewards_per_intention.png", "heatmap.png", "training.png", "report.md"):
+        assert (tmp_path / "rep" / f).stat().st_size > 0
+    # a finished run is not overwritten without --force; --resume continues it
+    r = run_cli("discover", "--demos", demos, "--steps", 1024, "--out", out, "--no-progress")
+    assert r.returncode == 2 and "--force" in r.stderr and "Traceback" not in r.stderr
+    r = run_cli("discover", "--demos", demos, "--steps", 2048, "--out", out, "--config", cfg, "--resume",
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "library" / "library.json").read_text())["config"]["steps"] == 2048
+
+
+@pytest.mark.parametrize(("args", "match"), [
+    (["frobnicate"], "unknown command"),
+    (["discover", "--demos", "/nonexistent/d.hdf5", "--out", "/tmp/x"], "no such file"),
+    (["discover", "--demos", "x.hdf5", "--lambda-i", "-1"], "lambda_i"),
+    (["discover", "--demos", "x.hdf5", "--intentions", "0"], "intentions"),
+    (["evaluate", "/nonexistent/lib"], "not an option library"),
+    (["discover", "--config", "/nonexistent.toml"], "does not exist"),
+    (["demos", "--env-kwargs", "{oops", "--out", "/tmp/x.hdf5"], "env_kwargs"),
+])
+def test_user_mistakes_are_one_line(args, match, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+def test_unknown_config_key(tmp_path, capsys):
+    cfg = tmp_path / "c.json"
+    cfg.write_text(json.dumps({"lambda_i": 0.1, "lamda_i": 2}))
+    assert main(["discover", "--config", str(cfg)]) == 2
+    assert "unknown key(s) ['lamda_i']" in capsys.readouterr().err
+
+
+def test_help_explains_options():
+    r = run_cli("discover", "--help")
+    assert r.returncode == 0
+    for opt in ("--lambda-i", "--intentions", "--continuous", "--resume", "--generator", "--noise-start"):
+        assert opt in r.stdout

@@ -1,0 +1,117 @@
+from __future__ import annotations
+
+import json
+import shutil
+
+import gymnasium as gym
+import h5py
+import numpy as np
+import pytest
+
+from hirl.demos import collect_demos, load_demos, write_demos
+from hirl.errors import DemoFileError
+
+
+def test_roundtrip_and_hidden_labels(pm_demos):
+    d = load_demos(pm_demos, env=gym.make("hirl/PointMass-v0"))
+    assert d.num_episodes == 40 and len(d) == 40 * 30
+    assert d.env_id == "hirl/PointMass-v0" and d.skill_names == ("goal0", "goal1")
+    assert set(np.unique(d.labels)) == {0, 1}
+    obs, act = d.shuffled_pairs(np.random.default_rng(0))
+    assert obs.shape == d.obs.shape and act.shape == d.actions.shape
+    assert not np.array_equal(obs, d.obs)  # shuffled: no time order
+
+
+def test_layout_is_robomimic_style(pm_demos):
+    with h5py.File(pm_demos) as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        assert env_args["env_name"] == "hirl/PointMass-v0"
+        g = f["data/demo_0"]
+        for key in ("obs", "next_obs", "actions", "rewards", "dones"):
+            assert key in g
+        assert g.attrs["num_samples"] == len(g["actions"])
+        assert "skill" in g.attrs
+
+
+def test_same_seed_same_demos(tmp_path):
+    a = collect_demos("hirl/PointMass-v0", episodes=4, seed=3, progress=False)
+    b = collect_demos("hirl/PointMass-v0", episodes=4, seed=3, progress=False)
+    c = collect_demos("hirl/PointMass-v0", episodes=4, seed=4, progress=False)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x["actions"], y["actions"])
+    assert not np.allclose(a[0]["actions"], c[0]["actions"])
+
+
+def test_no_overwrite_without_force(pm_demos, tmp_path):
+    p = tmp_path / "d.hdf5"
+    shutil.copy(pm_demos, p)
+    demos = collect_demos("hirl/PointMass-v0", episodes=2, seed=0, progress=False)
+    with pytest.raises(FileExistsError, match="--force"):
+        write_demos(p, demos, env_id="hirl/PointMass-v0")
+    write_demos(p, demos, env_id="hirl/PointMass-v0", force=True)
+    assert load_demos(p).num_episodes == 2
+
+
+def test_robomimic_obs_group_is_read(tmp_path, pm_demos):
+    p = tmp_path / "robomimic.hdf5"
+    with h5py.File(pm_demos) as src, h5py.File(p, "w") as dst:
+        src.copy("data", dst)
+        for name in list(dst["data"].keys()):
+            g = dst["data"][name]
+            obs = g["obs"][()]
+            del g["obs"]
+            og = g.create_group("obs")
+            og["a_pos"] = obs[:, :4]
+            og["b_goals"] = obs[:, 4:]
+        dst["data"].attrs["obs_keys"] = json.dumps(["a_pos", "b_goals"])
+    d0, d1 = load_demos(pm_demos), load_demos(p)
+    np.testing.assert_array_equal(d0.obs, d1.obs)
+
+
+def _corrupt(src, dst, fn):
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        fn(f)
+    return dst
+
+
+@pytest.mark.parametrize(("mutate", "match"), [
+    (lambda f: f["data/demo_3/actions"].__setitem__((5, 0), np.nan), r"demo_3.*'actions'.*non-finite"),
+    (lambda f: f["data/demo_2/obs"].__setitem__((0, 1), np.inf), r"demo_2.*'obs'.*non-finite"),
+    (lambda f: f["data"].attrs.__delitem__("env_args"), r"env_args.*missing env metadata"),
+    (lambda f: (f["data/demo_1"].__delitem__("actions")), r"demo_1.*'actions'.*missing"),
+    (lambda f: (f["data/demo_1"].__delitem__("actions"), f["data/demo_1"].create_dataset(
+        "actions", data=np.zeros((30, 2), np.int64))), r"demo_1.*'actions'.*floats"),
+    (lambda f: (f["data/demo_1"].__delitem__("actions"), f["data/demo_1"].create_dataset(
+        "actions", data=np.zeros((29, 2)))), r"demo_1.*30 observations but 29 actions"),
+    (lambda f: (f["data/demo_4"].__delitem__("obs"), f["data/demo_4"].create_dataset(
+        "obs", data=np.zeros((30, 5)))), r"demo_4.*differs from the first demo"),
+    (lambda f: [f["data"].__delitem__(k) for k in list(f["data"].keys())], r"holds no demos"),
+    (lambda f: [f[f"data/{k}"].attrs.__setitem__("skill", 0) for k in f["data"].keys()],
+     r"no demos of \['goal1'\]"),
+    (lambda f: f["data/demo_0/actions"].__setitem__((0, 0), 5.0), r"demo_0.*outside the action space"),
+])
+def test_bad_files_are_refused_by_name(tmp_path, pm_demos, mutate, match):
+    p = _corrupt(pm_demos, tmp_path / "bad.hdf5", mutate)
+    with pytest.raises(DemoFileError, match=match) as info:
+        load_demos(p, env=gym.make("hirl/PointMass-v0"))
+    assert str(p) in str(info.value)
+
+
+def test_truncated_and_missing_files(tmp_path, pm_demos):
+    p = tmp_path / "trunc.hdf5"
+    p.write_bytes(pm_demos.read_bytes()[:2000])
+    with pytest.raises(DemoFileError, match="not a readable HDF5"):
+        load_demos(p)
+    with pytest.raises(DemoFileError, match="no such file"):
+        load_demos(tmp_path / "nope.hdf5")
+    empty = tmp_path / "empty.hdf5"
+    empty.write_bytes(b"")
+    with pytest.raises(DemoFileError):
+        load_demos(empty)
+
+
+def test_env_mismatch_names_both(reacher_demos):
+    with pytest.raises(DemoFileError, match=r"observation.*MultiReacher-v0") as info:
+        load_demos(reacher_demos, env=gym.make("hirl/MultiReacher-v0", num_targets=4))
+    assert "num_targets" in str(info.value)

@@ -1,0 +1,45 @@
+"""The method's acceptance test on the toy: the intention cost separates the modes, plain GAIL does not.
+
+Point mass with two goals (left, right), 100 unlabelled expert demos (50 per goal, shuffled pairs).
+Same code, same seed, same budget (150k env steps, about 45 s each on 2 cores); only λ_I differs.
+Measured when this test was written (seeds 0, 1, 2 at 150-200k steps): λ_I = 0.2 covered 2/2 goals
+in 3/3 seeds; λ_I = 0 covered 0/2 or 1/2 (both intentions to one goal: the paper's collapse).
+This fails if the intention cost is removed or broken (the λ_I > 0 run then is the baseline).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from hirl.config import DiscoverConfig
+from hirl.demos import collect_demos, load_demos, write_demos
+from hirl.evaluate import score
+from hirl.options.trainer import IntentionGAN
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    path = tmp_path_factory.mktemp("learn") / "pm100.hdf5"
+    write_demos(path, collect_demos("hirl/PointMass-v0", episodes=100, seed=0, progress=False),
+                env_id="hirl/PointMass-v0")
+    return path
+
+
+def _run(demos, tmp_path, lam):
+    cfg = DiscoverConfig(demos=demos, out=tmp_path / f"lam{lam}", lambda_i=lam, steps=150_000, seed=2,
+                         n_steps=512, progress=False, eval_episodes=0)
+    gan = IntentionGAN(config=cfg, demos=load_demos(demos)).learn()
+    return score(gan.to_library(), episodes=20, demos=load_demos(demos)), gan
+
+
+@pytest.mark.timeout(600)
+def test_intention_cost_separates_and_gail_collapses(demos, tmp_path):
+    m_info, gan_info = _run(demos, tmp_path, 0.2)
+    m_gail, gan_gail = _run(demos, tmp_path, 0.0)
+    assert m_info["coverage"] == 2, m_info["success_matrix"]
+    assert min(m_info["per_skill_success"]) >= 0.9, m_info["success_matrix"]
+    assert m_info["generation_nmi"] > 0.8
+    assert m_info["segmentation_nmi"] > 0.8
+    assert m_gail["coverage"] < 2, m_gail["success_matrix"]
+    # the paper's collapse sign: the baseline's posterior cannot tell its intentions apart
+    assert gan_gail.history.posterior_loss[-1] > 3 * gan_info.history.posterior_loss[-1]

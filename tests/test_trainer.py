@@ -1,0 +1,175 @@
+"""The training loop end to end at tiny budgets: every generator, relabelling, checkpoints, library."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from hirl.config import DiscoverConfig
+from hirl.demos import load_demos
+from hirl.errors import CheckpointError, ConfigError
+from hirl.options.library import OptionLibrary
+from hirl.options.trainer import IntentionGAN
+
+
+def _cfg(tmp_path, demos, **kw):
+    base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
+                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000)
+    base.update(kw)
+    return DiscoverConfig(**base)
+
+
+@pytest.mark.parametrize("generator", ["ppo", "trpo", "sac"])
+def test_every_generator_trains_and_saves_a_library(tmp_path, pm_demos, generator):
+    cfg = _cfg(tmp_path, pm_demos, generator=generator, steps=1024 if generator == "sac" else 2048)
+    gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
+    assert gan.learner.num_timesteps >= cfg.steps
+    assert gan.updates > 0 and len(gan.history.steps) == gan.updates
+    assert 0 <= gan.history.disc_accuracy[-1] <= 1
+    lib = gan.to_library()
+    lib.save(tmp_path / "lib")
+    back = OptionLibrary.load(tmp_path / "lib", env=gym.make("hirl/PointMass-v0"))
+    env = gym.make("hirl/PointMass-v0")
+    obs, _ = env.reset(seed=0)
+    for i in range(2):
+        np.testing.assert_allclose(lib.act(obs, i), back.act(obs, i), atol=1e-6)
+    assert back.generator == generator and back.skill_names == ("goal0", "goal1")
+
+
+def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos):
+    """After a rollout, the buffer's rewards equal the learned reward of its (obs, clipped action)."""
+    cfg = _cfg(tmp_path, pm_demos, steps=256 * 2, n_steps=256, lambda_i=0.7)
+    gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
+    seen = {}
+    orig = gan.reward_fn.__call__
+
+    def spy(obs, act):
+        out = orig(obs, act)
+        seen["obs"], seen["act"], seen["r"] = obs.clone(), act.clone(), out.clone()
+        return out
+
+    gan.reward_fn.__call__ = spy  # type: ignore[method-assign]
+    import hirl.options.reward as reward_mod
+
+    real = reward_mod.relabel_rollout
+
+    def capture(buf, fn, values, dones):
+        before = buf.rewards.copy()
+        real(buf, spy, values, dones)
+        seen["delta"] = buf.rewards - before
+
+    reward_mod.relabel_rollout = capture
+    import hirl.options.trainer as trainer_mod
+
+    trainer_mod.relabel_rollout = capture
+    try:
+        gan.learn()
+    finally:
+        reward_mod.relabel_rollout = real
+        trainer_mod.relabel_rollout = real
+    np.testing.assert_allclose(seen["delta"].reshape(-1), seen["r"].numpy(), rtol=1e-5, atol=1e-6)
+    n = gan.obs_dim
+    s, code = seen["obs"][:, :n], seen["obs"][:, n:]
+    a = seen["act"].clamp(-1, 1)
+    # the last relabel came after the last network update, so today's nets give the same reward
+    expected = gan.discriminator.reward(s, a, "gail") + 0.7 * gan.posterior.reward(s, a, code)
+    torch.testing.assert_close(expected, seen["r"])
+
+
+def test_lambda_zero_runs_the_same_code(tmp_path, pm_demos):
+    cfg = _cfg(tmp_path, pm_demos, lambda_i=0.0)
+    gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
+    # the posterior trained and was monitored, its reward term was computed and weighted by 0
+    assert all(np.isfinite(gan.history.posterior_loss))
+    assert np.isfinite(gan.history.reward_intention).all()
+    assert gan.reward_fn.lambda_i == 0.0
+
+
+def test_checkpoint_resume_continues(tmp_path, pm_demos):
+    cfg = _cfg(tmp_path, pm_demos, steps=1024)
+    demos = load_demos(pm_demos)
+    gan = IntentionGAN(config=cfg, demos=demos).learn()
+    assert (cfg.out / "checkpoint.pt").exists()
+    w = {k: v.clone() for k, v in gan.discriminator.state_dict().items()}
+    cfg2 = _cfg(tmp_path, pm_demos, steps=2048)
+    gan2 = IntentionGAN(config=cfg2, demos=demos)
+    gan2.load_checkpoint(cfg.out / "checkpoint.pt")
+    for k, v in gan2.discriminator.state_dict().items():
+        torch.testing.assert_close(v, w[k])
+    assert gan2.learner.num_timesteps == gan.learner.num_timesteps
+    gan2.learn(resume=True)
+    assert gan2.learner.num_timesteps >= 2048
+    assert gan2.history.steps[0] == gan.history.steps[0]  # history carried over
+
+
+def test_checkpoint_from_another_env_is_refused(tmp_path, pm_demos, reacher_demos):
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    other = IntentionGAN(config=_cfg(tmp_path / "b", reacher_demos, steps=512), demos=load_demos(reacher_demos))
+    with pytest.raises(CheckpointError, match="made for env hirl/PointMass-v0"):
+        other.load_checkpoint(gan.checkpoint_path)
+
+
+def test_same_seed_same_losses(tmp_path, pm_demos):
+    def run(seed, sub):
+        cfg = _cfg(tmp_path / sub, pm_demos, steps=1024, seed=seed)
+        return IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn().history
+
+    a, b, c = run(0, "a"), run(0, "b"), run(1, "c")
+    assert a.disc_accuracy == b.disc_accuracy and a.posterior_loss == b.posterior_loss
+    assert a.posterior_loss != c.posterior_loss
+
+
+def test_library_refuses_other_spaces(tmp_path, pm_demos):
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    gan.to_library().save(tmp_path / "lib")
+    with pytest.raises(CheckpointError, match=r"observation space .* but this env has"):
+        OptionLibrary.load(tmp_path / "lib", env=gym.make("hirl/PointMass-v0", num_goals=3))
+
+
+def test_library_weights_are_frozen(tmp_path, pm_demos):
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    lib = gan.to_library()
+    before = lib.state_fingerprint()
+    assert not any(p.requires_grad for p in lib.policy.parameters())
+    env = gym.make("hirl/PointMass-v0")
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        obs, *_ = env.step(lib.act(obs, 0, deterministic=False))
+    assert lib.state_fingerprint() == before
+
+
+def test_unsafe_or_broken_library_files_are_refused(tmp_path, pm_demos):
+    import pickle
+
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    d = tmp_path / "lib"
+    gan.to_library().save(d)
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    torch.save({"format": 1, "kind": "hirl-option-library", "policy": Evil()}, d / "weights.pt",
+               pickle_protocol=pickle.HIGHEST_PROTOCOL)
+    with pytest.raises(CheckpointError, match="refused"):
+        OptionLibrary.load(d)
+    (d / "weights.pt").write_bytes(b"\x00" * 100)
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        OptionLibrary.load(d)
+    meta = json.loads((d / "library.json").read_text())
+    meta["format"] = 99
+    (d / "library.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="newer"):
+        OptionLibrary.load(d)
+
+
+@pytest.mark.parametrize(("kw", "match"), [({"lambda_i": -1}, "lambda_i"), ({"intentions": 0}, "intentions"),
+                                           ({"steps": 0}, "steps"), ({"generator": "dqn"}, "generator"),
+                                           ({"env_kwargs": "{bad"}, "env_kwargs")])
+def test_config_out_of_range(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        DiscoverConfig(**kw)
