@@ -78,3 +78,12 @@ def test_help_explains_options():
     assert r.returncode == 0
     for opt in ("--lambda-i", "--intentions", "--continuous", "--resume", "--generator", "--noise-start"):
         assert opt in r.stdout
+
+
+def test_main_job_runs_on_a_tiny_budget(tmp_path):
+    r = run_cli("run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes", 6, "--steps", 1024,
+                "--eval-episodes", 2, "--out", tmp_path / "main")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "main" / "report" / "summary.json").read_text())
+    assert [s["lambda_i"] for s in summary] == [0.2, 0.0]
+    assert (tmp_path / "main" / "report" / "final_positions.png").exists()

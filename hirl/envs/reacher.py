@@ -1,6 +1,19 @@
 """The paper's multi-target Reacher: gymnasium's 2-link MuJoCo arm with N targets at random positions.
 
-Every target is visible in the observation; which one to reach is not. Skill ``j`` is "reach target j":
+Every target is visible in the observation; which one to reach is not.
+
+Where the targets go (``placement``):
+
+- ``"sectors"`` (default): target j at a random radius and a random angle inside its own angular sector
+  ``[2 pi j / N, 2 pi (j + 1) / N)`` (with a margin), anew every episode. Positions are random, and
+  "target j" still means the same kind of motion in every episode, so the skills are identifiable
+  from unlabelled pairs.
+- ``"uniform"``: anywhere in the disc, anew every episode. Then "target j" is only an index in the
+  observation: "reach target 0" and "reach the nearer target" explain the same unlabelled data equally
+  well (both split it in halves of expert-like motions), so no unsupervised method can be expected to
+  recover the index labels; kept for experiments.
+- ``"fixed"``: one layout drawn from ``layout_seed`` and kept for every episode (the paper's figures
+  show one set of targets per panel). Skill ``j`` is "reach target j":
 its reward is Reacher-v5's (minus the fingertip distance, minus 0.1 times the squared torque) and it
 succeeds when the fingertip ends within ``success_radius`` (0.03 m) of target j.
 
@@ -65,6 +78,8 @@ class MultiTargetReacherEnv(MujocoEnv):
         min_target_radius: float = 0.05,
         max_target_radius: float = 0.2,
         min_separation: float = 0.1,
+        placement: str = "sectors",
+        layout_seed: int = 0,
         frame_skip: int = 2,
         render_mode: str | None = None,
         width: int = 240,
@@ -72,11 +87,17 @@ class MultiTargetReacherEnv(MujocoEnv):
     ):
         if num_targets < 1:
             raise ValueError(f"num_targets must be >= 1, got {num_targets}")
+        if placement not in ("sectors", "uniform", "fixed"):
+            raise ValueError(f"placement must be 'sectors', 'uniform' or 'fixed', got {placement!r}")
         self.num_targets = int(num_targets)
+        self.placement = placement
         self.success_radius = float(success_radius)
         self.min_target_radius = float(min_target_radius)
         self.max_target_radius = float(max_target_radius)
         self.min_separation = float(min_separation)
+        self._layout: np.ndarray | None = None
+        if placement == "fixed":
+            self._layout = self._sample_targets(np.random.default_rng(layout_seed), "sectors")
         self.skill_names = tuple(f"target{j}" for j in range(self.num_targets))
         self._targets = np.zeros((self.num_targets, 2))
         obs_dim = 8 + 4 * self.num_targets
@@ -117,13 +138,17 @@ class MultiTargetReacherEnv(MujocoEnv):
     def fingertip(self) -> np.ndarray:
         return self.data.xpos[self._fingertip][:2].copy()
 
-    def _sample_targets(self) -> np.ndarray:
-        rng = self.np_random
+    def _sample_targets(self, rng: np.random.Generator, placement: str) -> np.ndarray:
         out = np.zeros((self.num_targets, 2))
+        width = 2 * np.pi / self.num_targets
+        margin = 0.1 * width if self.num_targets > 1 else 0.0
         for j in range(self.num_targets):
             for _ in range(1000):
                 r = np.sqrt(rng.uniform(self.min_target_radius**2, self.max_target_radius**2))
-                a = rng.uniform(-np.pi, np.pi)
+                if placement == "sectors":
+                    a = rng.uniform(j * width + margin, (j + 1) * width - margin)
+                else:
+                    a = rng.uniform(-np.pi, np.pi)
                 p = np.array([r * np.cos(a), r * np.sin(a)])
                 if j == 0 or np.min(np.linalg.norm(out[:j] - p, axis=1)) >= self.min_separation:
                     break
@@ -134,7 +159,10 @@ class MultiTargetReacherEnv(MujocoEnv):
         rng = self.np_random
         qpos = self.init_qpos + rng.uniform(-0.1, 0.1, size=self.model.nq)
         qvel = self.init_qvel + rng.uniform(-0.005, 0.005, size=self.model.nv)
-        self._targets = self._sample_targets()
+        if self._layout is not None:
+            self._targets = self._layout.copy()
+        else:
+            self._targets = self._sample_targets(rng, self.placement)
         for j, sid in enumerate(self._target_sites):
             self.model.site_pos[sid, :2] = self._targets[j]
         self.set_state(qpos, qvel)

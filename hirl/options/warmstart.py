@@ -1,0 +1,99 @@
+"""Unsupervised behaviour-cloning warm start of the intention-conditioned policy.
+
+Before the adversarial game, fit pi(a | s, i) to the *unlabelled* expert pairs as a mixture over the
+intentions: maximise  log (1/K) sum_i pi(a | s, i)  (EM in gradient form: each pair pulls hardest on the
+intention that already explains it best). Nothing tells it the skills; it groups pairs by how their
+actions depend on the state.
+
+The intention-aware part is gated by lambda_I, like the GAN's intention cost: with lambda_I = 0 the
+objective is  (1/K) sum_i log pi(a | s, i)  -- plain behaviour cloning of the whole mixture for every
+intention -- so the GAIL baseline gets the same warm start minus the latent structure.
+
+``intention_labels`` gives, for expert pairs, the posterior over intentions under the warm-started
+policy (responsibilities); the trainer uses them to pre-train p(i|s,a) and, while the BC term lasts, to
+pick the intention that a BC step on an expert pair trains.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.sac.policies import SACPolicy
+
+from hirl.options.intention import IntentionSpace
+
+LogProbFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def policy_log_prob(policy: BasePolicy) -> LogProbFn:
+    """log pi(a | obs) for an SB3 Gaussian (PPO/TRPO) or squashed-Gaussian (SAC) policy, with gradients."""
+    if isinstance(policy, ActorCriticPolicy):
+        def lp(obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+            dist = policy.get_distribution(obs)
+            return dist.log_prob(act)
+        return lp
+    if isinstance(policy, SACPolicy):
+        actor = policy.actor
+
+        def lp_sac(obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+            mean, log_std, kwargs = actor.get_action_dist_params(obs)
+            dist = actor.action_dist.proba_distribution(mean, log_std, **kwargs)
+            a = act.clamp(-0.999, 0.999)
+            return dist.log_prob(a, torch.atanh(a))
+        return lp_sac
+    raise TypeError(f"no BC warm start for policy {type(policy).__name__}")
+
+
+def _codes(space: IntentionSpace, n_samples: int) -> torch.Tensor:
+    pts = space.evaluation_points(per_dim=n_samples)
+    return torch.as_tensor(np.stack(pts), dtype=torch.float32)
+
+
+def mixture_log_probs(log_prob: LogProbFn, obs: torch.Tensor, act: torch.Tensor, codes: torch.Tensor) -> torch.Tensor:
+    """(N, M) log pi(a_n | s_n, code_m) for every code."""
+    n, m = len(obs), len(codes)
+    big_obs = torch.cat([obs.repeat_interleave(m, 0), codes.repeat(n, 1)], dim=1)
+    return log_prob(big_obs, act.repeat_interleave(m, 0)).reshape(n, m)
+
+
+def bc_loss(log_prob: LogProbFn, obs: torch.Tensor, act: torch.Tensor, codes: torch.Tensor,
+            mixture: bool) -> torch.Tensor:
+    """Negative mixture log-likelihood (mixture=True) or mean per-intention BC loss (mixture=False)."""
+    lp = mixture_log_probs(log_prob, obs, act, codes)
+    if mixture:
+        return -(torch.logsumexp(lp, dim=1) - math.log(len(codes))).mean()
+    return -lp.mean()
+
+
+def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.ndarray, act: np.ndarray,
+               space: IntentionSpace, *, mixture: bool, steps: int, batch: int, rng: np.random.Generator,
+               n_codes: int = 8) -> list[float]:
+    """Fit the policy's actor to the expert pairs; returns the loss curve (one value per 50 steps)."""
+    log_prob = policy_log_prob(policy)
+    codes = _codes(space, n_codes)
+    obs_t, act_t = torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(act, dtype=torch.float32)
+    curve: list[float] = []
+    policy.set_training_mode(True)
+    for step in range(steps):
+        idx = torch.as_tensor(rng.integers(0, len(obs_t), size=min(batch, len(obs_t))))
+        loss = bc_loss(log_prob, obs_t[idx], act_t[idx], codes, mixture)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if step % 50 == 0:
+            curve.append(float(loss.detach()))
+    policy.set_training_mode(False)
+    return curve
+
+
+@torch.no_grad()
+def intention_labels(policy: BasePolicy, obs: np.ndarray, act: np.ndarray, space: IntentionSpace,
+                     n_codes: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Responsibilities (N, M) of every code for every expert pair, and the codes (M, code_dim)."""
+    codes = _codes(space, n_codes)
+    lp = mixture_log_probs(policy_log_prob(policy), torch.as_tensor(obs), torch.as_tensor(act), codes)
+    return torch.softmax(lp, dim=1).numpy(), codes.numpy()
