@@ -29,7 +29,7 @@ import hirl  # noqa: F401
 from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
 from hirl.options.intention import IntentionSpace, IntentionWrapper
-from hirl.options.trainer import IntentionGAN, policy_kwargs_of
+from hirl.options.trainer import IntentionGAN, policy_kwargs_of, sb3_policy_kwargs
 
 IMITATION_GAIL_STEPS_PER_S = 1000.0  # GUIDE §6: imitation's GAIL, Reacher, 1 env, this machine
 
@@ -68,7 +68,8 @@ def main() -> None:
     for rep in range(args.repeats):
         venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
         ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
-                  policy_kwargs=policy_kwargs_of(cfg), seed=rep, device="cpu")
+                  policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg, venv.observation_space.shape[0] - 2)),
+                  gamma=cfg.gamma, seed=rep, device="cpu")
         t = time.perf_counter()
         ppo.learn(args.steps)
         rates["ppo"].append(ppo.num_timesteps / (time.perf_counter() - t))

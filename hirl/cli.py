@@ -171,20 +171,36 @@ def cmd_run(cfg: RunConfig) -> Path:
                               seed=cfg.seed, force=True))
     base = read_config_file(cfg.config) if cfg.config else {}
     libs = []
+    todo: list[dict[str, Any]] = []
     runs = [("intention", cfg.lambda_i)] + ([("gail", 0.0)] if cfg.baseline else [])
-    for tag, lam in runs:
+    for pos, (tag, lam) in enumerate(runs):
         run_dir = out / f"discover_{tag}"
+        resume = cfg.resume and (run_dir / "checkpoint.pt").exists()
         values = {**base, "demos": str(demos), "out": str(run_dir), "env": cfg.env, "env_kwargs": json.dumps(kw),
                   "intentions": cfg.intentions, "lambda_i": lam, "steps": cfg.steps, "seed": cfg.seed,
-                  "generator": cfg.generator, "eval_episodes": cfg.eval_episodes,
-                  "resume": cfg.resume and (run_dir / "checkpoint.pt").exists(), "force": cfg.force}
-        if (run_dir / "library" / "library.json").exists() and not cfg.force:
-            _say(f"{run_dir}/library exists; reusing it (pass --force to retrain)")
-        else:
-            values["force"] = True if not values["resume"] else cfg.force
-            cmd_discover(config_from_dict(DiscoverConfig, values, source="hirl run"))
+                  "generator": cfg.generator, "eval_episodes": cfg.eval_episodes, "resume": resume,
+                  "force": True if not resume else cfg.force, "progress_position": pos}
         libs.append(run_dir / "library")
+        if (run_dir / "library" / "library.json").exists() and not (cfg.force or cfg.resume):
+            _say(f"{run_dir}/library exists; reusing it (--force retrains, --resume continues)")
+            continue
+        todo.append(values)
+    if cfg.parallel and len(todo) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=len(todo), mp_context=mp.get_context("spawn")) as pool:
+            for fut in [pool.submit(_discover_from_values, v) for v in todo]:
+                fut.result()
+    else:
+        for v in todo:
+            _discover_from_values(v)
     return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report"))
+
+
+def _discover_from_values(values: dict[str, Any]) -> str:
+    """One discover run from plain values (picklable, for the process pool of ``hirl run``)."""
+    return str(cmd_discover(config_from_dict(DiscoverConfig, values, source="hirl run")))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

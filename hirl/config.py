@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import tomllib
 import tyro
 
 from hirl.errors import ConfigError
@@ -83,8 +83,10 @@ class DiscoverConfig:
     """ppo/sac minibatch size."""
     n_epochs: int = 10
     """ppo: epochs per rollout."""
-    gamma: float = 0.99
-    """Discount factor."""
+    gamma: float = 0.9
+    """Discount factor (0.9: short-horizon credit; labelled PPO on Reacher-2 went from 0 % to 96 % success)."""
+    normalize_obs: bool = True
+    """Normalise the policy's env observation with fixed statistics of the demonstrations."""
     gae_lambda: float = 0.95
     """ppo/trpo: GAE lambda."""
     ent_coef: float = 0.0
@@ -95,6 +97,9 @@ class DiscoverConfig:
     """sac: replay buffer size."""
     learning_starts: int = 2_000
     """sac: env steps before learning starts."""
+    bc_steps: int = 0
+    """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off). With lambda_I > 0
+    it fits a mixture over the intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart)."""
     checkpoint_every: int = 50_000
     """Env steps between checkpoints (atomic; --resume continues from the last one)."""
     eval_episodes: int = 20
@@ -103,6 +108,8 @@ class DiscoverConfig:
     """torch intra-op threads (1 is fastest for these small nets on 2 cores)."""
     progress: bool = True
     """Show a progress bar."""
+    progress_position: int = 0
+    """Line of the progress bar (for runs side by side)."""
     resume: bool = False
     """Continue from the last checkpoint in --out."""
     force: bool = False
@@ -128,7 +135,7 @@ class DiscoverConfig:
         for key in ("disc_batch", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "buffer_size",
                     "disc_every", "torch_threads"):
             need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
-        for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts"):
+        for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts", "bc_steps"):
             need(getattr(self, key) >= 0, key, f"must be >= 0, got {getattr(self, key)}")
         need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
         need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
@@ -280,6 +287,8 @@ class RunConfig:
     """Random seed."""
     baseline: bool = True
     """Also run the λ_I = 0 GAIL baseline."""
+    parallel: bool = True
+    """Run the two discover runs side by side in two processes (one core each)."""
     eval_episodes: int = 50
     """Evaluation episodes per intention."""
     config: Path | None = None

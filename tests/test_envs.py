@@ -12,7 +12,8 @@ from hirl.envs.reacher import fingertip_position, inverse_kinematics
 CASES = [("hirl/PointMass-v0", {}), ("hirl/PointMass-v0", {"num_goals": 3, "random_goals": True}),
          ("hirl/MultiReacher-v0", {"num_targets": 1}), ("hirl/MultiReacher-v0", {"num_targets": 2}),
          ("hirl/MultiReacher-v0", {"num_targets": 3, "placement": "uniform"}),
-         ("hirl/MultiReacher-v0", {"num_targets": 2, "placement": "fixed"}), ("hirl/MultiReacher-v0", {"num_targets": 4})]
+         ("hirl/MultiReacher-v0", {"num_targets": 2, "placement": "fixed"}),
+         ("hirl/MultiReacher-v0", {"num_targets": 4})]
 
 
 def test_every_registered_id_is_tested():

@@ -173,3 +173,11 @@ def test_unsafe_or_broken_library_files_are_refused(tmp_path, pm_demos):
 def test_config_out_of_range(kw, match):
     with pytest.raises(ConfigError, match=match):
         DiscoverConfig(**kw)
+
+
+@pytest.mark.parametrize("generator", ["ppo", "sac"])
+def test_bc_warm_start_fits_the_demos(tmp_path, pm_demos, generator):
+    cfg = _cfg(tmp_path, pm_demos, generator=generator, bc_steps=400, steps=256)
+    gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
+    curve = gan.warm_start()
+    assert curve[-1] < curve[0] - 0.3  # negative log-likelihood of the expert actions fell

@@ -44,7 +44,9 @@ def _box(desc: dict[str, Any]) -> gym.spaces.Box:
 def build_policy(generator: str, obs_space: gym.spaces.Box, act_space: gym.spaces.Box,
                  policy_kwargs: dict[str, Any]) -> BasePolicy:
     """An untrained SB3 policy of the generator's class (weights are loaded separately)."""
-    kw = dict(policy_kwargs)
+    from hirl.options.trainer import sb3_policy_kwargs
+
+    kw = sb3_policy_kwargs(policy_kwargs)
     if generator in ("ppo", "trpo"):
         return ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, **kw)
     if generator == "sac":
@@ -78,7 +80,7 @@ class OptionLibrary:
 
         obs_space = gym.spaces.Box(
             gan.venv.observation_space.low, gan.venv.observation_space.high, dtype=gan.venv.observation_space.dtype)
-        pk = policy_kwargs_of(gan.config)
+        pk = policy_kwargs_of(gan.config, gan.obs_dim)
         policy = build_policy(gan.config.generator, obs_space, gan.env_action_space, pk)
         policy.load_state_dict(gan.learner.policy.state_dict())
         disc = Discriminator(gan.obs_dim, gan.act_dim, gan.config.disc_hidden)

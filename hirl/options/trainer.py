@@ -38,6 +38,7 @@ from hirl.checkpoint import load_checkpoint, save_checkpoint
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
+from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
@@ -55,17 +56,34 @@ def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: Intention
     return IntentionWrapper(gym.make(env_id, **env_kwargs), space)
 
 
-def policy_kwargs_of(config: DiscoverConfig) -> dict[str, Any]:
-    """JSON-able policy kwargs (the library rebuilds the policy from these)."""
+def policy_kwargs_of(config: DiscoverConfig, obs_dim: int | None = None) -> dict[str, Any]:
+    """JSON-able policy kwargs (the library rebuilds the policy from these; see :func:`sb3_policy_kwargs`)."""
     arch = list(config.policy_hidden)
-    if config.generator == "sac":
-        return {"net_arch": arch}
-    return {"net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
+    kw: dict[str, Any] = {"net_arch": arch} if config.generator == "sac" else {
+        "net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
+    if config.normalize_obs and obs_dim is not None:
+        kw["features_extractor"] = {"name": "DemoNormalizedExtractor", "obs_dim": int(obs_dim)}
+    return kw
 
 
-def build_learner(config: DiscoverConfig, venv: VecEnv, tb_dir: str | None) -> BaseAlgorithm:
+def sb3_policy_kwargs(kw: dict[str, Any]) -> dict[str, Any]:
+    """JSON-able policy kwargs -> what SB3 takes (classes instead of names)."""
+    from hirl.options.features import DemoNormalizedExtractor
+
+    out = dict(kw)
+    fe = out.pop("features_extractor", None)
+    if fe is not None:
+        if fe.get("name") != "DemoNormalizedExtractor":
+            raise HirlError(f"unknown features extractor {fe!r}")
+        out["features_extractor_class"] = DemoNormalizedExtractor
+        out["features_extractor_kwargs"] = {"obs_dim": int(fe["obs_dim"])}
+    return out
+
+
+def build_learner(config: DiscoverConfig, venv: VecEnv, tb_dir: str | None, obs_dim: int) -> BaseAlgorithm:
     common: dict[str, Any] = {"seed": config.seed, "device": "cpu", "verbose": 0, "tensorboard_log": tb_dir,
-                              "policy_kwargs": policy_kwargs_of(config), "gamma": config.gamma,
+                              "policy_kwargs": sb3_policy_kwargs(policy_kwargs_of(config, obs_dim)),
+                              "gamma": config.gamma,
                               "learning_rate": config.learning_rate}
     if config.generator == "ppo":
         return PPO("MlpPolicy", venv, n_steps=config.n_steps, batch_size=config.batch_size,
@@ -143,7 +161,9 @@ class IntentionGAN:
         self.venv = DummyVecEnv(fns)
         self.venv.seed(config.seed)
         tb = str(self.out / "tb")
-        self.learner = build_learner(config, self.venv, tb)
+        self.learner = build_learner(config, self.venv, tb, self.obs_dim)
+        if config.normalize_obs:
+            set_policy_normalizer(self.learner.policy, demos.obs)
 
         self.discriminator = Discriminator(self.obs_dim, self.act_dim, config.disc_hidden)
         self.posterior = IntentionPosterior(
@@ -175,6 +195,19 @@ class IntentionGAN:
         self.last_stats: dict[str, float] = {}
         self.updates = 0
         self.wall_time = 0.0
+        self.bc_curve: list[float] = []
+
+    def warm_start(self) -> list[float]:
+        """The unsupervised BC warm start (``config.bc_steps``); mixture only when lambda_I > 0."""
+        from hirl.options.warmstart import warm_start
+
+        c = self.config
+        policy = self.learner.policy
+        params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
+        opt = torch.optim.Adam(params, lr=1e-3)
+        self.bc_curve = warm_start(policy, opt, self.demos.obs, self.demos.actions, self.space,
+                                   mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size, rng=self.rng)
+        return self.bc_curve
 
     # -- seeding ---------------------------------------------------------------------------------------------
     @staticmethod
@@ -253,6 +286,8 @@ class IntentionGAN:
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
             self.load_checkpoint(self.checkpoint_path)
         done = self.learner.num_timesteps
+        if not resume and done == 0 and c.bc_steps > 0:
+            self.warm_start()
         remaining = c.steps - done
         if remaining > 0:
             cb = _GANCallback(self, progress=c.progress if progress is None else progress)
@@ -396,6 +431,7 @@ class _GANCallback(BaseCallback):
         self.last_disc = self.model.num_timesteps
         if self.progress:
             self.bar = tqdm(total=c.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
+                            position=c.progress_position,
                             desc=f"discover {c.generator} λ_I={c.lambda_i:g}", smoothing=0.05)
 
     def close_bar(self) -> None:

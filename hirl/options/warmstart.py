@@ -43,7 +43,7 @@ def policy_log_prob(policy: BasePolicy) -> LogProbFn:
             mean, log_std, kwargs = actor.get_action_dist_params(obs)
             dist = actor.action_dist.proba_distribution(mean, log_std, **kwargs)
             a = act.clamp(-0.999, 0.999)
-            return dist.log_prob(a, torch.atanh(a))
+            return dist.log_prob(a, torch.atanh(a))  # type: ignore[call-arg]
         return lp_sac
     raise TypeError(f"no BC warm start for policy {type(policy).__name__}")
 
