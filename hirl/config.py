@@ -37,7 +37,7 @@ class DiscoverConfig:
     """Number of categorical intentions K (ignored with --continuous)."""
     continuous: bool = False
     """Use one continuous intention, uniform on [-1, 1], instead of K categories."""
-    lambda_i: float = 1.0
+    lambda_i: float = 0.2
     """Weight of the latent intention cost log p(i|s,a); 0 is the plain GAIL baseline."""
     steps: int = 300_000
     """Environment steps of generator training."""
@@ -71,7 +71,7 @@ class DiscoverConfig:
     """Instance-noise std (normalised input units) added to D's inputs at the start of training."""
     noise_end: float = 0.05
     """Instance-noise std at the end of the annealing."""
-    noise_anneal: float = 0.8
+    noise_anneal: float = 0.5
     """Fraction of training over which the noise anneals linearly from start to end."""
     grad_penalty: float = 0.0
     """Gradient-penalty weight on D (0 = off)."""
@@ -91,7 +91,7 @@ class DiscoverConfig:
     """ppo/trpo: GAE lambda."""
     ent_coef: float = 0.0
     """ppo: entropy coefficient (the paper's lambda_H)."""
-    log_std_init: float = -0.5
+    log_std_init: float = -1.0
     """ppo/trpo: initial log std of the Gaussian policy."""
     buffer_size: int = 300_000
     """sac: replay buffer size."""
