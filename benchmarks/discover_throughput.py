@@ -68,7 +68,7 @@ def main() -> None:
     for rep in range(args.repeats):
         venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
         ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
-                  policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg, venv.observation_space.shape[0] - 2)),
+                  policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg)),
                   gamma=cfg.gamma, seed=rep, device="cpu")
         t = time.perf_counter()
         ppo.learn(args.steps)

@@ -21,15 +21,24 @@ class DemoNormalizedExtractor(BaseFeaturesExtractor):
     std: torch.Tensor
 
     def __init__(self, observation_space: gym.spaces.Box, obs_dim: int):
-        super().__init__(observation_space, int(np.prod(observation_space.shape)))
+        dim = int(np.prod(observation_space.shape))
+        super().__init__(observation_space, dim)
         self.obs_dim = int(obs_dim)
-        self.register_buffer("mean", torch.zeros(self.obs_dim))
-        self.register_buffer("std", torch.ones(self.obs_dim))
+        # full-width buffers (0 and 1 over the code) so the forward pass is one fused affine map
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
 
     def forward(self, observations: torch.Tensor) -> torch.Tensor:
-        x = observations.flatten(1).float()
-        s = (x[:, : self.obs_dim] - self.mean) / self.std
-        return torch.cat([s, x[:, self.obs_dim :]], dim=1)
+        return (observations - self.mean) / self.std
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):  # type: ignore[no-untyped-def]
+        # libraries written before the buffers spanned the code hold obs_dim-long stats: pad them
+        for name, fill in (("mean", 0.0), ("std", 1.0)):
+            key = prefix + name
+            if key in state_dict and state_dict[key].shape[0] == self.obs_dim < self.features_dim:
+                pad = torch.full((self.features_dim - self.obs_dim,), fill, dtype=state_dict[key].dtype)
+                state_dict[key] = torch.cat([state_dict[key], pad])
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
 @torch.no_grad()
@@ -39,7 +48,7 @@ def set_policy_normalizer(policy: BasePolicy, obs: np.ndarray) -> int:
     n = 0
     for m in policy.modules():
         if isinstance(m, DemoNormalizedExtractor):
-            m.mean.copy_(x.mean(0))
-            m.std.copy_(x.std(0).clamp_min(1e-3))
+            m.mean[: m.obs_dim] = x.mean(0)
+            m.std[: m.obs_dim] = x.std(0).clamp_min(1e-3)
             n += 1
     return n

@@ -443,28 +443,33 @@ class _GANCallback(BaseCallback):
     def on_policy(self) -> bool:
         return isinstance(self.model, OnPolicyAlgorithm)
 
+    def _init_callback(self) -> None:
+        self._on_policy = self.on_policy
+
     def _on_step(self) -> bool:
         gan = self.gan
-        obs_before = self.model._last_obs
-        assert obs_before is None or isinstance(obs_before, np.ndarray)
         infos = self.locals["infos"]
         dones = self.locals["dones"]
-        if obs_before is not None:
-            if not np.all(np.isfinite(obs_before)):
-                raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
-            k = len(infos[0]["skill_rewards"]) if "skill_rewards" in infos[0] else 0
-            if k:
-                if self.ep_returns is None:
-                    self.ep_returns = np.zeros((len(infos), k))
-                self.ep_returns += np.stack([info["skill_rewards"] for info in infos])
+        ep = self.ep_returns
+        if ep is None and "skill_rewards" in infos[0]:
+            ep = self.ep_returns = np.zeros((len(infos), len(infos[0]["skill_rewards"])))
+        if ep is not None:
+            for e, info in enumerate(infos):
+                ep[e] += info["skill_rewards"]
+            if dones.any():
+                obs_before = self.model._last_obs
+                assert isinstance(obs_before, np.ndarray)
+                h = gan.history
                 for e in np.flatnonzero(dones):
-                    h = gan.history
                     h.episode_steps.append(int(self.model.num_timesteps))
                     h.episode_code.append(np.asarray(obs_before[e, gan.obs_dim:], float).round(4).tolist())
-                    h.episode_returns.append(self.ep_returns[e].round(4).tolist())
+                    h.episode_returns.append(ep[e].round(4).tolist())
                     h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
-                    self.ep_returns[e] = 0
-        if not self.on_policy:
+                    ep[e] = 0
+        if not self._on_policy:
+            obs_before = self.model._last_obs
+            if obs_before is not None and not np.isfinite(obs_before).all():  # type: ignore[union-attr]
+                raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
             step = self.model.num_timesteps
             rb = self.model.replay_buffer  # type: ignore[attr-defined]
             if step >= gan.config.learning_starts and step - self.last_disc >= gan.config.disc_every:
@@ -489,6 +494,10 @@ class _GANCallback(BaseCallback):
         gan = self.gan
         buf = self.model.rollout_buffer  # type: ignore[attr-defined]
         obs = buf.observations.reshape(-1, buf.observations.shape[-1])
+        if not np.isfinite(obs).all():
+            step = int(np.flatnonzero(~np.isfinite(obs).all(1))[0] // buf.n_envs)
+            raise NonFiniteError(f"non-finite observation from the env, {step} steps into the rollout that ended "
+                                 f"at env step {self.model.num_timesteps}")
         act = buf.actions.reshape(-1, buf.actions.shape[-1])
         stats = gan.update_networks(obs, act, self.model.num_timesteps)
         relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"])
