@@ -468,7 +468,7 @@ class _GANCallback(BaseCallback):
                     ep[e] = 0
         if not self._on_policy:
             obs_before = self.model._last_obs
-            if obs_before is not None and not np.isfinite(obs_before).all():  # type: ignore[union-attr]
+            if obs_before is not None and not np.isfinite(obs_before).all():  # type: ignore[union-attr,arg-type]
                 raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
             step = self.model.num_timesteps
             rb = self.model.replay_buffer  # type: ignore[attr-defined]
