@@ -51,7 +51,7 @@ class DiscoverConfig:
     """GAIL reward from D: gail = -log(1-D), logd = log D, logit = log D - log(1-D)."""
     policy_hidden: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the policy (and value/critic) networks."""
-    disc_hidden: tuple[int, ...] = (64, 64)
+    disc_hidden: tuple[int, ...] = (128, 128)
     """Hidden layer sizes of the discriminator D(s,a)."""
     posterior_hidden: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the intention posterior p(i|s,a)."""
@@ -61,7 +61,7 @@ class DiscoverConfig:
     """Adam learning rate of the posterior."""
     disc_batch: int = 256
     """Pairs of each kind (expert, policy) per discriminator/posterior minibatch."""
-    disc_updates: int = 4
+    disc_updates: int = 8
     """Discriminator minibatch steps per update (per rollout for ppo/trpo, per --disc-every steps for sac)."""
     posterior_updates: int = 8
     """Posterior minibatch steps per update."""
@@ -69,7 +69,7 @@ class DiscoverConfig:
     """sac only: env steps between discriminator/posterior updates."""
     noise_start: float = 1.0
     """Instance-noise std (normalised input units) added to D's inputs at the start of training."""
-    noise_end: float = 0.05
+    noise_end: float = 0.0
     """Instance-noise std at the end of the annealing."""
     noise_anneal: float = 0.5
     """Fraction of training over which the noise anneals linearly from start to end."""
