@@ -279,7 +279,7 @@ class RunConfig:
     """Categorical intentions K."""
     lambda_i: float = 0.2
     """Intention-cost weight of the main run (the baseline uses 0)."""
-    steps: int = 300_000
+    steps: int = 3_000_000
     """Env steps per discover run."""
     generator: Generator = "ppo"
     """RL learner of the policy."""
