@@ -479,7 +479,7 @@ class _GANCallback(BaseCallback):
                 stats = gan.update_networks(obs, low + 0.5 * (act + 1.0) * (high - low), step)
                 self._log(stats)
         if self.bar is not None:
-            self.bar.update(self.model.num_timesteps - self.bar.n)
+            self.bar.update(min(self.model.num_timesteps, self.bar.total) - self.bar.n)
         return True
 
     def _on_rollout_start(self) -> None:
