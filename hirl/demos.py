@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ import h5py
 import numpy as np
 from tqdm.auto import tqdm
 
+from hirl.checkpoint import atomic_target
 from hirl.envs.base import skill_info
 from hirl.errors import DemoFileError
 from hirl.spaces import describe_space, space_str, spaces_match
@@ -98,12 +98,6 @@ class DemoSet:
                 self.path, f"{bad.size} actions lie outside the action space {act_space} "
                 f"(first: {self.actions[bad[0]].tolist()})", demo=f"demo_{ep}", key="actions",
                 fix="clip the actions to the env's bounds or record them on the right env")
-
-
-def _atomic_h5(path: Path):
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    return tmp
 
 
 def collect_demos(
@@ -180,35 +174,27 @@ def write_demos(
     path.parent.mkdir(parents=True, exist_ok=True)
     env = gym.make(env_id, **(env_kwargs or {}))
     names = skill_info(env).skill_names
-    tmp = _atomic_h5(path)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["hirl_format"] = FORMAT_VERSION
-            f.attrs["skill_names"] = json.dumps(list(names))
-            f.attrs["observation_space"] = json.dumps(describe_space(env.observation_space))
-            f.attrs["action_space"] = json.dumps(describe_space(env.action_space))
-            data = f.create_group("data")
-            data.attrs["env_args"] = json.dumps(
-                {"env_name": env_id, "env_kwargs": env_kwargs or {}, "type": "hirl"})
-            total = 0
-            for i, d in enumerate(demos):
-                g = data.create_group(f"demo_{i}")
-                for key in ("obs", "next_obs", "actions", "rewards", "dones"):
-                    g.create_dataset(key, data=d[key], compression="gzip", compression_opts=4)
-                g.attrs["num_samples"] = len(d["actions"])
-                g.attrs["skill"] = int(d["skill"])
-                g.attrs["skill_name"] = str(d["skill_name"])
-                g.attrs["seed"] = int(d["seed"])
-                g.attrs["success"] = bool(d["success"])
-                total += len(d["actions"])
-            data.attrs["total"] = total
-            f.flush()
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_target(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["hirl_format"] = FORMAT_VERSION
+        f.attrs["skill_names"] = json.dumps(list(names))
+        f.attrs["observation_space"] = json.dumps(describe_space(env.observation_space))
+        f.attrs["action_space"] = json.dumps(describe_space(env.action_space))
+        data = f.create_group("data")
+        data.attrs["env_args"] = json.dumps(
+            {"env_name": env_id, "env_kwargs": env_kwargs or {}, "type": "hirl"})
+        total = 0
+        for i, d in enumerate(demos):
+            g = data.create_group(f"demo_{i}")
+            for key in ("obs", "next_obs", "actions", "rewards", "dones"):
+                g.create_dataset(key, data=d[key], compression="gzip", compression_opts=4)
+            g.attrs["num_samples"] = len(d["actions"])
+            g.attrs["skill"] = int(d["skill"])
+            g.attrs["skill_name"] = str(d["skill_name"])
+            g.attrs["seed"] = int(d["seed"])
+            g.attrs["success"] = bool(d["success"])
+            total += len(d["actions"])
+        data.attrs["total"] = total
+        f.flush()
     env.close()
     return path
 
