@@ -23,10 +23,6 @@ def describe_space(space: gym.Space) -> dict[str, Any]:
     raise TypeError(f"hirl supports Box and Discrete spaces, got {space!r}")
 
 
-def _finite_list(x: list[float]) -> list[float | None]:
-    return [None if not np.isfinite(v) else float(v) for v in x]
-
-
 def spaces_match(desc: dict[str, Any], space: gym.Space) -> bool:
     """Whether ``space`` has the type, shape and bounds described by ``desc``."""
     other = describe_space(space)

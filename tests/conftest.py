@@ -16,26 +16,30 @@ warnings.filterwarnings("ignore", message=".*Box observation space.*infinity.*")
 torch.set_num_threads(1)
 
 
+def make_demo_file(path, env_id, episodes, env_kwargs=None):
+    """Expert demos of ``env_id`` (seed 0) written to ``path``."""
+    from hirl.demos import collect_demos, write_demos
+
+    write_demos(path, collect_demos(env_id, env_kwargs=env_kwargs, episodes=episodes, seed=0, progress=False),
+                env_id=env_id, env_kwargs=env_kwargs)
+    return path
+
+
 @pytest.fixture(scope="session")
-def pm_demos(tmp_path_factory):
+def demo_file_factory(tmp_path_factory):
+    """``factory(name, env_id, episodes, env_kwargs=None)`` -> a demo file in a session temp dir."""
+    return lambda name, *args, **kw: make_demo_file(tmp_path_factory.mktemp("demos") / name, *args, **kw)
+
+
+@pytest.fixture(scope="session")
+def pm_demos(demo_file_factory):
     """A small point-mass demo file (2 goals), made once per session."""
-    from hirl.demos import collect_demos, write_demos
-
-    path = tmp_path_factory.mktemp("demos") / "pm.hdf5"
-    write_demos(path, collect_demos("hirl/PointMass-v0", episodes=40, seed=0, progress=False),
-                env_id="hirl/PointMass-v0")
-    return path
+    return demo_file_factory("pm.hdf5", "hirl/PointMass-v0", 40)
 
 
 @pytest.fixture(scope="session")
-def reacher_demos(tmp_path_factory):
-    from hirl.demos import collect_demos, write_demos
-
-    path = tmp_path_factory.mktemp("demos") / "reacher2.hdf5"
-    kw = {"num_targets": 2}
-    write_demos(path, collect_demos("hirl/MultiReacher-v0", env_kwargs=kw, episodes=20, seed=0, progress=False),
-                env_id="hirl/MultiReacher-v0", env_kwargs=kw)
-    return path
+def reacher_demos(demo_file_factory):
+    return demo_file_factory("reacher2.hdf5", "hirl/MultiReacher-v0", 20, {"num_targets": 2})
 
 
 @pytest.fixture

@@ -12,17 +12,14 @@ from __future__ import annotations
 import pytest
 
 from hirl.config import DiscoverConfig
-from hirl.demos import collect_demos, load_demos, write_demos
+from hirl.demos import load_demos
 from hirl.evaluate import score
 from hirl.options.trainer import IntentionGAN
 
 
 @pytest.fixture(scope="module")
-def demos(tmp_path_factory):
-    path = tmp_path_factory.mktemp("learn") / "pm100.hdf5"
-    write_demos(path, collect_demos("hirl/PointMass-v0", episodes=100, seed=0, progress=False),
-                env_id="hirl/PointMass-v0")
-    return path
+def demos(demo_file_factory):
+    return demo_file_factory("pm100.hdf5", "hirl/PointMass-v0", 100)
 
 
 def _run(demos, tmp_path, lam):

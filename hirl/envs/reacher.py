@@ -24,7 +24,6 @@ target its ``xy`` (2N) and the vector ``fingertip - target`` (2N). Action: two t
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -202,6 +201,3 @@ class MultiTargetReacherEnv(MujocoEnv):
             return np.clip(a, -1.0, 1.0).astype(np.float32)
 
         return expert
-
-    def state_summary(self) -> dict[str, Any]:
-        return {"fingertip": self.fingertip, "targets": self.targets}

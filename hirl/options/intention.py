@@ -65,6 +65,13 @@ class IntentionSpace:
         grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, self.continuous_dim)
         return [g.astype(np.float32) for g in grid]
 
+    def augment(self, box: gym.spaces.Box) -> gym.spaces.Box:
+        """The policy's observation space: ``box`` followed by the code's bounds."""
+        lo = 0.0 if self.categorical else -1.0
+        low = np.concatenate([box.low, np.full(self.code_dim, lo)]).astype(box.dtype)
+        high = np.concatenate([box.high, np.ones(self.code_dim)]).astype(box.dtype)
+        return gym.spaces.Box(low, high, dtype=box.dtype)  # type: ignore[arg-type]
+
     def to_dict(self) -> dict[str, int]:
         return {"num_intentions": self.num_intentions, "continuous_dim": self.continuous_dim}
 
@@ -83,10 +90,7 @@ class IntentionWrapper(gym.Wrapper):
             raise TypeError(f"IntentionWrapper needs a flat Box observation space, got {box}")
         self.space = space
         self.obs_dim = int(box.shape[0])
-        lo = -1.0 if not space.categorical else 0.0
-        low = np.concatenate([box.low, np.full(space.code_dim, lo)]).astype(box.dtype)
-        high = np.concatenate([box.high, np.ones(space.code_dim)]).astype(box.dtype)
-        self.observation_space = gym.spaces.Box(low, high, dtype=box.dtype)  # type: ignore[assignment]
+        self.observation_space = space.augment(box)  # type: ignore[assignment]
         self._rng = np.random.default_rng()
         self.code = space.sample(self._rng)
 

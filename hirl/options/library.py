@@ -78,8 +78,7 @@ class OptionLibrary:
     def from_trainer(cls, gan: Any) -> OptionLibrary:
         from hirl.options.trainer import policy_kwargs_of
 
-        obs_space = gym.spaces.Box(
-            gan.venv.observation_space.low, gan.venv.observation_space.high, dtype=gan.venv.observation_space.dtype)
+        obs_space = gan.space.augment(gan.env_observation_space)
         pk = policy_kwargs_of(gan.config, gan.obs_dim)
         policy = build_policy(gan.config.generator, obs_space, gan.env_action_space, pk)
         policy.load_state_dict(gan.learner.policy.state_dict())
@@ -195,11 +194,7 @@ class OptionLibrary:
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{meta_path}: missing or malformed field ({exc})") from None
         w = load_checkpoint(d / "weights.pt", kind=WEIGHTS_KIND)
-        lo = 0.0 if intention.categorical else -1.0
-        pol_space = gym.spaces.Box(
-            np.concatenate([obs_space.low, np.full(intention.code_dim, lo)]).astype(obs_space.dtype),
-            np.concatenate([obs_space.high, np.ones(intention.code_dim)]).astype(obs_space.dtype),
-            dtype=obs_space.dtype)
+        pol_space = intention.augment(obs_space)
         obs_dim, act_dim = int(obs_space.shape[0]), int(act_space.shape[0])
         policy = build_policy(generator, pol_space, act_space, pk)
         disc = Discriminator(obs_dim, act_dim, tuple(cfg.get("disc_hidden", (64, 64))))

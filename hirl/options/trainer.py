@@ -421,9 +421,8 @@ class _GANCallback(BaseCallback):
         self.bar: tqdm | None = None
         self.last_ckpt = 0
         self.last_disc = 0
-        n = gan.config.n_envs
         self.ep_returns: np.ndarray | None = None
-        self.n_envs = n
+        self._on_policy = False
 
     def _on_training_start(self) -> None:
         c = self.gan.config
@@ -439,12 +438,8 @@ class _GANCallback(BaseCallback):
             self.bar.close()
             self.bar = None
 
-    @property
-    def on_policy(self) -> bool:
-        return isinstance(self.model, OnPolicyAlgorithm)
-
     def _init_callback(self) -> None:
-        self._on_policy = self.on_policy
+        self._on_policy = isinstance(self.model, OnPolicyAlgorithm)
 
     def _on_step(self) -> bool:
         gan = self.gan
@@ -489,7 +484,7 @@ class _GANCallback(BaseCallback):
             gan.save_checkpoint()
 
     def _on_rollout_end(self) -> None:
-        if not self.on_policy:
+        if not self._on_policy:
             return
         gan = self.gan
         buf = self.model.rollout_buffer  # type: ignore[attr-defined]
