@@ -132,7 +132,8 @@ def collect_demos(
         ep_seed = seed + attempt
         attempt += 1
         expert = base.make_expert(skill, rng)
-        obs, _ = env.reset(seed=ep_seed)
+        reset_options = getattr(base, "skill_reset_options", None)
+        obs, _ = env.reset(seed=ep_seed, options=reset_options(skill) if reset_options else None)
         rec: dict[str, list[Any]] = {"obs": [], "next_obs": [], "actions": [], "rewards": [], "dones": []}
         done = False
         info: dict[str, Any] = {}

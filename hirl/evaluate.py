@@ -1,7 +1,8 @@
 """Scoring a discovered option library against the hidden skills (labels are used here only).
 
 - Generation: roll out pi(.|., i) for every intention (every category, or a grid over [-1, 1]) on the
-  same seeded episodes; classify each rollout by which skill's success test holds at its end; build the
+  same seeded episodes (each skill scored on its own start where skills start differently, e.g. the
+  gripper-pusher's grasp from the table and push from the block in hand); classify each rollout by which skill's success test holds at its end; build the
   intention x skill success matrix; match intentions to skills (Hungarian, maximising success).
   **coverage** = skills whose matched intention succeeds in at least half its episodes / skills;
   **per-skill success** = success rate of the matched intention; **normalized return** =
@@ -48,14 +49,25 @@ def _scene(env: gym.Env) -> dict[str, Any]:
     return {}
 
 
+def skill_starts(env: gym.Env) -> list[dict[str, Any]] | None:
+    """Per skill, the reset options of its own start (e.g. the gripper-pusher's grasp from the table, push
+    from the block in hand), or None when every skill starts alike."""
+    base = skill_info(env)
+    fn = getattr(base, "skill_reset_options", None)
+    if fn is None:
+        return None
+    opts = [dict(fn(k)) for k in range(len(base.skill_names))]
+    return None if all(o == opts[0] for o in opts) else opts
+
+
 def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int,
-                     *, same_scene: bool = False) -> Rollouts:
+                     *, same_scene: bool = False, options: dict[str, Any] | None = None) -> Rollouts:
     """Run ``policy_fn(obs_batch, code_batch) -> actions`` for every code on episodes seeded
     ``seed .. seed+episodes-1`` (the same scenes for every code; all ``seed`` with ``same_scene``),
-    all in lockstep."""
+    all in lockstep; ``options`` go to every reset."""
     jobs = [(p, e) for p in range(len(codes)) for e in range(episodes)]
     envs = [make_env() for _ in jobs]
-    obs = np.stack([env.reset(seed=seed + (0 if same_scene else e))[0]
+    obs = np.stack([env.reset(seed=seed + (0 if same_scene else e), options=options)[0]
                     for env, (_, e) in zip(envs, jobs, strict=True)])
     scenes = [_scene(envs[i]) for i in range(episodes)]
     code_arr = np.stack([codes[p] for p, _ in jobs]).astype(np.float32)
@@ -85,11 +97,27 @@ def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int
                     returns=returns.reshape(P, episodes, k), effector=effector, scenes=scenes)
 
 
+def run_per_skill_start(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int) -> Rollouts:
+    """:func:`run_policy_batch`, where each skill's success and return come from episodes on that skill's own
+    start (:func:`skill_starts`); the effector paths are those of the first skill's start."""
+    probe = make_env()
+    starts = skill_starts(probe)
+    probe.close()
+    if starts is None:
+        return run_policy_batch(make_env, policy_fn, codes, episodes, seed)
+    runs = [run_policy_batch(make_env, policy_fn, codes, episodes, seed, options=o) for o in starts]
+    k = len(starts)
+    success = np.stack([runs[s].success[..., s] for s in range(k)], -1)
+    returns = np.stack([runs[s].returns[..., s] for s in range(k)], -1)
+    return Rollouts(codes=runs[0].codes, success=success, returns=returns, effector=runs[0].effector,
+                    scenes=runs[0].scenes)
+
+
 def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
                     per_dim: int = 11) -> Rollouts:
     codes = library.intention.evaluation_points(per_dim)
-    return run_policy_batch(library.make_env, lambda o, c: library.act_codes(o, c, deterministic=deterministic),
-                            codes, episodes, seed)
+    return run_per_skill_start(library.make_env, lambda o, c: library.act_codes(o, c, deterministic=deterministic),
+                               codes, episodes, seed)
 
 
 def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int, seed: int) -> dict[str, list[float]]:
@@ -110,8 +138,8 @@ def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int,
         return np.stack([rng.uniform(act_space.low, act_space.high).astype(np.float32) for _ in obs])
 
     eye = [np.eye(k, dtype=np.float32)[s] for s in range(k)]
-    ex = run_policy_batch(lambda: gym.make(env_id, **env_kwargs), expert_fn, eye, episodes, seed)
-    rnd = run_policy_batch(lambda: gym.make(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed)
+    ex = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), expert_fn, eye, episodes, seed)
+    rnd = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed)
     return {
         "expert": [float(ex.returns[s, :, s].mean()) for s in range(k)],
         "expert_success": [float(ex.success[s, :, s].mean()) for s in range(k)],

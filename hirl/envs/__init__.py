@@ -5,6 +5,7 @@ id                                     what
 =====================================  ===================================================
 ``hirl/PointMass-v0``                  2-D point mass, K goals (``num_goals``), numpy only
 ``hirl/MultiReacher-v0``               MuJoCo Reacher with N targets (``num_targets``)
+``hirl/GripperPusher-v0``              robosuite Panda, block and goal: grasp, then push
 =====================================  ===================================================
 
 Every env carries its skills' ground truth in ``info`` (see :mod:`hirl.envs.base`).
@@ -12,11 +13,13 @@ Every env carries its skills' ground truth in ``info`` (see :mod:`hirl.envs.base
 
 from __future__ import annotations
 
+import sys
+
 import gymnasium as gym
 
 from hirl.envs.base import Expert, MultiSkillEnv, SkillTaskWrapper, skill_info
 
-ENV_IDS = ("hirl/PointMass-v0", "hirl/MultiReacher-v0")
+ENV_IDS = ("hirl/PointMass-v0", "hirl/MultiReacher-v0", "hirl/GripperPusher-v0")
 
 
 def register_envs() -> None:
@@ -29,8 +32,14 @@ def register_envs() -> None:
             entry_point="hirl.envs.reacher:MultiTargetReacherEnv",
             max_episode_steps=50,
         )
+    if "hirl/GripperPusher-v0" not in gym.registry:
+        # the horizon is the env's own `horizon` kwarg (a truncation); robosuite is imported on make only
+        gym.register(id="hirl/GripperPusher-v0", entry_point="hirl.envs.gripper_pusher_gym:GripperPusherEnv")
 
 
 register_envs()
+
+if "robosuite" in sys.modules:  # robosuite already loaded: make robosuite.make("GripperPusher") work too
+    import hirl.envs.gripper_pusher  # noqa: F401
 
 __all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "register_envs", "skill_info"]

@@ -36,6 +36,10 @@ class MultiSkillEnv(Protocol):
         """A scripted (or trained) expert for ``skill`` that draws its noise from ``rng``."""
         ...
 
+# Optional: ``skill_reset_options(skill) -> dict``, the reset options of the skill's own start (the
+# gripper-pusher grasps from the table and pushes from the block in hand). Demo collection and scoring
+# use it when present; without it every skill starts from the env's ordinary reset.
+
 
 def skill_info(env: gym.Env) -> MultiSkillEnv:
     """The unwrapped env as a :class:`MultiSkillEnv`, or a ``TypeError`` saying what is missing."""

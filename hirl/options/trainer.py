@@ -197,6 +197,14 @@ class IntentionGAN:
         self.wall_time = 0.0
         self.bc_curve: list[float] = []
 
+    def _policy_actions(self, act: torch.Tensor) -> torch.Tensor:
+        """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1])."""
+        if not isinstance(self.learner, SAC):
+            return act
+        low = torch.as_tensor(self.env_action_space.low)
+        high = torch.as_tensor(self.env_action_space.high)
+        return 2.0 * (act - low) / (high - low) - 1.0
+
     def warm_start(self) -> list[float]:
         """The unsupervised BC warm start (``config.bc_steps``); mixture only when lambda_I > 0."""
         from hirl.options.warmstart import warm_start
@@ -205,9 +213,63 @@ class IntentionGAN:
         policy = self.learner.policy
         params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
         opt = torch.optim.Adam(params, lr=1e-3)
-        self.bc_curve = warm_start(policy, opt, self.demos.obs, self.demos.actions, self.space,
+        acts = self._policy_actions(self.expert_act).numpy()
+        self.bc_curve = warm_start(policy, opt, self.demos.obs, acts, self.space,
                                    mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size, rng=self.rng)
         return self.bc_curve
+
+    def bc_weight(self, step: int) -> float:
+        c = self.config
+        frac = min(1.0, step / max(1, c.steps))
+        return c.bc_coef + frac * (c.bc_coef_end - c.bc_coef)
+
+    def bc_update(self, step: int) -> dict[str, float]:
+        """Behaviour cloning during the GAN (``bc_coef``): expert pairs, intentions guessed by the posterior.
+
+        lambda_I > 0: each expert pair trains the intention the posterior assigns it (argmax p(i|s,a), or the
+        posterior mean for continuous codes) -- the posterior is trained on the policy's own pairs, so this
+        sharpens what each intention already does, with no labels. lambda_I = 0 (GAIL): every intention
+        clones every pair, so the baseline gets the same term without the latent structure.
+        """
+        from hirl.options.warmstart import mixture_log_probs, policy_log_prob
+
+        c = self.config
+        weight = self.bc_weight(step)
+        if weight <= 0 or c.bc_updates == 0:
+            return {}
+        policy = self.learner.policy
+        # the learner's own Adam: its moment estimates are the generator's, so bc_coef weighs BC against the
+        # RL loss (a separate Adam would make the weight meaningless). PPO/TRPO: the mean only, not log std.
+        # (TRPO's actor moves by line search; its Adam sees only BC's gradients on the actor, so there the
+        # weight does not matter, only bc_updates and the learning rate.)
+        opt = self.learner.actor.optimizer if isinstance(self.learner, SAC) else policy.optimizer
+        log_std = getattr(policy, "log_std", None)
+        log_prob = policy_log_prob(policy)
+        losses = []
+        policy.set_training_mode(True)
+        for _ in range(c.bc_updates):
+            ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.disc_batch))
+            s, a_env = self.expert_obs[ei], self.expert_act[ei]
+            a = self._policy_actions(a_env)
+            if c.lambda_i > 0:
+                guess = self.posterior.predict(s, a_env)
+                codes = (torch.nn.functional.one_hot(guess, self.space.num_intentions).float()
+                         if self.space.categorical else guess)
+                nll = -log_prob(torch.cat([s, codes], 1), a).mean()
+            else:
+                grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
+                nll = -mixture_log_probs(log_prob, s, a, grid).mean()
+            if not torch.isfinite(nll):
+                raise NonFiniteError(f"behaviour-cloning loss is {float(nll)} at env step {step}")
+            opt.zero_grad()
+            (weight * nll).backward()
+            if isinstance(log_std, torch.nn.Parameter):
+                log_std.grad = None
+            opt.step()
+            losses.append(float(nll.detach()))
+        policy.zero_grad(set_to_none=True)
+        policy.set_training_mode(False)
+        return {"bc/nll": float(np.mean(losses)), "bc/weight": weight}
 
     # -- seeding ---------------------------------------------------------------------------------------------
     @staticmethod
@@ -423,11 +485,14 @@ class _GANCallback(BaseCallback):
         self.last_disc = 0
         self.ep_returns: np.ndarray | None = None
         self._on_policy = False
+        self.start_step = 0
+        self.bc_stats: dict[str, float] = {}
 
     def _on_training_start(self) -> None:
         c = self.gan.config
         self.last_ckpt = self.model.num_timesteps
         self.last_disc = self.model.num_timesteps
+        self.start_step = self.model.num_timesteps
         if self.progress:
             self.bar = tqdm(total=c.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
                             position=c.progress_position,
@@ -472,6 +537,7 @@ class _GANCallback(BaseCallback):
                 obs, act = rb.recent(max(gan.config.disc_batch, gan.config.disc_every * gan.config.n_envs), gan.rng)
                 low, high = gan.env_action_space.low, gan.env_action_space.high
                 stats = gan.update_networks(obs, low + 0.5 * (act + 1.0) * (high - low), step)
+                stats.update(gan.bc_update(step))
                 self._log(stats)
         if self.bar is not None:
             self.bar.update(min(self.model.num_timesteps, self.bar.total) - self.bar.n)
@@ -479,6 +545,9 @@ class _GANCallback(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         gan = self.gan
+        if self._on_policy and self.model.num_timesteps > self.start_step:
+            # after the generator's update, before the next rollout: the rollout's log-probs stay on-policy
+            self.bc_stats = gan.bc_update(self.model.num_timesteps)
         if self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
             self.last_ckpt = self.model.num_timesteps
             gan.save_checkpoint()
@@ -497,6 +566,7 @@ class _GANCallback(BaseCallback):
         stats = gan.update_networks(obs, act, self.model.num_timesteps)
         relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"])
         stats.update(gan.reward_fn.last_stats)
+        stats.update(self.bc_stats)
         self._log(stats)
 
     def _log(self, stats: dict[str, float]) -> None:

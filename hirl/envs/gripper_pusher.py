@@ -1,0 +1,431 @@
+"""The gripper-pusher: a robosuite manipulation env (block, goal region; grasp, then push).
+
+:class:`GripperPusher` is an ordinary robosuite env written on ``ManipulationEnv``'s template hooks
+(``_load_model``, ``_setup_references``, ``_setup_observables``, ``_reset_internal``, ``reward``,
+``_check_success``). Importing this module registers it with robosuite, so ``robosuite.make("GripperPusher",
+robots="Panda", ...)`` and robosuite's own tools (teleoperation, demo collection) work on it.
+
+Scene: a table, a 4 cm block that slides on it, a flat visual goal disc; a Panda arm with its
+parallel gripper under robosuite's ``OSC_POSITION`` controller (4-D action: end-effector xyz delta,
+gripper), close to the paper's 4-DoF arm. Each reset samples the block, the goal and the arm's start
+pose (joint noise plus a short random drift of the hand).
+
+Start modes (``start``): ``"table"`` (block on the table; the grasping start and the full task),
+``"in_hand"`` (block already held: the pushing start, "starting from the object already being
+inside the hand"), ``"mixed"`` (either, 50/50, per reset).
+
+Ground truth (scoring): *grasped* -- both finger pads touch the block, the block is off the table, for
+``grasp_hold`` consecutive steps; *in goal* -- the block's centre is within ``goal_radius`` of the goal's
+centre (xy) and the block is on or just above the table. The full task's success is *in goal*.
+
+Fast control (``fast_control=True``): robosuite runs its whole OSC controller at each of the 25 physics
+substeps of a control step (~75 % of the step time). The fast path runs the stock controller once per
+control step, keeps its Jacobian, operational-space inertia and nullspace matrices, and re-evaluates
+only the PD feedback (position/orientation error, joint velocities, gravity/Coriolis bias) at each
+substep from the current state: the same control law with matrices held over 50 ms. The stock path stays
+the default for ``robosuite.make``; ``benchmarks/gripper_pusher_speed.py`` prints both rates and the
+end-effector deviation, and a test bounds it.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+import mujoco
+import numpy as np
+import robosuite.utils.transform_utils as T
+from robosuite.controllers import load_composite_controller_config, load_part_controller_config
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.objects import BoxObject, CylinderObject
+from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.control_utils import opspace_matrices, orientation_error
+from robosuite.utils.mjcf_utils import CustomMaterial
+from robosuite.utils.observables import Observable, sensor
+from robosuite.utils.placement_samplers import UniformRandomSampler
+
+START_MODES = ("table", "in_hand", "mixed")
+
+
+def osc_position_config(robot: str = "Panda") -> dict[str, Any]:
+    """robosuite composite controller config: ``OSC_POSITION`` on the arm, the default gripper."""
+    cfg = load_composite_controller_config(controller="BASIC", robot=robot)
+    arm = load_part_controller_config(default_controller="OSC_POSITION")
+    arm["gripper"] = {"type": "GRIP"}
+    # only the arm this robot has: avoids robosuite's warnings about the BASIC template's other parts
+    cfg["body_parts"] = {"right": arm}
+    return cfg
+
+
+class HeldOSC:
+    """The OSC control law with its matrices held for one control step (see the module docstring).
+
+    ``capture`` runs after the stock controller computed the first substep's torques; ``torques`` then
+    gives the torque for the current state at the following substeps:
+
+        tau = A_p (x_d - x) + A_o e(R_d, R) + B qdot + C (q_0 - q) + bias(q, qdot)
+
+    with A_p = J_p^T Lambda_p K_p, A_o = J_o^T Lambda_o K_o, B = -(J_p^T Lambda_p K_d,p J_p +
+    J_o^T Lambda_o K_d,o J_o + k_v N^T M), C = k_p,null N^T M -- exactly the stock law's terms, with J,
+    Lambda, N, M from the first substep.
+    """
+
+    def __init__(self, controller: Any, sim: Any, actuator_ids: np.ndarray):
+        self.c = controller
+        self.sim = sim
+        self.actuator_ids = actuator_ids
+        self.site_id = sim.model.site_name2id(controller.ref_name)
+        self.qpos_index = np.asarray(controller.qpos_index)
+        self.qvel_index = np.asarray(controller.qvel_index)
+        lo = sim.model.actuator_ctrlrange[actuator_ids, 0]
+        hi = sim.model.actuator_ctrlrange[actuator_ids, 1]
+        self.low, self.high = lo.copy(), hi.copy()
+        self.ready = False
+
+    def capture(self) -> None:
+        c = self.c
+        if c.interpolator_pos is not None or c.interpolator_ori is not None or not c.uncoupling:
+            raise ValueError("fast_control supports the default OSC (no interpolator, uncoupled pos/ori)")
+        m, jp, jo = c.mass_matrix, c.J_pos, c.J_ori
+        _, lam_p, lam_o, null = opspace_matrices(m, c.J_full, jp, jo)
+        kp, kd = np.asarray(c.kp, float), np.asarray(c.kd, float)
+        self.a_p = jp.T @ lam_p * kp[:3]
+        self.a_o = jo.T @ lam_o * kp[3:]
+        null_m = null.T @ m
+        kp_null = 10.0
+        kv_null = 2.0 * np.sqrt(kp_null)
+        self.b = -(jp.T @ lam_p @ (kd[:3, None] * jp) + jo.T @ lam_o @ (kd[3:, None] * jo) + kv_null * null_m)
+        self.c_null = kp_null * null_m
+        self.q0 = np.asarray(c.initial_joint, float).copy()
+        self.x_d = c.origin_pos + c.origin_ori @ c.goal_pos
+        self.r_d = c.origin_ori @ c.goal_ori
+        self.ready = True
+
+    def torques(self) -> np.ndarray:
+        d = self.sim.data
+        x = d.site_xpos[self.site_id]
+        r = d.site_xmat[self.site_id].reshape(3, 3)
+        q = d.qpos[self.qpos_index]
+        qd = d.qvel[self.qvel_index]
+        tau = (self.a_p @ (self.x_d - x) + self.a_o @ orientation_error(self.r_d, r) + self.b @ qd
+               + self.c_null @ (self.q0 - q) + d.qfrc_bias[self.qvel_index])
+        return np.clip(tau, self.low, self.high)
+
+    def apply(self) -> None:
+        self.sim.data.ctrl[self.actuator_ids] = self.torques()
+
+
+class GripperPusher(ManipulationEnv):
+    """Block, goal region, Panda with OSC_POSITION; grasp then push (see the module docstring).
+
+    Args beyond robosuite's usual ones:
+        start: ``"table"``, ``"in_hand"`` or ``"mixed"`` (see the module docstring).
+        fast_control: held-matrix OSC at the physics substeps (faithful to ~mm, ~5x fewer controller calls).
+        direct_obs: skip robosuite's observable machinery during steps (``step`` then returns an empty
+            dict; read :meth:`flat_observation`). For the gymnasium wrapper; off for robosuite users.
+        block_range: half-width (m) of the square, centred on the table, where the block is placed.
+        goal_range: half-widths (x, y) of the goal's region; goal_min_distance: from the block (xy).
+        goal_radius: radius of the goal region. grasp_hold: steps a grasp must hold to count.
+        drift_steps: control steps of random hand drift at reset (the random start pose).
+    """
+
+    def __init__(
+        self,
+        robots: Any = "Panda",
+        env_configuration: str = "default",
+        controller_configs: Any = None,
+        gripper_types: Any = "default",
+        initialization_noise: Any = "default",
+        table_full_size: tuple[float, float, float] = (0.8, 0.8, 0.05),
+        table_friction: tuple[float, float, float] = (1.0, 5e-3, 1e-4),
+        use_camera_obs: bool = False,
+        use_object_obs: bool = True,
+        reward_scale: float | None = 1.0,
+        reward_shaping: bool = False,
+        has_renderer: bool = False,
+        has_offscreen_renderer: bool = False,
+        render_camera: str = "frontview",
+        render_collision_mesh: bool = False,
+        render_visual_mesh: bool = True,
+        render_gpu_device_id: int = -1,
+        control_freq: int = 20,
+        lite_physics: bool = True,
+        horizon: int = 200,
+        ignore_done: bool = False,
+        hard_reset: bool = True,
+        camera_names: Any = "agentview",
+        camera_heights: int = 256,
+        camera_widths: int = 256,
+        camera_depths: bool = False,
+        camera_segmentations: Any = None,
+        renderer: str = "mjviewer",
+        renderer_config: Any = None,
+        seed: int | None = None,
+        *,
+        start: str = "table",
+        fast_control: bool = False,
+        direct_obs: bool = False,
+        block_range: float = 0.08,
+        goal_range: tuple[float, float] = (0.12, 0.18),
+        goal_min_distance: float = 0.12,
+        goal_radius: float = 0.05,
+        grasp_hold: int = 5,
+        drift_steps: int = 6,
+    ):
+        if start not in START_MODES:
+            raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
+        self.table_full_size = table_full_size
+        self.table_friction = table_friction
+        self.table_offset = np.array((0.0, 0.0, 0.8))
+        self.reward_scale = reward_scale
+        self.reward_shaping = reward_shaping
+        self.use_object_obs = use_object_obs
+        self.start = start
+        self.fast_control = bool(fast_control)
+        self.direct_obs = bool(direct_obs)
+        self.block_range = float(block_range)
+        self.goal_range = (float(goal_range[0]), float(goal_range[1]))
+        self.goal_min_distance = float(goal_min_distance)
+        self.goal_radius = float(goal_radius)
+        self.grasp_hold = int(grasp_hold)
+        self.drift_steps = int(drift_steps)
+        self.block_half = 0.02
+        self.goal_pos = np.zeros(3)
+        self.current_start = "table" if start == "mixed" else start
+        self.next_start: str | None = None
+        self.grasp_count = 0
+        self._held: HeldOSC | None = None
+        self._in_reset = False
+        self._vel6 = np.zeros(6)
+        if controller_configs is None:
+            controller_configs = osc_position_config(robots if isinstance(robots, str) else "Panda")
+        super().__init__(
+            robots=robots, env_configuration=env_configuration, controller_configs=controller_configs,
+            base_types="default", gripper_types=gripper_types, initialization_noise=initialization_noise,
+            use_camera_obs=use_camera_obs, has_renderer=has_renderer,
+            has_offscreen_renderer=has_offscreen_renderer, render_camera=render_camera,
+            render_collision_mesh=render_collision_mesh, render_visual_mesh=render_visual_mesh,
+            render_gpu_device_id=render_gpu_device_id, control_freq=control_freq, lite_physics=lite_physics,
+            horizon=horizon, ignore_done=ignore_done, hard_reset=hard_reset, camera_names=camera_names,
+            camera_heights=camera_heights, camera_widths=camera_widths, camera_depths=camera_depths,
+            camera_segmentations=camera_segmentations, renderer=renderer, renderer_config=renderer_config,
+            seed=seed)
+
+    # -- seeding (robosuite draws placement and arm noise from self.rng, fixed at make(seed=...)) ----------
+    def reseed(self, seed: int | None) -> None:
+        """New random stream for placement, goal, arm noise and drift (robosuite's own reset does not)."""
+        self.rng = np.random.default_rng(seed)
+        self.placement_initializer.rng = self.rng
+
+    # -- template hooks -------------------------------------------------------------------------------------
+    def _load_model(self) -> None:
+        super()._load_model()
+        xpos = self.robots[0].robot_model.base_xpos_offset["table"](self.table_full_size[0])
+        self.robots[0].robot_model.set_base_xpos(xpos)
+        arena = TableArena(table_full_size=self.table_full_size, table_friction=self.table_friction,
+                           table_offset=self.table_offset)
+        arena.set_origin([0, 0, 0])
+        wood = CustomMaterial(texture="WoodBlue", tex_name="bluewood", mat_name="bluewood_mat",
+                              tex_attrib={"type": "cube"},
+                              mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"})
+        h = self.block_half
+        self.block = BoxObject(name="block", size=[h, h, h], rgba=[0.2, 0.3, 0.9, 1], material=wood,
+                               friction=[1.0, 5e-3, 1e-4], density=500, rng=self.rng)
+        self.goal = CylinderObject(name="goal", size=[self.goal_radius, 0.001], rgba=[0.1, 0.8, 0.2, 0.6],
+                                   obj_type="visual", joints=None)
+        self.placement_initializer = UniformRandomSampler(
+            name="BlockSampler", mujoco_objects=self.block, x_range=[-self.block_range, self.block_range],
+            y_range=[-self.block_range, self.block_range], rotation=(-0.15, 0.15), rotation_axis="z",
+            ensure_object_boundary_in_range=False, ensure_valid_placement=True,
+            reference_pos=self.table_offset, z_offset=0.001, rng=self.rng)
+        self.model = ManipulationTask(mujoco_arena=arena, mujoco_robots=[r.robot_model for r in self.robots],
+                                      mujoco_objects=[self.block, self.goal])
+
+    def _setup_references(self) -> None:
+        super()._setup_references()
+        self.block_body_id = self.sim.model.body_name2id(self.block.root_body)
+        self.goal_body_id = self.sim.model.body_name2id(self.goal.root_body)
+        robot = self.robots[0]
+        self.grip_site_id = self.sim.model.site_name2id(robot.gripper["right"].important_sites["grip_site"])
+        self.finger_qpos_index = np.asarray(robot._ref_gripper_joint_pos_indexes["right"])
+        self._held = None
+
+    def _setup_observables(self) -> OrderedDict:
+        observables = super()._setup_observables()
+        if self.use_object_obs:
+            modality = "object"
+
+            @sensor(modality=modality)
+            def block_pos(obs_cache: dict) -> np.ndarray:
+                return np.array(self.sim.data.body_xpos[self.block_body_id])
+
+            @sensor(modality=modality)
+            def block_quat(obs_cache: dict) -> np.ndarray:
+                return T.convert_quat(np.array(self.sim.data.body_xquat[self.block_body_id]), to="xyzw")
+
+            @sensor(modality=modality)
+            def goal_pos(obs_cache: dict) -> np.ndarray:
+                return self.goal_pos.copy()
+
+            @sensor(modality=modality)
+            def block_to_goal(obs_cache: dict) -> np.ndarray:
+                return self.goal_pos - np.array(self.sim.data.body_xpos[self.block_body_id])
+
+            sensors = [block_pos, block_quat, goal_pos, block_to_goal]
+            pf = self.robots[0].robot_model.naming_prefix
+            sensors.append(self._get_obj_eef_sensor(pf + "right_", "block_pos", "gripper_to_block_pos", modality))
+            for s in sensors:
+                observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
+        return observables
+
+    def _reset_internal(self) -> None:
+        super()._reset_internal()
+        start = self.next_start or self.start
+        self.next_start = None
+        if start == "mixed":
+            start = "table" if self.rng.random() < 0.5 else "in_hand"
+        self.current_start = start
+        self.grasp_count = 0
+        self._held = None
+        placement = self.placement_initializer.sample()
+        for pos, quat, obj in placement.values():
+            self.sim.data.set_joint_qpos(obj.joints[0], np.concatenate([np.array(pos), np.array(quat)]))
+        block_xy = np.array(placement[self.block.name][0][:2])
+        for _ in range(1000):
+            g = self.table_offset[:2] + self.rng.uniform(-1, 1, 2) * np.array(self.goal_range)
+            if np.linalg.norm(g - block_xy) >= self.goal_min_distance:
+                break
+        self.goal_pos = np.array([g[0], g[1], self.table_offset[2] + 0.001])
+        self.sim.model.body_pos[self.goal_body_id] = self.goal_pos
+
+    def reset(self) -> OrderedDict:
+        """robosuite's reset, then the start mode's set-up: a short random drift of the hand (and, for
+        ``in_hand``, the block put between the fingers and the gripper closed on it)."""
+        super().reset()
+        self._in_reset = True
+        try:
+            robot = self.robots[0]
+            if self.current_start == "in_hand":
+                self.sim.forward()
+                grip = np.array(self.sim.data.site_xpos[self.grip_site_id])
+                yaw = T.mat2euler(self.sim.data.site_xmat[self.grip_site_id].reshape(3, 3))[2]
+                quat = T.convert_quat(T.axisangle2quat(np.array([0, 0, yaw + np.pi / 2])), to="wxyz")
+                self.sim.data.set_joint_qpos(self.block.joints[0], np.concatenate([grip, quat]))
+                self.sim.data.qpos[self.finger_qpos_index] = [self.block_half - 0.0005, -self.block_half + 0.0005]
+                robot.gripper["right"].current_action = np.array([-1.0, 1.0])
+                self.sim.forward()
+            grip_action = 1.0 if self.current_start == "in_hand" else -1.0
+            drift = self.rng.uniform(-1, 1, 3) * np.array([0.5, 0.5, 0.3])
+            if self.current_start == "in_hand":
+                drift[2] = abs(drift[2])  # keep the held block off the table
+            for _ in range(self.drift_steps):
+                self.step(np.concatenate([drift, [grip_action]]))
+            for _ in range(3):  # come to rest
+                self.step(np.array([0.0, 0.0, 0.0, grip_action]))
+        finally:
+            self._in_reset = False
+        self.timestep = 0
+        self.done = False
+        self.grasp_count = 0
+        return self._get_observations(force_update=True)
+
+    # -- fast control and direct observations ------------------------------------------------------------
+    def _pre_action(self, action: np.ndarray, policy_step: bool = False) -> None:
+        if not self.fast_control or policy_step or self._held is None or not self._held.ready:
+            super()._pre_action(action, policy_step)
+            if self.fast_control and policy_step:
+                if self._held is None:
+                    robot = self.robots[0]
+                    ids = np.asarray(robot._ref_actuators_indexes_dict[robot.arms[0]])
+                    self._held = HeldOSC(robot.part_controllers[robot.arms[0]], self.sim, ids)
+                self._held.capture()
+            return
+        self._held.apply()  # the gripper's command is constant over a control step: it stays in ctrl
+
+    def _update_observables(self, force: bool = False) -> None:
+        if self.direct_obs and not force:
+            return
+        super()._update_observables(force=force)
+
+    def _get_observations(self, force_update: bool = False) -> OrderedDict:
+        if self.direct_obs and not force_update:
+            return OrderedDict()
+        return super()._get_observations(force_update=force_update)
+
+    def _post_action(self, action: np.ndarray) -> tuple[float, bool, dict]:
+        reward, done, info = super()._post_action(action)
+        self.grasp_count = self.grasp_count + 1 if self.lifted_grasp() else 0
+        return reward, done, info
+
+    OBS_NAMES = ("eef_pos", "eef_vel", "gripper_qpos", "block_pos", "block_minus_eef", "goal_xy",
+                 "goal_minus_block_xy")
+    OBS_DIM = 18
+
+    def flat_observation(self) -> np.ndarray:
+        """The low-dimensional observation (18 floats; names in ``OBS_NAMES``), read straight from the sim."""
+        d = self.sim.data
+        eef = d.site_xpos[self.grip_site_id]
+        mujoco.mj_objectVelocity(self.sim.model._model, d._data, mujoco.mjtObj.mjOBJ_SITE, self.grip_site_id,
+                                 self._vel6, 0)
+        vel = self._vel6[3:]
+        block = d.body_xpos[self.block_body_id]
+        fingers = d.qpos[self.finger_qpos_index]
+        goal = self.goal_pos[:2]
+        return np.concatenate([eef, vel, fingers, block, block - eef, goal, goal - block[:2]]).astype(np.float32)
+
+    # -- ground truth -----------------------------------------------------------------------------------
+    @property
+    def block_position(self) -> np.ndarray:
+        return np.array(self.sim.data.body_xpos[self.block_body_id])
+
+    @property
+    def eef_position(self) -> np.ndarray:
+        return np.array(self.sim.data.site_xpos[self.grip_site_id])
+
+    @property
+    def table_height(self) -> float:
+        return float(self.table_offset[2])
+
+    def grasping(self) -> bool:
+        return bool(self._check_grasp(gripper=self.robots[0].gripper["right"], object_geoms=self.block))
+
+    def lifted_grasp(self) -> bool:
+        """Both finger pads on the block and the block at least 1 cm off the table."""
+        return self.block_position[2] > self.table_height + self.block_half + 0.01 and self.grasping()
+
+    def grasped(self) -> bool:
+        """The grasp test: a lifted grasp held for ``grasp_hold`` consecutive control steps."""
+        return self.grasp_count >= self.grasp_hold
+
+    def goal_distance(self) -> float:
+        return float(np.linalg.norm(self.block_position[:2] - self.goal_pos[:2]))
+
+    def in_goal(self) -> bool:
+        """The block's centre within ``goal_radius`` of the goal (xy), the block at most 3 cm above rest."""
+        z = self.block_position[2] - (self.table_height + self.block_half)
+        return self.goal_distance() < self.goal_radius and z < 0.03
+
+    def _check_success(self) -> bool:
+        return self.in_goal()
+
+    def reward(self, action: Any = None) -> float:
+        """Sparse: 1 when the block is in the goal. Shaped (``reward_shaping``): reach + grasp + carry."""
+        if self._check_success():
+            r = 1.0
+        elif self.reward_shaping:
+            reach = 1.0 - np.tanh(10.0 * np.linalg.norm(self.eef_position - self.block_position))
+            carry = 1.0 - np.tanh(5.0 * self.goal_distance())
+            r = 0.25 * reach + 0.25 * float(self.grasping()) + 0.5 * carry
+        else:
+            r = 0.0
+        return r * (self.reward_scale if self.reward_scale is not None else 1.0)
+
+    def skill_rewards(self) -> np.ndarray:
+        """Per-skill dense rewards for scoring: grasp (reach, close on, lift), push (block towards goal)."""
+        block = self.block_position
+        reach = 1.0 - np.tanh(10.0 * np.linalg.norm(self.eef_position - block))
+        lift = float(np.clip((block[2] - self.table_height - self.block_half) / 0.05, 0.0, 1.0))
+        grasp = reach + 0.5 * float(self.grasping()) + lift
+        push = 1.0 - np.tanh(5.0 * self.goal_distance())
+        return np.array([grasp, push])
