@@ -2,8 +2,9 @@
 
 - Generation: roll out pi(.|., i) for every intention (every category, or a grid over [-1, 1]) on the
   same seeded episodes (each skill scored on its own start where skills start differently, e.g. the
-  gripper-pusher's grasp from the table and push from the block in hand); classify each rollout by which skill's success test holds at its end; build the
-  intention x skill success matrix; match intentions to skills (Hungarian, maximising success).
+  gripper-pusher's grasp from the table and push from the block in hand); classify each rollout by
+  which skill's success test holds at its end; build the intention x skill success matrix; match
+  intentions to skills (Hungarian, maximising success).
   **coverage** = skills whose matched intention succeeds in at least half its episodes / skills;
   **per-skill success** = success rate of the matched intention; **normalized return** =
   (R - R_random) / (R_expert - R_random) of the matched intention, and its **minimum** over skills;
