@@ -19,6 +19,7 @@ from hirl.errors import ConfigError
 
 Generator = Literal["ppo", "trpo", "sac"]
 RewardForm = Literal["gail", "logd", "logit"]
+VecEnvKind = Literal["dummy", "subproc"]
 
 
 @dataclass
@@ -46,7 +47,10 @@ class DiscoverConfig:
     generator: Generator = "ppo"
     """RL learner of the policy: ppo, trpo (sb3-contrib, as in the paper) or sac (off-policy, relabelled)."""
     n_envs: int = 2
-    """Parallel environments (DummyVecEnv)."""
+    """Parallel environments."""
+    vec_env: VecEnvKind = "dummy"
+    """dummy: all envs in this process (best for fast envs); subproc: one process per env (pays for slow
+    simulators such as robosuite: the learner's update and the envs' stepping overlap)."""
     reward_form: RewardForm = "gail"
     """GAIL reward from D: gail = -log(1-D), logd = log D, logit = log D - log(1-D)."""
     policy_hidden: tuple[int, ...] = (64, 64)
@@ -136,6 +140,7 @@ class DiscoverConfig:
         need(self.lambda_i >= 0, "lambda_i", f"must be >= 0 (0 is the GAIL baseline), got {self.lambda_i}")
         need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
         need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
+        need(self.vec_env in ("dummy", "subproc"), "vec_env", f"dummy or subproc, got {self.vec_env!r}")
         need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
         need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
              f"{self.reward_form!r}")

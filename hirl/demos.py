@@ -12,7 +12,10 @@ Layout (compatible with robomimic's HDF5 convention)::
     /data/demo_0          attrs: num_samples, skill (hidden label, scoring only), skill_name, seed
 
 robomimic writes ``obs`` as a group ``obs/<key>``; such files are read by concatenating the keys named
-in ``data`` attr ``obs_keys`` (JSON list) or, failing that, in sorted order.
+in ``data`` attr ``obs_keys`` (JSON list) or, failing that, in sorted order. A file whose ``env_name`` is a
+robosuite env that hirl defines (``GripperPusher``: e.g. teleoperated demos converted by robomimic) is read
+for its gymnasium id, with the env's own observation keys and its robosuite kwargs translated
+(:func:`hirl.envs.robosuite_alias`).
 
 Training only ever sees :meth:`DemoSet.shuffled_pairs`: state-action pairs with no time order and no
 label. The labels stay in the :class:`DemoSet` for scoring.
@@ -32,6 +35,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from hirl.checkpoint import atomic_target
+from hirl.envs import robosuite_alias
 from hirl.envs.base import skill_info
 from hirl.errors import DemoFileError
 from hirl.spaces import describe_space, space_str, spaces_match
@@ -245,12 +249,20 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
         except (ValueError, KeyError, TypeError) as exc:
             raise DemoFileError(p, f"env_args is not valid JSON with env_name ({exc})",
                                 key="data.attrs['env_args']") from None
+        alias = robosuite_alias(env_id)
+        robomimic_keys: tuple[str, ...] | None = None
+        if alias is not None:  # a robosuite/robomimic file of a hirl scene (e.g. teleoperated demos)
+            try:
+                env_id, robomimic_keys, env_kwargs = alias[0], alias[1], alias[2](env_kwargs)
+            except ValueError as exc:
+                raise DemoFileError(p, str(exc), key="data.attrs['env_args']",
+                                    fix="collect the demos with the settings hirl's env uses") from None
         version = int(f.attrs.get("hirl_format", FORMAT_VERSION))
         if version > FORMAT_VERSION:
             raise DemoFileError(p, f"format version {version} is newer than this hirl reads ({FORMAT_VERSION})",
                                 key="hirl_format", fix="upgrade hirl")
         names: tuple[str, ...] = tuple(json.loads(f.attrs["skill_names"])) if "skill_names" in f.attrs else ()
-        obs_keys = json.loads(data.attrs["obs_keys"]) if "obs_keys" in data.attrs else None
+        obs_keys = json.loads(data.attrs["obs_keys"]) if "obs_keys" in data.attrs else robomimic_keys
         demo_names = sorted((k for k in data.keys() if k.startswith("demo_")), key=lambda s: int(s.split("_")[1]))
         if not demo_names:
             raise DemoFileError(p, "the file holds no demos", key="data",

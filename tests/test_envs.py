@@ -13,7 +13,7 @@ CASES = [("hirl/PointMass-v0", {}), ("hirl/PointMass-v0", {"num_goals": 3, "rand
          ("hirl/MultiReacher-v0", {"num_targets": 1}), ("hirl/MultiReacher-v0", {"num_targets": 2}),
          ("hirl/MultiReacher-v0", {"num_targets": 3, "placement": "uniform"}),
          ("hirl/MultiReacher-v0", {"num_targets": 2, "placement": "fixed"}),
-         ("hirl/MultiReacher-v0", {"num_targets": 4})]
+         ("hirl/MultiReacher-v0", {"num_targets": 4}), ("hirl/GripperPusher-v0", {})]
 
 
 def test_every_registered_id_is_tested():
@@ -35,8 +35,9 @@ def test_experts_succeed_on_their_skill(env_id, kw):
     rng = np.random.default_rng(0)
     for k in range(len(base.skill_names)):
         wins = 0
+        opts = base.skill_reset_options(k) if hasattr(base, "skill_reset_options") else None
         for e in range(20):
-            obs, _ = env.reset(seed=100 + e)
+            obs, _ = env.reset(seed=100 + e, options=opts)
             expert = base.make_expert(k, rng)
             done = False
             while not done:

@@ -14,6 +14,8 @@ Every env carries its skills' ground truth in ``info`` (see :mod:`hirl.envs.base
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 
@@ -39,7 +41,17 @@ def register_envs() -> None:
 
 register_envs()
 
+
+def robosuite_alias(name: str) -> tuple[str, tuple[str, ...], Callable[[dict[str, Any]], dict[str, Any]]] | None:
+    """For a robosuite env name hirl defines (as robomimic files record it): the gymnasium id, the
+    observation keys in order, and the translation of robosuite env kwargs into gym ones."""
+    if name == "GripperPusher":
+        from hirl.envs.gripper_pusher_gym import OBS_KEYS, from_robosuite_kwargs
+
+        return "hirl/GripperPusher-v0", OBS_KEYS, from_robosuite_kwargs
+    return None
+
 if "robosuite" in sys.modules:  # robosuite already loaded: make robosuite.make("GripperPusher") work too
     import hirl.envs.gripper_pusher  # noqa: F401
 
-__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "register_envs", "skill_info"]
+__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "register_envs", "robosuite_alias", "skill_info"]

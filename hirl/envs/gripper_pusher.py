@@ -40,10 +40,12 @@ from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
 from robosuite.models.objects import BoxObject, CylinderObject
 from robosuite.models.tasks import ManipulationTask
-from robosuite.utils.control_utils import opspace_matrices, orientation_error
+from robosuite.utils.control_utils import opspace_matrices
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import Observable, sensor
 from robosuite.utils.placement_samplers import UniformRandomSampler
+
+from hirl.envs.gripper_pusher_gym import OBS_KEYS
 
 START_MODES = ("table", "in_hand", "mixed")
 
@@ -67,20 +69,19 @@ class HeldOSC:
         tau = A_p (x_d - x) + A_o e(R_d, R) + B qdot + C (q_0 - q) + bias(q, qdot)
 
     with A_p = J_p^T Lambda_p K_p, A_o = J_o^T Lambda_o K_o, B = -(J_p^T Lambda_p K_d,p J_p +
-    J_o^T Lambda_o K_d,o J_o + k_v N^T M), C = k_p,null N^T M -- exactly the stock law's terms, with J,
-    Lambda, N, M from the first substep.
+    J_o^T Lambda_o K_d,o J_o + k_v N^T M), C = k_p,null N^T M (stacked into one matrix) -- exactly the
+    stock law's terms, with J, Lambda, N, M from the first substep.
     """
 
     def __init__(self, controller: Any, sim: Any, actuator_ids: np.ndarray):
         self.c = controller
-        self.sim = sim
-        self.actuator_ids = actuator_ids
+        self.data = sim.data._data  # the raw mujoco.MjData: no robosuite binding overhead per substep
         self.site_id = sim.model.site_name2id(controller.ref_name)
-        self.qpos_index = np.asarray(controller.qpos_index)
-        self.qvel_index = np.asarray(controller.qvel_index)
-        lo = sim.model.actuator_ctrlrange[actuator_ids, 0]
-        hi = sim.model.actuator_ctrlrange[actuator_ids, 1]
-        self.low, self.high = lo.copy(), hi.copy()
+        self.qpos_index = _as_slice(np.asarray(controller.qpos_index))
+        self.qvel_index = _as_slice(np.asarray(controller.qvel_index))
+        self.ctrl_index = _as_slice(np.asarray(actuator_ids))
+        self.low = sim.model.actuator_ctrlrange[actuator_ids, 0].copy()
+        self.high = sim.model.actuator_ctrlrange[actuator_ids, 1].copy()
         self.ready = False
 
     def capture(self) -> None:
@@ -90,30 +91,43 @@ class HeldOSC:
         m, jp, jo = c.mass_matrix, c.J_pos, c.J_ori
         _, lam_p, lam_o, null = opspace_matrices(m, c.J_full, jp, jo)
         kp, kd = np.asarray(c.kp, float), np.asarray(c.kd, float)
-        self.a_p = jp.T @ lam_p * kp[:3]
-        self.a_o = jo.T @ lam_o * kp[3:]
+        a_p = jp.T @ lam_p * kp[:3]
+        a_o = 0.5 * jo.T @ lam_o * kp[3:]  # 0.5: the orientation error's factor, see torques()
         null_m = null.T @ m
         kp_null = 10.0
         kv_null = 2.0 * np.sqrt(kp_null)
-        self.b = -(jp.T @ lam_p @ (kd[:3, None] * jp) + jo.T @ lam_o @ (kd[3:, None] * jo) + kv_null * null_m)
-        self.c_null = kp_null * null_m
+        b = -(jp.T @ lam_p @ (kd[:3, None] * jp) + jo.T @ lam_o @ (kd[3:, None] * jo) + kv_null * null_m)
+        # one matrix for all the feedback terms: tau = G [x_d - x, vee(R_d R^T - R R_d^T), qdot, q_0 - q] + bias
+        self.g = np.hstack([a_p, a_o, b, kp_null * null_m])
+        self.z = np.empty(self.g.shape[1])
         self.q0 = np.asarray(c.initial_joint, float).copy()
         self.x_d = c.origin_pos + c.origin_ori @ c.goal_pos
-        self.r_d = c.origin_ori @ c.goal_ori
+        self.r_d = np.ascontiguousarray(c.origin_ori @ c.goal_ori)
         self.ready = True
 
     def torques(self) -> np.ndarray:
-        d = self.sim.data
-        x = d.site_xpos[self.site_id]
+        d, z = self.data, self.z
         r = d.site_xmat[self.site_id].reshape(3, 3)
-        q = d.qpos[self.qpos_index]
-        qd = d.qvel[self.qvel_index]
-        tau = (self.a_p @ (self.x_d - x) + self.a_o @ orientation_error(self.r_d, r) + self.b @ qd
-               + self.c_null @ (self.q0 - q) + d.qfrc_bias[self.qvel_index])
-        return np.clip(tau, self.low, self.high)
+        # robosuite's orientation_error(R_d, R) = 0.5 sum_i r_i x rd_i = 0.5 vee(R_d R^T - R R_d^T)
+        s = self.r_d @ r.T
+        z[0:3] = self.x_d - d.site_xpos[self.site_id]
+        z[3], z[4], z[5] = s[2, 1] - s[1, 2], s[0, 2] - s[2, 0], s[1, 0] - s[0, 1]
+        n = len(self.q0)
+        z[6:6 + n] = d.qvel[self.qvel_index]
+        z[6 + n:] = self.q0 - d.qpos[self.qpos_index]
+        tau = self.g @ z
+        tau += d.qfrc_bias[self.qvel_index]
+        return tau.clip(self.low, self.high)
 
     def apply(self) -> None:
-        self.sim.data.ctrl[self.actuator_ids] = self.torques()
+        self.data.ctrl[self.ctrl_index] = self.torques()
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """A contiguous index array as a slice (views, no copies), anything else unchanged."""
+    if len(idx) and np.all(np.diff(idx) == 1):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
 
 
 class GripperPusher(ManipulationEnv):
@@ -198,6 +212,7 @@ class GripperPusher(ManipulationEnv):
         self._held: HeldOSC | None = None
         self._in_reset = False
         self._vel6 = np.zeros(6)
+        self._grasping: bool | None = None
         if controller_configs is None:
             controller_configs = osc_position_config(robots if isinstance(robots, str) else "Panda")
         super().__init__(
@@ -257,10 +272,6 @@ class GripperPusher(ManipulationEnv):
             modality = "object"
 
             @sensor(modality=modality)
-            def block_pos(obs_cache: dict) -> np.ndarray:
-                return np.array(self.sim.data.body_xpos[self.block_body_id])
-
-            @sensor(modality=modality)
             def block_quat(obs_cache: dict) -> np.ndarray:
                 return T.convert_quat(np.array(self.sim.data.body_xquat[self.block_body_id]), to="xyzw")
 
@@ -268,16 +279,24 @@ class GripperPusher(ManipulationEnv):
             def goal_pos(obs_cache: dict) -> np.ndarray:
                 return self.goal_pos.copy()
 
-            @sensor(modality=modality)
-            def block_to_goal(obs_cache: dict) -> np.ndarray:
-                return self.goal_pos - np.array(self.sim.data.body_xpos[self.block_body_id])
-
-            sensors = [block_pos, block_quat, goal_pos, block_to_goal]
-            pf = self.robots[0].robot_model.naming_prefix
-            sensors.append(self._get_obj_eef_sensor(pf + "right_", "block_pos", "gripper_to_block_pos", modality))
+            sensors = [block_quat, goal_pos, *self._flat_sensors(modality)]
             for s in sensors:
                 observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
         return observables
+
+    def _flat_sensors(self, modality: str) -> list[Any]:
+        """One robosuite sensor per part of :meth:`flat_observation` (names ``OBS_NAMES``)."""
+        bounds = np.cumsum([0, 3, 3, 2, 3, 3, 2, 2])
+        out = []
+        for i, name in enumerate(self.OBS_NAMES):
+            lo, hi = int(bounds[i]), int(bounds[i + 1])
+
+            def part(obs_cache: dict, lo: int = lo, hi: int = hi) -> np.ndarray:
+                return self.flat_observation()[lo:hi]
+
+            part.__name__ = name
+            out.append(sensor(modality=modality)(part))
+        return out
 
     def _reset_internal(self) -> None:
         super()._reset_internal()
@@ -287,6 +306,7 @@ class GripperPusher(ManipulationEnv):
             start = "table" if self.rng.random() < 0.5 else "in_hand"
         self.current_start = start
         self.grasp_count = 0
+        self._grasping = None
         self._held = None
         placement = self.placement_initializer.sample()
         for pos, quat, obj in placement.values():
@@ -328,12 +348,16 @@ class GripperPusher(ManipulationEnv):
         self.timestep = 0
         self.done = False
         self.grasp_count = 0
+        self._grasping = None
         return self._get_observations(force_update=True)
 
     # -- fast control and direct observations ------------------------------------------------------------
     def _pre_action(self, action: np.ndarray, policy_step: bool = False) -> None:
         if not self.fast_control or policy_step or self._held is None or not self._held.ready:
-            super()._pre_action(action, policy_step)
+            if self.fast_control and self.direct_obs and policy_step:
+                self._lean_control(action)
+            else:
+                super()._pre_action(action, policy_step)
             if self.fast_control and policy_step:
                 if self._held is None:
                     robot = self.robots[0]
@@ -342,6 +366,19 @@ class GripperPusher(ManipulationEnv):
                 self._held.capture()
             return
         self._held.apply()  # the gripper's command is constant over a control step: it stays in ctrl
+
+    def _lean_control(self, action: np.ndarray) -> None:
+        """robosuite's ``Robot.control`` for a policy step (stock controllers, same torques) without the
+        proprioception history it keeps for observables (eef force/acc buffers), which direct_obs skips."""
+        robot = self.robots[0]
+        cc = robot.composite_controller
+        cc.update_state()
+        cc.set_goal(action)
+        ctrl = self.sim.data.ctrl
+        rng = self.sim.model.actuator_ctrlrange
+        for part, applied in cc.run_controller(robot._enabled_parts).items():
+            idx = robot._ref_actuators_indexes_dict[part]
+            ctrl[idx] = np.clip(applied, rng[idx, 0], rng[idx, 1])
 
     def _update_observables(self, force: bool = False) -> None:
         if self.direct_obs and not force:
@@ -354,12 +391,12 @@ class GripperPusher(ManipulationEnv):
         return super()._get_observations(force_update=force_update)
 
     def _post_action(self, action: np.ndarray) -> tuple[float, bool, dict]:
+        self._grasping = None  # the contacts changed: reward() and the grasp test see this step's
         reward, done, info = super()._post_action(action)
         self.grasp_count = self.grasp_count + 1 if self.lifted_grasp() else 0
         return reward, done, info
 
-    OBS_NAMES = ("eef_pos", "eef_vel", "gripper_qpos", "block_pos", "block_minus_eef", "goal_xy",
-                 "goal_minus_block_xy")
+    OBS_NAMES = OBS_KEYS
     OBS_DIM = 18
 
     def flat_observation(self) -> np.ndarray:
@@ -388,7 +425,10 @@ class GripperPusher(ManipulationEnv):
         return float(self.table_offset[2])
 
     def grasping(self) -> bool:
-        return bool(self._check_grasp(gripper=self.robots[0].gripper["right"], object_geoms=self.block))
+        """Both finger pads touch the block (robosuite's ``_check_grasp``; cached until the next step)."""
+        if self._grasping is None:
+            self._grasping = bool(self._check_grasp(gripper=self.robots[0].gripper["right"], object_geoms=self.block))
+        return self._grasping
 
     def lifted_grasp(self) -> bool:
         """Both finger pads on the block and the block at least 1 cm off the table."""

@@ -27,6 +27,30 @@ from hirl.envs.base import Expert, check_skill
 
 SKILLS = ("grasp", "push")
 SKILL_START = {0: "table", 1: "in_hand"}
+OBS_KEYS = ("eef_pos", "eef_vel", "gripper_qpos", "block_pos", "block_minus_eef", "goal_xy", "goal_minus_block_xy")
+"""The observation's parts, in order (3+3+2+3+3+2+2 = 18 floats); also robosuite observables of the env, so
+a robomimic file of this env lists them under ``obs/``."""
+ROBOSUITE_NAME = "GripperPusher"
+TASK_KWARGS = ("block_range", "goal_range", "goal_min_distance", "goal_radius", "grasp_hold", "drift_steps",
+               "table_full_size", "table_friction")
+
+
+def from_robosuite_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The gym env kwargs for a robosuite ``env_kwargs`` dict (as robomimic stores it), or ``ValueError``
+    saying which setting this env cannot reproduce."""
+    robots = kwargs.get("robots", "Panda")
+    robots = [robots] if isinstance(robots, str) else list(robots)
+    if robots != ["Panda"]:
+        raise ValueError(f"robots={robots}: hirl's gripper-pusher is built for one Panda")
+    ctrl = kwargs.get("controller_configs")
+    if ctrl is not None:
+        parts = ctrl.get("body_parts", {}) if isinstance(ctrl, dict) else {}
+        arm = parts.get("right", parts.get("arms", {}).get("right", ctrl)) if isinstance(ctrl, dict) else {}
+        if arm.get("type") != "OSC_POSITION":
+            raise ValueError(f"arm controller {arm.get('type')!r}: the demos' 4-D actions need OSC_POSITION")
+    if kwargs.get("control_freq", 20) != 20:
+        raise ValueError(f"control_freq={kwargs['control_freq']}: hirl's gripper-pusher runs at 20 Hz")
+    return {k: kwargs[k] for k in TASK_KWARGS if k in kwargs}
 
 
 class GripperPusherEnv(gym.Env):
@@ -37,7 +61,7 @@ class GripperPusherEnv(gym.Env):
 
     def __init__(self, *, start: str = "mixed", horizon: int = 80, fast_control: bool = True,
                  terminate_on_success: bool = False, render_mode: str | None = None,
-                 render_size: tuple[int, int] = (256, 256), camera: str = "frontview", **robosuite_kwargs: Any):
+                 render_size: tuple[int, int] = (256, 256), camera: str = "agentview", **robosuite_kwargs: Any):
         from hirl.envs.gripper_pusher import START_MODES, GripperPusher
 
         if start not in START_MODES:

@@ -31,7 +31,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from tqdm.auto import tqdm
 
 from hirl.checkpoint import load_checkpoint, save_checkpoint
@@ -158,7 +158,7 @@ class IntentionGAN:
         self.act_dim = int(act_space.shape[0])
 
         fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space) for _ in range(config.n_envs)]
-        self.venv = DummyVecEnv(fns)
+        self.venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
         self.venv.seed(config.seed)
         tb = str(self.out / "tb")
         self.learner = build_learner(config, self.venv, tb, self.obs_dim)

@@ -1,0 +1,108 @@
+"""Gripper-pusher simulation speed and faithfulness, measured side by side in one run.
+
+Prints env steps/s of
+  1. stock robosuite Lift (Panda, OSC_POSITION, 20 Hz control, 2 ms physics, no cameras, hard_reset=False),
+  2. the gripper-pusher on robosuite's stock controller path (fast_control=False),
+  3. the gripper-pusher's gymnasium env as training uses it (held-matrix OSC, direct observations),
+with the ratios to (1); then the end-effector deviation of the fast path from the stock one on a fixed
+100-step scripted action sequence (same seed, same start), and the scripted experts' success on both paths.
+
+    python benchmarks/gripper_pusher_speed.py [--steps 600] [--episodes 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def scripted_actions(n: int = 100) -> np.ndarray:
+    """A fixed free-space sequence: the hand sweeps +-10 cm around its start, the gripper opens/closes."""
+    k = np.arange(n)
+    return np.stack([0.4 * np.cos(k / 6.0), 0.4 * np.sin(k / 5.0), 0.3 * np.cos(k / 8.0),
+                     np.where((k // 25) % 2 == 0, -1.0, 1.0)], 1)
+
+
+def rate(step, reset, steps: int, episode: int = 100) -> float:
+    rng = np.random.default_rng(0)
+    reset()
+    t = time.perf_counter()
+    for i in range(steps):
+        step(rng.uniform(-1, 1, 4))
+        if (i + 1) % episode == 0:
+            reset()
+    return steps / (time.perf_counter() - t)
+
+
+def eef_path(fast: bool, actions: np.ndarray, seed: int = 0) -> np.ndarray:
+    from hirl.envs.gripper_pusher_gym import GripperPusherEnv
+
+    env = GripperPusherEnv(start="table", horizon=len(actions), fast_control=fast)
+    env.reset(seed=seed)
+    path = []
+    for a in actions:
+        env.step(a)
+        path.append(env.sim_env.eef_position)
+    env.close()
+    return np.array(path)
+
+
+def expert_success(fast: bool, episodes: int) -> list[float]:
+    from hirl.envs.gripper_pusher_gym import GripperPusherEnv
+
+    env = GripperPusherEnv(fast_control=fast)
+    out = []
+    for skill in (0, 1):
+        rng = np.random.default_rng(skill)
+        ok = 0
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=1000 + ep, options=env.skill_reset_options(skill))
+            expert = env.make_expert(skill, rng)
+            done = False
+            while not done:
+                obs, _, term, trunc, info = env.step(expert(obs))
+                done = term or trunc
+            ok += bool(info["skill_success"][skill])
+        out.append(ok / episodes)
+    env.close()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--episodes", type=int, default=20)
+    args = ap.parse_args()
+
+    import robosuite
+
+    from hirl.envs.gripper_pusher import GripperPusher, osc_position_config
+    from hirl.envs.gripper_pusher_gym import GripperPusherEnv
+
+    common = {"robots": "Panda", "has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False,
+              "hard_reset": False, "ignore_done": True, "control_freq": 20, "seed": 0}
+    lift = robosuite.make("Lift", controller_configs=osc_position_config(), **common)
+    r_lift = rate(lift.step, lift.reset, args.steps)
+    lift.close()
+    stock = GripperPusher(**common)
+    r_stock = rate(stock.step, stock.reset, args.steps)
+    stock.close()
+    gym_env = GripperPusherEnv(horizon=10**9)
+    r_fast = rate(gym_env.step, lambda: gym_env.reset(seed=0), args.steps)
+    gym_env.close()
+    print(f"stock robosuite Lift (OSC_POSITION)        {r_lift:8.0f} steps/s   1.00x")
+    print(f"gripper-pusher, stock controller path      {r_stock:8.0f} steps/s   {r_stock / r_lift:.2f}x")
+    print(f"gripper-pusher gym env, fast path          {r_fast:8.0f} steps/s   {r_fast / r_lift:.2f}x")
+
+    acts = scripted_actions(100)
+    dev = np.linalg.norm(eef_path(False, acts) - eef_path(True, acts), axis=1)
+    print(f"end-effector deviation, fast vs stock, 100 scripted steps: max {1000 * dev.max():.2f} mm, "
+          f"mean {1000 * dev.mean():.2f} mm")
+    s_stock, s_fast = expert_success(False, args.episodes), expert_success(True, args.episodes)
+    print(f"expert success over {args.episodes} episodes (grasp, push): stock {s_stock}, fast {s_fast}")
+
+
+if __name__ == "__main__":
+    main()

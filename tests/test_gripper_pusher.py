@@ -1,0 +1,209 @@
+"""The robosuite gripper-pusher: robosuite env, gymnasium env, fast controller, experts, robomimic files."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import h5py
+import numpy as np
+import pytest
+
+robosuite = pytest.importorskip("robosuite")
+
+from hirl.envs.gripper_pusher import GripperPusher, osc_position_config  # noqa: E402
+from hirl.envs.gripper_pusher_gym import OBS_KEYS, GripperPusherEnv  # noqa: E402
+
+
+def scripted(n: int = 100) -> np.ndarray:
+    k = np.arange(n)
+    return np.stack([0.4 * np.cos(k / 6.0), 0.4 * np.sin(k / 5.0), 0.3 * np.cos(k / 8.0),
+                     np.where((k // 25) % 2 == 0, -1.0, 1.0)], 1)
+
+
+def test_robosuite_make_by_name_and_observables_match_the_flat_observation():
+    env = robosuite.make("GripperPusher", robots="Panda", controller_configs=osc_position_config(),
+                         has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False,
+                         hard_reset=False, seed=0)
+    assert isinstance(env, GripperPusher) and env.action_dim == 4
+    obs = env.reset()
+    for a in scripted(5):
+        obs, *_ = env.step(a)
+    flat = np.concatenate([obs[k] for k in OBS_KEYS])
+    # robosuite samples its observables at a substep near the end of the control step, not after the last
+    np.testing.assert_allclose(flat, env.flat_observation(), atol=1e-3)
+    assert {"block_pos", "goal_pos", "robot0_eef_pos"} <= set(obs)
+    env.close()
+
+
+def test_horizon_is_a_truncation_not_a_termination():
+    env = GripperPusherEnv(horizon=7)
+    env.reset(seed=0)
+    for t in range(7):
+        _, _, term, trunc, _ = env.step(np.zeros(4, np.float32))
+        assert not term
+        assert trunc == (t == 6)
+
+
+def test_reset_seed_reseeds_placement_goal_and_arm():
+    env = GripperPusherEnv()
+    a, _ = env.reset(seed=5)
+    env.reset(seed=6)
+    b, _ = env.reset(seed=5)
+    c, _ = env.reset(seed=6)
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a[8:11], c[8:11])  # block
+    assert not np.allclose(a[14:16], c[14:16])  # goal
+    assert not np.allclose(a[0:3], c[0:3])  # hand start
+    # a fresh env with the same seed: the same episode (robosuite's own GymWrapper gives neither)
+    other = GripperPusherEnv()
+    np.testing.assert_array_equal(other.reset(seed=5)[0], a)
+
+
+def test_start_modes():
+    env = GripperPusherEnv()
+    _, info = env.reset(seed=0, options={"start": "table"})
+    e = env.sim_env
+    assert info["start"] == "table" and not e.grasping()
+    assert abs(e.block_position[2] - (e.table_height + e.block_half)) < 0.005
+    _, info = env.reset(seed=0, options={"start": "in_hand"})
+    assert info["start"] == "in_hand" and e.lifted_grasp()
+    for _ in range(10):  # the closed gripper keeps it
+        env.step(np.array([0.3, 0, 0, 1], np.float32))
+    assert e.grasped()
+    starts = {env.reset(seed=s)[1]["start"] for s in range(12)}
+    assert starts == {"table", "in_hand"}  # "mixed" is the default
+    with pytest.raises(ValueError, match="start"):
+        env.reset(options={"start": "floor"})
+
+
+def test_fast_controller_is_faithful_to_the_stock_one():
+    def path(fast: bool) -> np.ndarray:
+        env = GripperPusherEnv(start="table", fast_control=fast)
+        env.reset(seed=0)
+        out = []
+        for a in scripted(100):
+            env.step(a)
+            out.append(env.sim_env.eef_position)
+        return np.array(out)
+
+    stock, fast = path(False), path(True)
+    assert np.ptp(stock, axis=0).min() > 0.04  # the hand really moved
+    assert np.linalg.norm(stock - fast, axis=1).max() < 0.005
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_experts_on_both_controller_paths(fast):
+    env = GripperPusherEnv(fast_control=fast)
+    rng = np.random.default_rng(0)
+    for skill in (0, 1):
+        for ep in range(3):
+            obs, _ = env.reset(seed=50 + ep, options=env.skill_reset_options(skill))
+            expert = env.make_expert(skill, rng)
+            done = False
+            while not done:
+                obs, _, term, trunc, info = env.step(expert(obs))
+                done = term or trunc
+            assert info["skill_success"][skill], (skill, ep)
+            if skill == 0:
+                assert not info["skill_success"][1]
+
+
+def test_full_task_success_terminates_when_asked():
+    env = GripperPusherEnv(start="in_hand", terminate_on_success=True)
+    obs, _ = env.reset(seed=1)
+    expert = env.make_expert(1, np.random.default_rng(0))
+    for _ in range(80):
+        obs, r, term, trunc, info = env.step(expert(obs))
+        if term or trunc:
+            break
+    assert term and r == 1.0 and info["is_success"]
+
+
+def test_rendered_frame_shows_the_scene():
+    env = GripperPusherEnv(render_mode="rgb_array", render_size=(96, 96))
+    env.reset(seed=0, options={"start": "table"})
+    frame = env.render()
+    assert frame.shape == (96, 96, 3) and frame.dtype == np.uint8
+    assert frame.std() > 10 and 20 < frame.mean() < 235  # neither blank nor black nor noise-free
+    env.step(np.array([1, 1, -1, 1], np.float32))
+    for _ in range(5):
+        env.step(np.array([1, 1, -1, 1], np.float32))
+    moved = env.render()
+    assert np.abs(moved.astype(int) - frame).mean() > 0.5  # the arm moved in the picture
+    # noise would differ everywhere; a scene keeps most pixels (table, background)
+    assert (np.abs(moved.astype(int) - frame).max(-1) < 8).mean() > 0.5
+    env.close()
+
+
+def write_robomimic_file(path, episodes: int = 4) -> None:
+    """Demos recorded through robosuite itself (stock path, observation dicts), in robomimic's layout --
+    what robosuite's teleoperation + robomimic's conversion produce -- with no hirl keys or labels."""
+    cfg = osc_position_config()
+    kwargs = {"robots": ["Panda"], "controller_configs": cfg, "control_freq": 20, "has_renderer": False,
+              "has_offscreen_renderer": False, "use_camera_obs": False, "hard_reset": False}
+    env = robosuite.make("GripperPusher", **kwargs, seed=0)
+    gym_env = GripperPusherEnv()
+    rng = np.random.default_rng(0)
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        data.attrs["env_args"] = json.dumps({"env_name": "GripperPusher", "type": 1, "env_kwargs": kwargs})
+        total = 0
+        for i in range(episodes):
+            skill = i % 2
+            env.next_start = "table" if skill == 0 else "in_hand"
+            obs = env.reset()
+            expert = gym_env.make_expert(skill, rng)
+            rec: dict[str, list] = {k: [] for k in OBS_KEYS}
+            acts, states = [], []
+            for _ in range(60):
+                flat = np.concatenate([obs[k] for k in OBS_KEYS])
+                for k in OBS_KEYS:
+                    rec[k].append(obs[k])
+                states.append(env.sim.get_state().flatten())
+                a = expert(flat)
+                acts.append(a)
+                obs, *_ = env.step(a)
+            g = data.create_group(f"demo_{i}")
+            g.attrs["num_samples"] = len(acts)
+            for k, v in rec.items():
+                g.create_dataset(f"obs/{k}", data=np.array(v))
+            g.create_dataset("actions", data=np.array(acts, np.float64))
+            g.create_dataset("states", data=np.array(states))
+            g.create_dataset("rewards", data=np.zeros(len(acts)))
+            g.create_dataset("dones", data=np.zeros(len(acts), np.int64))
+            total += len(acts)
+        data.attrs["total"] = total
+    env.close()
+
+
+def test_robomimic_layout_file_feeds_discover(tmp_path):
+    from hirl.config import DiscoverConfig
+    from hirl.demos import load_demos
+    from hirl.options.trainer import IntentionGAN
+
+    path = tmp_path / "teleop.hdf5"
+    write_robomimic_file(path)
+    probe = gym.make("hirl/GripperPusher-v0")
+    demos = load_demos(path, env=probe)
+    assert demos.env_id == "hirl/GripperPusher-v0" and demos.obs.shape == (240, 18)
+    assert (demos.labels == -1).all()  # no hidden labels in a teleop file
+    cfg = DiscoverConfig(demos=path, out=tmp_path / "run", steps=512, n_steps=128, n_envs=2, progress=False,
+                         eval_episodes=0)
+    gan = IntentionGAN(config=cfg, demos=demos).learn()
+    assert gan.learner.num_timesteps >= 512
+
+
+def test_robomimic_file_with_another_controller_is_refused(tmp_path):
+    from hirl.demos import load_demos
+    from hirl.errors import DemoFileError
+
+    path = tmp_path / "pose.hdf5"
+    with h5py.File(path, "w") as f:
+        data = f.create_group("data")
+        ctrl = {"type": "BASIC", "body_parts": {"right": {"type": "OSC_POSE"}}}
+        data.attrs["env_args"] = json.dumps({"env_name": "GripperPusher", "type": 1,
+                                             "env_kwargs": {"robots": "Panda", "controller_configs": ctrl}})
+        data.create_dataset("demo_0/actions", data=np.zeros((3, 7)))
+    with pytest.raises(DemoFileError, match="OSC_POSITION"):
+        load_demos(path)
