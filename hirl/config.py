@@ -105,12 +105,10 @@ class DiscoverConfig:
     """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off). With lambda_I > 0
     it fits a mixture over the intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart)."""
     bc_coef: float = 0.0
-    """Weight of a behaviour-cloning term during the GAN (0 = off, the paper's method): after each generator
-    update, bc_updates Adam steps on -bc_coef * log pi(a_E | s_E, i*) over expert pairs, where i* is the
-    posterior's guess argmax p(i|s_E,a_E) (no labels). With lambda_I = 0 every intention clones the whole
-    mixture instead (see hirl.options.warmstart.bc_loss)."""
-    bc_updates: int = 4
-    """Behaviour-cloning minibatch steps per generator update (with bc_coef > 0)."""
+    """Weight of a behaviour-cloning term in the generator's actor loss (0 = off, the paper's method): every
+    gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
+    argmax p(i|s_E,a_E) (no labels). With lambda_I = 0 every intention clones the whole mixture instead.
+    ppo and sac only."""
     bc_coef_end: float = 0.0
     """BC weight at the end of training (linear from bc_coef; equal to bc_coef for a constant weight)."""
     checkpoint_every: int = 50_000
@@ -149,12 +147,13 @@ class DiscoverConfig:
         for key in ("disc_batch", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "buffer_size",
                     "disc_every", "torch_threads"):
             need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
-        for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts", "bc_steps",
-                    "bc_updates"):
+        for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts", "bc_steps"):
             need(getattr(self, key) >= 0, key, f"must be >= 0, got {getattr(self, key)}")
         need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
         need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
         need(self.bc_coef >= 0, "bc_coef", f"must be >= 0 (0 = off), got {self.bc_coef}")
+        need(self.generator != "trpo" or self.bc_coef == self.bc_coef_end == 0, "bc_coef",
+             "the BC term needs ppo or sac (TRPO's actor moves by line search)")
         need(self.bc_coef_end >= 0, "bc_coef_end", f"must be >= 0, got {self.bc_coef_end}")
         need(0 < self.gamma <= 1, "gamma", f"must be in (0, 1], got {self.gamma}")
         if self.env_kwargs is not None:

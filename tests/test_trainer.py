@@ -181,3 +181,30 @@ def test_bc_warm_start_fits_the_demos(tmp_path, pm_demos, generator):
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
     curve = gan.warm_start()
     assert curve[-1] < curve[0] - 0.3  # negative log-likelihood of the expert actions fell
+
+
+@pytest.mark.parametrize("generator", ["ppo", "sac"])
+def test_bc_term_is_part_of_every_actor_step(tmp_path, pm_demos, generator):
+    """bc_coef > 0 adds BC's gradient to the generator's own steps: the expert NLL falls far more than
+    without it, over the same steps and seed."""
+    def nll_after(bc: float) -> tuple[float, float]:
+        cfg = _cfg(tmp_path / f"{generator}{bc}", pm_demos, generator=generator, bc_coef=bc, bc_coef_end=bc,
+                   steps=3072 if generator == "ppo" else 1536)
+        gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
+        torch.manual_seed(0)
+        with torch.no_grad():
+            before = float(gan.bc_nll())
+        gan.learn()
+        torch.manual_seed(0)
+        with torch.no_grad():
+            return before, float(gan.bc_nll())
+
+    b0, off = nll_after(0.0)
+    b1, on = nll_after(1.0)
+    assert b0 == pytest.approx(b1)  # same start
+    assert on < 0.5 * off, (off, on)
+
+
+def test_bc_term_refused_for_trpo():
+    with pytest.raises(ConfigError, match="bc_coef"):
+        DiscoverConfig(generator="trpo", bc_coef=0.5)

@@ -196,6 +196,9 @@ class IntentionGAN:
         self.updates = 0
         self.wall_time = 0.0
         self.bc_curve: list[float] = []
+        self._bc_sum, self._bc_count = 0.0, 0
+        if config.bc_coef > 0 or config.bc_coef_end > 0:
+            self._install_bc()
 
     def _policy_actions(self, act: torch.Tensor) -> torch.Tensor:
         """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1])."""
@@ -223,53 +226,80 @@ class IntentionGAN:
         frac = min(1.0, step / max(1, c.steps))
         return c.bc_coef + frac * (c.bc_coef_end - c.bc_coef)
 
-    def bc_update(self, step: int) -> dict[str, float]:
-        """Behaviour cloning during the GAN (``bc_coef``): expert pairs, intentions guessed by the posterior.
+    def bc_nll(self) -> torch.Tensor:
+        """Behaviour-cloning loss on an expert minibatch (with gradients), intentions guessed by the posterior.
 
         lambda_I > 0: each expert pair trains the intention the posterior assigns it (argmax p(i|s,a), or the
         posterior mean for continuous codes) -- the posterior is trained on the policy's own pairs, so this
         sharpens what each intention already does, with no labels. lambda_I = 0 (GAIL): every intention
         clones every pair, so the baseline gets the same term without the latent structure.
+        PPO: a Gaussian NLL of the mean with the policy's std held fixed (BC must not shrink exploration);
+        SAC: the squashed Gaussian's log-likelihood.
         """
-        from hirl.options.warmstart import mixture_log_probs, policy_log_prob
-
         c = self.config
-        weight = self.bc_weight(step)
-        if weight <= 0 or c.bc_updates == 0:
+        ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.batch_size))
+        s, a_env = self.expert_obs[ei], self.expert_act[ei]
+        a = self._policy_actions(a_env)
+        if c.lambda_i > 0:
+            guess = self.posterior.predict(s, a_env)
+            codes = (torch.nn.functional.one_hot(guess, self.space.num_intentions).float()
+                     if self.space.categorical else guess.reshape(len(s), -1))
+            return self._nll(torch.cat([s, codes], 1), a).mean()
+        grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
+        n, m = len(s), len(grid)
+        big = torch.cat([s.repeat_interleave(m, 0), grid.repeat(n, 1)], 1)
+        return self._nll(big, a.repeat_interleave(m, 0)).mean()
+
+    def _nll(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        if isinstance(self.learner, SAC):
+            from hirl.options.warmstart import policy_log_prob
+
+            return -policy_log_prob(self.learner.policy)(obs, act)
+        dist = self.learner.policy.get_distribution(obs).distribution
+        z = (act - dist.mean) / dist.stddev.detach()
+        return 0.5 * z.pow(2).sum(-1)
+
+    def _install_bc(self) -> None:
+        """Add the BC gradient to every gradient step of the generator's actor (one loss: RL + bc_coef * BC).
+
+        A pre-step hook on the learner's optimizer (PPO: the policy's, SAC: the actor's): SB3 has computed
+        and clipped the RL gradient; the hook adds bc_weight * grad(BC), clips the sum to the same norm and
+        lets the step go on. (Interleaving separate BC steps between updates was measured to fail: the
+        rollouts then come from a policy the RL update keeps pulling away from, and the final policy --
+        the one without the last BC nudge -- was far worse than the training curves.)
+        """
+        if self.config.generator == "trpo":
+            raise HirlError("bc_coef: the BC term needs a gradient-step actor (ppo or sac); TRPO's actor "
+                            "moves by line search")
+        sac = isinstance(self.learner, SAC)
+        opt = self.learner.actor.optimizer if sac else self.learner.policy.optimizer
+        params = list(self.learner.actor.parameters()) if sac else list(self.learner.policy.parameters())
+        max_norm = getattr(self.learner, "max_grad_norm", None)
+
+        def hook(optimizer: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
+            weight = self.bc_weight(self.learner.num_timesteps)
+            if weight <= 0:
+                return
+            with torch.enable_grad():
+                nll = self.bc_nll()
+                if not torch.isfinite(nll):
+                    raise NonFiniteError(f"behaviour-cloning loss is {float(nll)} at env step "
+                                         f"{self.learner.num_timesteps}")
+                (weight * nll).backward()
+            if max_norm is not None:
+                torch.nn.utils.clip_grad_norm_(params, max_norm)
+            self._bc_sum += float(nll.detach())
+            self._bc_count += 1
+
+        opt.register_step_pre_hook(hook)
+
+    def bc_stats(self) -> dict[str, float]:
+        """Mean BC loss since the last call, and the current weight (empty when BC is off)."""
+        if not self._bc_count:
             return {}
-        policy = self.learner.policy
-        # the learner's own Adam: its moment estimates are the generator's, so bc_coef weighs BC against the
-        # RL loss (a separate Adam would make the weight meaningless). PPO/TRPO: the mean only, not log std.
-        # (TRPO's actor moves by line search; its Adam sees only BC's gradients on the actor, so there the
-        # weight does not matter, only bc_updates and the learning rate.)
-        opt = self.learner.actor.optimizer if isinstance(self.learner, SAC) else policy.optimizer
-        log_std = getattr(policy, "log_std", None)
-        log_prob = policy_log_prob(policy)
-        losses = []
-        policy.set_training_mode(True)
-        for _ in range(c.bc_updates):
-            ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.disc_batch))
-            s, a_env = self.expert_obs[ei], self.expert_act[ei]
-            a = self._policy_actions(a_env)
-            if c.lambda_i > 0:
-                guess = self.posterior.predict(s, a_env)
-                codes = (torch.nn.functional.one_hot(guess, self.space.num_intentions).float()
-                         if self.space.categorical else guess)
-                nll = -log_prob(torch.cat([s, codes], 1), a).mean()
-            else:
-                grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
-                nll = -mixture_log_probs(log_prob, s, a, grid).mean()
-            if not torch.isfinite(nll):
-                raise NonFiniteError(f"behaviour-cloning loss is {float(nll)} at env step {step}")
-            opt.zero_grad()
-            (weight * nll).backward()
-            if isinstance(log_std, torch.nn.Parameter):
-                log_std.grad = None
-            opt.step()
-            losses.append(float(nll.detach()))
-        policy.zero_grad(set_to_none=True)
-        policy.set_training_mode(False)
-        return {"bc/nll": float(np.mean(losses)), "bc/weight": weight}
+        out = {"bc/nll": self._bc_sum / self._bc_count, "bc/weight": self.bc_weight(self.learner.num_timesteps)}
+        self._bc_sum, self._bc_count = 0.0, 0
+        return out
 
     # -- seeding ---------------------------------------------------------------------------------------------
     @staticmethod
@@ -485,14 +515,11 @@ class _GANCallback(BaseCallback):
         self.last_disc = 0
         self.ep_returns: np.ndarray | None = None
         self._on_policy = False
-        self.start_step = 0
-        self.bc_stats: dict[str, float] = {}
 
     def _on_training_start(self) -> None:
         c = self.gan.config
         self.last_ckpt = self.model.num_timesteps
         self.last_disc = self.model.num_timesteps
-        self.start_step = self.model.num_timesteps
         if self.progress:
             self.bar = tqdm(total=c.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
                             position=c.progress_position,
@@ -537,7 +564,7 @@ class _GANCallback(BaseCallback):
                 obs, act = rb.recent(max(gan.config.disc_batch, gan.config.disc_every * gan.config.n_envs), gan.rng)
                 low, high = gan.env_action_space.low, gan.env_action_space.high
                 stats = gan.update_networks(obs, low + 0.5 * (act + 1.0) * (high - low), step)
-                stats.update(gan.bc_update(step))
+                stats.update(gan.bc_stats())
                 self._log(stats)
         if self.bar is not None:
             self.bar.update(min(self.model.num_timesteps, self.bar.total) - self.bar.n)
@@ -545,9 +572,6 @@ class _GANCallback(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         gan = self.gan
-        if self._on_policy and self.model.num_timesteps > self.start_step:
-            # after the generator's update, before the next rollout: the rollout's log-probs stay on-policy
-            self.bc_stats = gan.bc_update(self.model.num_timesteps)
         if self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
             self.last_ckpt = self.model.num_timesteps
             gan.save_checkpoint()
@@ -566,7 +590,7 @@ class _GANCallback(BaseCallback):
         stats = gan.update_networks(obs, act, self.model.num_timesteps)
         relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"])
         stats.update(gan.reward_fn.last_stats)
-        stats.update(self.bc_stats)
+        stats.update(gan.bc_stats())
         self._log(stats)
 
     def _log(self, stats: dict[str, float]) -> None:
