@@ -204,7 +204,7 @@ def write_demos(
     return path
 
 
-def _read_obs(path: str, demo: str, g: h5py.Group, obs_keys: list[str] | None) -> np.ndarray:
+def _read_obs(path: str, demo: str, g: h5py.Group, obs_keys: list[str] | tuple[str, ...] | None) -> np.ndarray:
     if "obs" not in g:
         raise DemoFileError(path, "missing dataset", demo=demo, key="obs",
                             fix="every demo needs obs and actions")

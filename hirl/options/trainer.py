@@ -31,6 +31,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from tqdm.auto import tqdm
 
@@ -255,7 +256,10 @@ class IntentionGAN:
             from hirl.options.warmstart import policy_log_prob
 
             return -policy_log_prob(self.learner.policy)(obs, act)
-        dist = self.learner.policy.get_distribution(obs).distribution
+        policy = self.learner.policy
+        assert isinstance(policy, ActorCriticPolicy)
+        dist = policy.get_distribution(obs).distribution
+        assert isinstance(dist, torch.distributions.Normal)
         z = (act - dist.mean) / dist.stddev.detach()
         return 0.5 * z.pow(2).sum(-1)
 
@@ -271,9 +275,11 @@ class IntentionGAN:
         if self.config.generator == "trpo":
             raise HirlError("bc_coef: the BC term needs a gradient-step actor (ppo or sac); TRPO's actor "
                             "moves by line search")
-        sac = isinstance(self.learner, SAC)
-        opt = self.learner.actor.optimizer if sac else self.learner.policy.optimizer
-        params = list(self.learner.actor.parameters()) if sac else list(self.learner.policy.parameters())
+        learner = self.learner
+        if isinstance(learner, SAC):
+            opt, params = learner.actor.optimizer, list(learner.actor.parameters())
+        else:
+            opt, params = learner.policy.optimizer, list(learner.policy.parameters())
         max_norm = getattr(self.learner, "max_grad_norm", None)
 
         def hook(optimizer: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
