@@ -155,7 +155,8 @@ def cmd_report(cfg: ReportConfig) -> Path:
 
     if not cfg.libraries:
         raise HirlError("name at least one option library directory")
-    path = write_report(list(cfg.libraries), cfg.out, episodes=cfg.episodes, seed=cfg.seed)
+    path = write_report(list(cfg.libraries), cfg.out, episodes=cfg.episodes, seed=cfg.seed,
+                        switch_episodes=cfg.switch_episodes)
     _say(f"report: {path}")
     return path
 

@@ -275,6 +275,8 @@ class ReportConfig:
     """Directory for the figures and report.md."""
     episodes: int = 10
     """Episodes per intention for the rollout figures."""
+    switch_episodes: int = 100
+    """Episodes of the manual switch (chained tasks such as the gripper-pusher)."""
     seed: int = 20_000
     """Seed of the first rollout episode."""
 

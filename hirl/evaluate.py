@@ -242,3 +242,60 @@ def format_table(m: dict[str, Any]) -> str:
         lines.append(f"segmentation of the demos by p(i|s,a): NMI {m['segmentation_nmi']:.2f}, "
                      f"matched accuracy {m['segmentation_accuracy']:.2f}")
     return "\n".join(lines)
+
+
+def full_task_kwargs(library: OptionLibrary) -> dict[str, Any] | None:
+    """The env kwargs of the env's full task (``FULL_TASK`` on the env class: the gripper-pusher's grasp
+    then push from the table), or None for envs whose skills are not chained."""
+    env = library.make_env()
+    task = getattr(env.unwrapped, "FULL_TASK", None)
+    env.close()
+    return None if task is None else dict(task)
+
+
+def matched_intentions(library: OptionLibrary) -> list[int]:
+    """Intention matched to each skill, from the library's stored metrics (``hirl evaluate`` writes them)."""
+    m = library.metrics or {}
+    got = m.get("matched_intention")
+    if not got or any(g is None for g in got):
+        raise ValueError(f"option library {library.path}: no intention matched to every skill in its metrics; "
+                         "run `hirl evaluate` on it first")
+    return [int(g) for g in got]
+
+
+def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30_000, deterministic: bool = True,
+                  order: tuple[int, ...] = (0, 1)) -> dict[str, Any]:
+    """The paper's manual switch on the full task: run the intention matched to skill ``order[0]`` until
+    that skill's success test holds, then the next one's, ...; success = the task's ``is_success`` at the end.
+    Episodes are seeded ``seed .. seed+episodes-1`` and run in lockstep."""
+    task = full_task_kwargs(library)
+    if task is None:
+        raise ValueError(f"{library.env_id} has no chained full task (no FULL_TASK on the env)")
+    plan = [matched_intentions(library)[k] for k in order]
+    envs = [library.make_env(**task) for _ in range(episodes)]
+    obs = np.stack([env.reset(seed=seed + e)[0] for e, env in enumerate(envs)])
+    phase = np.zeros(episodes, int)
+    switched_at = np.full(episodes, -1)
+    alive = np.ones(episodes, bool)
+    success = np.zeros(episodes, bool)
+    t = 0
+    while alive.any():
+        codes = np.stack([library.intention.encode(plan[p]) for p in phase])
+        actions = library.act_codes(obs, codes, deterministic=deterministic)
+        for j in np.flatnonzero(alive):
+            o, _, term, trunc, info = envs[j].step(actions[j])
+            obs[j] = o
+            skill = order[phase[j]]
+            if phase[j] < len(order) - 1 and info["skill_success"][skill]:
+                phase[j] += 1
+                switched_at[j] = t
+            success[j] = bool(info.get("is_success", False))
+            if term or trunc:
+                alive[j] = False
+        t += 1
+    for env in envs:
+        env.close()
+    return {"manual_switch_success": float(success.mean()), "manual_switch_episodes": episodes,
+            "manual_switch_seed": seed, "manual_switch_plan": plan, "manual_switch_task": task,
+            "switched_fraction": float((switched_at >= 0).mean()),
+            "mean_switch_step": float(switched_at[switched_at >= 0].mean()) if (switched_at >= 0).any() else None}

@@ -7,6 +7,8 @@
   each intention during training (scoring only; training never saw it).
 - ``heatmap.png`` (Fig. 4 right): where the effector went, per intention, in one scene.
 - ``training.png``: the paper's two instability signs, discriminator accuracy and posterior loss.
+- ``time_lapse.png`` and ``switch.gif`` (Fig. 6, chained tasks such as the gripper-pusher): the manual
+  switch -- the grasp intention until grasped, then the push intention -- and its success rate.
 - ``report.md``: the metrics table of each library and the figures.
 """
 
@@ -167,7 +169,7 @@ def training_curves(libs: list[OptionLibrary], path: Path) -> Path | None:
 
 
 def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathLike[str], *, episodes: int = 10,
-                 seed: int = 20_000) -> Path:
+                 seed: int = 20_000, switch_episodes: int = 100) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     libs = []
@@ -182,7 +184,19 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
         ("Effector heatmap per intention (paper Fig. 4 right)", heatmap(libs[0], out / "heatmap.png", seed=seed)),
         ("Instability signs", training_curves(libs, out / "training.png")),
     ]
+    from hirl.evaluate import full_task_kwargs, manual_switch
+
+    switch: dict[str, Any] | None = None
+    if full_task_kwargs(libs[0]) is not None and libs[0].metrics:
+        switch = manual_switch(libs[0], episodes=switch_episodes, seed=seed + 10_000)
+        figs.append(("Manual switch, grasp then push (paper Fig. 6); video: switch.gif",
+                     time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
     lines = ["# hirl report", ""]
+    if switch is not None:
+        lines += [f"Manual switch on the full task ({switch['manual_switch_task']}): success "
+                  f"{switch['manual_switch_success']:.2f} over {switch['manual_switch_episodes']} episodes "
+                  f"(seeds {switch['manual_switch_seed']}..), intentions {switch['manual_switch_plan']}, "
+                  f"switched in {switch['switched_fraction']:.2f} of them.", ""]
     summary: list[dict[str, Any]] = []
     for lib in libs:
         lines += [f"## {lib.path}", ""]
@@ -196,7 +210,60 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
     for title, p in figs:
         if p is not None:
             lines += [f"## {title}", "", f"![{title}]({p.name})", ""]
+    if switch is not None and summary:
+        summary[0].update(switch)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     path = out / "report.md"
     path.write_text("\n".join(lines))
+    return path
+
+
+def switch_episode_frames(lib: OptionLibrary, *, seed: int = 30_000, size: tuple[int, int] = (256, 256),
+                          every: int = 2) -> tuple[list[np.ndarray], list[int], int]:
+    """Frames of one manual-switch episode on the full task (every ``every`` steps), the step of each frame,
+    and the step where the switch happened (-1: never)."""
+    from hirl.evaluate import full_task_kwargs, matched_intentions
+
+    task = full_task_kwargs(lib)
+    assert task is not None
+    plan = matched_intentions(lib)
+    env = lib.make_env(**task, render_mode="rgb_array", render_size=size)
+    obs, _ = env.reset(seed=seed)
+    frames, steps = [env.render()], [0]
+    phase, switched, t, done = 0, -1, 0, False
+    while not done:
+        action = lib.act(obs, plan[phase])
+        obs, _, term, trunc, info = env.step(action)
+        t += 1
+        if phase == 0 and info["skill_success"][0]:
+            phase, switched = 1, t
+        if t % every == 0 or term or trunc:
+            frames.append(env.render())
+            steps.append(t)
+        done = term or trunc
+    env.close()
+    return frames, steps, switched
+
+
+def time_lapse(lib: OptionLibrary, path: Path, gif: Path | None = None, *, seed: int = 30_000,
+               panels: int = 6) -> Path:
+    """Fig. 6 of the paper: the manual switch (grasp intention, then push intention) as a strip of frames;
+    with ``gif`` also the whole episode as an animated GIF (20 fps / ``every``)."""
+    frames, steps, switched = switch_episode_frames(lib, seed=seed)
+    pick = np.linspace(0, len(frames) - 1, panels).round().astype(int)
+    fig, axes = plt.subplots(1, panels, figsize=(2.4 * panels, 2.6))
+    for ax, i in zip(axes, pick, strict=True):
+        ax.imshow(frames[i])
+        tag = "grasp" if switched < 0 or steps[i] < switched else "push"
+        ax.set_title(f"t={steps[i]} ({tag})", fontsize=9)
+        ax.axis("off")
+    fig.suptitle(f"manual switch: grasp intention until grasped (t={switched}), then push intention", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    if gif is not None:
+        from PIL import Image
+
+        imgs = [Image.fromarray(f) for f in frames]
+        imgs[0].save(gif, save_all=True, append_images=imgs[1:], duration=100, loop=0)
     return path

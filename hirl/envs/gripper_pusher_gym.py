@@ -58,6 +58,8 @@ class GripperPusherEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}  # noqa: RUF012
     skill_names = SKILLS
+    FULL_TASK = {"start": "table", "horizon": 160}  # noqa: RUF012
+    """The chained task (grasp, then push, from the table), for the manual switch and composition."""
 
     def __init__(self, *, start: str = "mixed", horizon: int = 80, fast_control: bool = True,
                  terminate_on_success: bool = False, render_mode: str | None = None,
