@@ -229,7 +229,11 @@ def switch_episode_frames(lib: OptionLibrary, *, seed: int = 30_000, size: tuple
     plan = matched_intentions(lib)
     env = lib.make_env(**task, render_mode="rgb_array", render_size=size)
     obs, _ = env.reset(seed=seed)
-    frames, steps = [env.render()], [0]
+
+    def frame() -> np.ndarray:
+        return np.asarray(env.render())
+
+    frames, steps = [frame()], [0]
     phase, switched, t, done = 0, -1, 0, False
     while not done:
         action = lib.act(obs, plan[phase])
@@ -238,7 +242,7 @@ def switch_episode_frames(lib: OptionLibrary, *, seed: int = 30_000, size: tuple
         if phase == 0 and info["skill_success"][0]:
             phase, switched = 1, t
         if t % every == 0 or term or trunc:
-            frames.append(env.render())
+            frames.append(frame())
             steps.append(t)
         done = term or trunc
     env.close()
