@@ -181,6 +181,8 @@ def cmd_run(cfg: RunConfig) -> Path:
                   "intentions": cfg.intentions, "lambda_i": lam, "steps": cfg.steps, "seed": cfg.seed,
                   "generator": cfg.generator, "eval_episodes": cfg.eval_episodes, "resume": resume,
                   "force": True if not resume else cfg.force, "progress_position": pos}
+        if cfg.generator == "trpo" and "bc_coef" not in base:
+            values["bc_coef"] = 0.0  # TRPO's actor moves by line search: no BC term
         libs.append(run_dir / "library")
         if (run_dir / "library" / "library.json").exists() and not (cfg.force or cfg.resume):
             _say(f"{run_dir}/library exists; reusing it (--force retrains, --resume continues)")

@@ -104,13 +104,15 @@ class DiscoverConfig:
     bc_steps: int = 0
     """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off). With lambda_I > 0
     it fits a mixture over the intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart)."""
-    bc_coef: float = 0.0
-    """Weight of a behaviour-cloning term in the generator's actor loss (0 = off, the paper's method): every
+    bc_coef: float = 0.5
+    """Weight of a behaviour-cloning term in the generator's actor loss (0 = off: the paper's method). Every
     gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
-    argmax p(i|s_E,a_E) (no labels). With lambda_I = 0 every intention clones the whole mixture instead.
-    ppo and sac only."""
-    bc_coef_end: float = 0.0
-    """BC weight at the end of training (linear from bc_coef; equal to bc_coef for a constant weight)."""
+    argmax p(i|s_E,a_E) (no labels); with lambda_I = 0 every intention clones the whole mixture instead.
+    ppo and sac only (pass 0 with trpo). Reacher-2: success 0.68/0.76 at 3M without, 0.98/1.00 at 1M with."""
+    bc_batch: int = 256
+    """Expert pairs per BC minibatch (one per generator gradient step)."""
+    bc_coef_end: float | None = None
+    """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
     checkpoint_every: int = 50_000
     """Env steps between checkpoints (atomic; --resume continues from the last one)."""
     eval_episodes: int = 20
@@ -144,7 +146,7 @@ class DiscoverConfig:
              f"{self.reward_form!r}")
         for key in ("disc_lr", "posterior_lr", "learning_rate"):
             need(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
-        for key in ("disc_batch", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "buffer_size",
+        for key in ("disc_batch", "bc_batch", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "buffer_size",
                     "disc_every", "torch_threads"):
             need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
         for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts", "bc_steps"):
@@ -152,9 +154,10 @@ class DiscoverConfig:
         need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
         need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
         need(self.bc_coef >= 0, "bc_coef", f"must be >= 0 (0 = off), got {self.bc_coef}")
-        need(self.generator != "trpo" or self.bc_coef == self.bc_coef_end == 0, "bc_coef",
-             "the BC term needs ppo or sac (TRPO's actor moves by line search)")
-        need(self.bc_coef_end >= 0, "bc_coef_end", f"must be >= 0, got {self.bc_coef_end}")
+        need(self.generator != "trpo" or self.bc_coef == (self.bc_coef_end or 0) == 0, "bc_coef",
+             "the BC term needs ppo or sac (TRPO's actor moves by line search): pass --bc-coef 0 with trpo")
+        need(self.bc_coef_end is None or self.bc_coef_end >= 0, "bc_coef_end",
+             f"must be >= 0, got {self.bc_coef_end}")
         need(0 < self.gamma <= 1, "gamma", f"must be in (0, 1], got {self.gamma}")
         if self.env_kwargs is not None:
             parse_env_kwargs(self.env_kwargs)

@@ -18,7 +18,8 @@ from hirl.options.trainer import IntentionGAN
 
 def _cfg(tmp_path, demos, **kw):
     base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
-                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000)
+                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
+                bc_coef=0.0)  # the paper's loop; the BC term has its own tests
     base.update(kw)
     return DiscoverConfig(**base)
 

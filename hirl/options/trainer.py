@@ -198,7 +198,7 @@ class IntentionGAN:
         self.wall_time = 0.0
         self.bc_curve: list[float] = []
         self._bc_sum, self._bc_count = 0.0, 0
-        if config.bc_coef > 0 or config.bc_coef_end > 0:
+        if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
             self._install_bc()
 
     def _policy_actions(self, act: torch.Tensor) -> torch.Tensor:
@@ -225,7 +225,8 @@ class IntentionGAN:
     def bc_weight(self, step: int) -> float:
         c = self.config
         frac = min(1.0, step / max(1, c.steps))
-        return c.bc_coef + frac * (c.bc_coef_end - c.bc_coef)
+        end = c.bc_coef if c.bc_coef_end is None else c.bc_coef_end
+        return c.bc_coef + frac * (end - c.bc_coef)
 
     def bc_nll(self) -> torch.Tensor:
         """Behaviour-cloning loss on an expert minibatch (with gradients), intentions guessed by the posterior.
@@ -238,7 +239,7 @@ class IntentionGAN:
         SAC: the squashed Gaussian's log-likelihood.
         """
         c = self.config
-        ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.batch_size))
+        ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
         s, a_env = self.expert_obs[ei], self.expert_act[ei]
         a = self._policy_actions(a_env)
         if c.lambda_i > 0:
