@@ -61,41 +61,56 @@ def skill_starts(env: gym.Env) -> list[dict[str, Any]] | None:
     return None if all(o == opts[0] for o in opts) else opts
 
 
+MAX_PARALLEL_ENVS = 64
+"""At most this many envs are alive at once in a batched rollout (robosuite envs are heavy); the jobs run in
+waves that reuse them."""
+
+
 def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int,
-                     *, same_scene: bool = False, options: dict[str, Any] | None = None) -> Rollouts:
+                     *, same_scene: bool = False, options: dict[str, Any] | None = None,
+                     max_envs: int = MAX_PARALLEL_ENVS) -> Rollouts:
     """Run ``policy_fn(obs_batch, code_batch) -> actions`` for every code on episodes seeded
     ``seed .. seed+episodes-1`` (the same scenes for every code; all ``seed`` with ``same_scene``),
-    all in lockstep; ``options`` go to every reset."""
+    in lockstep waves of at most ``max_envs`` envs; ``options`` go to every reset."""
     jobs = [(p, e) for p in range(len(codes)) for e in range(episodes)]
-    envs = [make_env() for _ in jobs]
-    obs = np.stack([env.reset(seed=seed + (0 if same_scene else e), options=options)[0]
-                    for env, (_, e) in zip(envs, jobs, strict=True)])
-    scenes = [_scene(envs[i]) for i in range(episodes)]
-    code_arr = np.stack([codes[p] for p, _ in jobs]).astype(np.float32)
+    n_jobs = len(jobs)
+    envs = [make_env() for _ in range(min(n_jobs, max_envs))]
     k = len(skill_info(envs[0]).skill_names)
-    returns = np.zeros((len(jobs), k))
-    success = np.zeros((len(jobs), k), bool)
-    alive = np.ones(len(jobs), bool)
-    eff: list[np.ndarray] = []
-    while alive.any():
-        actions = policy_fn(obs, code_arr)
-        step_eff = np.full((len(jobs), 2), np.nan)
-        for j in np.flatnonzero(alive):
-            o, _, term, trunc, info = envs[j].step(actions[j])
-            obs[j] = o
-            returns[j] += info["skill_rewards"]
-            success[j] = info["skill_success"]
-            if "effector" in info:
-                step_eff[j] = np.asarray(info["effector"])[:2]
-            if term or trunc:
-                alive[j] = False
-        eff.append(step_eff)
+    returns = np.zeros((n_jobs, k))
+    success = np.zeros((n_jobs, k), bool)
+    paths: list[list[np.ndarray]] = [[] for _ in range(n_jobs)]
+    scenes: list[dict[str, Any]] = [{} for _ in range(episodes)]
+    for start in range(0, n_jobs, len(envs)):
+        wave = list(range(start, min(start + len(envs), n_jobs)))
+        obs = np.stack([envs[w].reset(seed=seed + (0 if same_scene else jobs[j][1]), options=options)[0]
+                        for w, j in enumerate(wave)])
+        for w, j in enumerate(wave):
+            if jobs[j][0] == 0:
+                scenes[jobs[j][1]] = _scene(envs[w])
+        code_arr = np.stack([codes[jobs[j][0]] for j in wave]).astype(np.float32)
+        alive = np.ones(len(wave), bool)
+        while alive.any():
+            actions = policy_fn(obs, code_arr)
+            for w in np.flatnonzero(alive):
+                j = wave[w]
+                o, _, term, trunc, info = envs[w].step(actions[w])
+                obs[w] = o
+                returns[j] += info["skill_rewards"]
+                success[j] = info["skill_success"]
+                paths[j].append(np.asarray(info["effector"], float)[:2] if "effector" in info
+                                else np.full(2, np.nan))
+                if term or trunc:
+                    alive[w] = False
     for env in envs:
         env.close()
     P = len(codes)
-    effector = np.stack(eff, 1).reshape(P, episodes, -1, 2)
+    t_max = max(len(p) for p in paths)
+    effector = np.full((n_jobs, t_max, 2), np.nan)
+    for j, p in enumerate(paths):
+        effector[j, :len(p)] = np.asarray(p)
     return Rollouts(codes=np.stack(codes), success=success.reshape(P, episodes, k),
-                    returns=returns.reshape(P, episodes, k), effector=effector, scenes=scenes)
+                    returns=returns.reshape(P, episodes, k), effector=effector.reshape(P, episodes, t_max, 2),
+                    scenes=scenes)
 
 
 def run_per_skill_start(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int) -> Rollouts:
