@@ -8,7 +8,8 @@ robots="Panda", ...)`` and robosuite's own tools (teleoperation, demo collection
 Scene: a table, a 4 cm block that slides on it, a flat visual goal disc; a Panda arm with its
 parallel gripper under robosuite's ``OSC_POSITION`` controller (4-D action: end-effector xyz delta,
 gripper), close to the paper's 4-DoF arm. Each reset samples the block, the goal and the arm's start
-pose (joint noise plus a short random drift of the hand).
+pose (joint noise plus a short random drift of the hand; in hand: a random point over the table where a
+grasp would have lifted the block).
 
 Start modes (``start``): ``"table"`` (block on the table; the grasping start and the full task),
 ``"in_hand"`` (block already held: the pushing start, "starting from the object already being
@@ -141,7 +142,8 @@ class GripperPusher(ManipulationEnv):
         block_range: half-width (m) of the square, centred on the table, where the block is placed.
         goal_range: half-widths (x, y) of the goal's region; goal_min_distance: from the block (xy).
         goal_radius: radius of the goal region. grasp_hold: steps a grasp must hold to count.
-        drift_steps: control steps of random hand drift at reset (the random start pose).
+        drift_steps: control steps of random hand drift at a table reset (the random start pose).
+        carry_steps: control steps that carry the held block to its random start at an in-hand reset.
     """
 
     def __init__(
@@ -186,6 +188,7 @@ class GripperPusher(ManipulationEnv):
         goal_radius: float = 0.05,
         grasp_hold: int = 5,
         drift_steps: int = 6,
+        carry_steps: int = 12,
     ):
         if start not in START_MODES:
             raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
@@ -204,6 +207,7 @@ class GripperPusher(ManipulationEnv):
         self.goal_radius = float(goal_radius)
         self.grasp_hold = int(grasp_hold)
         self.drift_steps = int(drift_steps)
+        self.carry_steps = int(carry_steps)
         self.block_half = 0.02
         self.goal_pos = np.zeros(3)
         self.current_start = "table" if start == "mixed" else start
@@ -320,8 +324,9 @@ class GripperPusher(ManipulationEnv):
         self.sim.model.body_pos[self.goal_body_id] = self.goal_pos
 
     def reset(self) -> OrderedDict:
-        """robosuite's reset, then the start mode's set-up: a short random drift of the hand (and, for
-        ``in_hand``, the block put between the fingers and the gripper closed on it)."""
+        """robosuite's reset, then the start mode's set-up: ``table``, a short random drift of the hand;
+        ``in_hand``, the block put between the fingers, the gripper closed on it and the hand carried to a
+        random point 5-11 cm over the block's table region (where a grasp ends)."""
         super().reset()
         self._in_reset = True
         try:
@@ -336,11 +341,20 @@ class GripperPusher(ManipulationEnv):
                 robot.gripper["right"].current_action = np.array([-1.0, 1.0])
                 self.sim.forward()
             grip_action = 1.0 if self.current_start == "in_hand" else -1.0
-            drift = self.rng.uniform(-1, 1, 3) * np.array([0.5, 0.5, 0.3])
             if self.current_start == "in_hand":
-                drift[2] = abs(drift[2])  # keep the held block off the table
-            for _ in range(self.drift_steps):
-                self.step(np.concatenate([drift, [grip_action]]))
+                # carry the held block to where a grasp leaves it: over the table's block region, lifted
+                # 7-13 cm -- the push skill then starts from the states the grasp skill ends in
+                xy = self.table_offset[:2] + self.rng.uniform(-1, 1, 2) * self.block_range
+                z = self.table_height + self.block_half + self.rng.uniform(0.05, 0.11)
+                target = np.array([xy[0], xy[1], z])
+                for _ in range(self.carry_steps):
+                    delta = (target - self.block_position) / 0.05
+                    n = float(np.linalg.norm(delta))
+                    self.step(np.concatenate([delta / max(1.0, n), [grip_action]]))
+            else:
+                drift = self.rng.uniform(-1, 1, 3) * np.array([0.5, 0.5, 0.3])
+                for _ in range(self.drift_steps):
+                    self.step(np.concatenate([drift, [grip_action]]))
             for _ in range(3):  # come to rest
                 self.step(np.array([0.0, 0.0, 0.0, grip_action]))
         finally:
