@@ -6,7 +6,8 @@ Measures, on the same env (hirl/MultiReacher-v0 with the intention wrapper), the
 hyper-parameters and network sizes, one torch thread:
   raw      env.step with random actions (the simulator bound)
   ppo      SB3 PPO.learn on the env's own (zero) reward
-  discover hirl's IntentionGAN.learn: PPO + discriminator/posterior updates + reward relabelling
+  discover hirl's IntentionGAN.learn: PPO + discriminator/posterior updates + reward relabelling, with its
+           defaults (BC term on) and with --bc-coef 0 (the paper's loss)
 and prints steps/s, the ratio discover/ppo (target >= 0.90, i.e. overhead <= 10 %) and discover
 over 1,000 steps/s, the `imitation` library's GAIL on Reacher measured on this machine (GUIDE §6; that
 library is not installed here, it pins old gymnasium/SB3).
@@ -64,7 +65,7 @@ def main() -> None:
             env.reset()
     raw = n / (time.perf_counter() - t)
 
-    rates: dict[str, list[float]] = {"ppo": [], "discover": []}
+    rates: dict[str, list[float]] = {"ppo": [], "discover": [], "discover_nobc": []}
     for rep in range(args.repeats):
         venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
         ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
@@ -73,19 +74,23 @@ def main() -> None:
         t = time.perf_counter()
         ppo.learn(args.steps)
         rates["ppo"].append(ppo.num_timesteps / (time.perf_counter() - t))
-        gan = IntentionGAN(config=DiscoverConfig(**{**cfg.to_dict(), "seed": rep, "out": f"{tmp}/run{rep}",
-                                                    "demos": demos_path, "policy_hidden": (64, 64),
-                                                    "disc_hidden": (64, 64), "posterior_hidden": (64, 64)}),
-                           demos=demos)
-        t = time.perf_counter()
-        gan.learn()
-        rates["discover"].append(gan.learner.num_timesteps / (time.perf_counter() - t))
+        for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0)):
+            gan = IntentionGAN(config=DiscoverConfig(**{**cfg.to_dict(), "seed": rep, "out": f"{tmp}/{key}{rep}",
+                                                        "demos": demos_path, "bc_coef": bc}), demos=demos)
+            t = time.perf_counter()
+            gan.learn()
+            rates[key].append(gan.learner.num_timesteps / (time.perf_counter() - t))
     ppo_r, disc_r = float(np.median(rates["ppo"])), float(np.median(rates["discover"]))
+    nobc_r = float(np.median(rates["discover_nobc"]))
     print(f"env {args.env} {kw}, {args.n_envs} envs, {args.steps} steps x {args.repeats} repeats, 1 torch thread")
     print(f"raw simulator      {raw:9.0f} steps/s")
     print(f"plain SB3 PPO      {ppo_r:9.0f} steps/s   (runs: {[round(r) for r in rates['ppo']]})")
-    print(f"hirl discover/PPO  {disc_r:9.0f} steps/s   (runs: {[round(r) for r in rates['discover']]})")
+    print(f"hirl discover      {disc_r:9.0f} steps/s   (defaults, BC term {cfg.bc_coef}; runs: "
+          f"{[round(r) for r in rates['discover']]})")
+    print(f"hirl discover, no BC {nobc_r:7.0f} steps/s   (--bc-coef 0, the paper's loss; runs: "
+          f"{[round(r) for r in rates['discover_nobc']]})")
     print(f"discover / PPO                 = {disc_r / ppo_r:.3f}   (overhead {100 * (1 - disc_r / ppo_r):.1f} %)")
+    print(f"discover without BC / PPO      = {nobc_r / ppo_r:.3f}   (overhead {100 * (1 - nobc_r / ppo_r):.1f} %)")
     print(f"discover / imitation GAIL ref  = {disc_r / IMITATION_GAIL_STEPS_PER_S:.2f}x  (ref 1,000 steps/s, GUIDE §6)")
     print(f"PPO / raw simulator            = {ppo_r / raw:.3f}")
 

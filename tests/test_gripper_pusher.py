@@ -207,3 +207,39 @@ def test_robomimic_file_with_another_controller_is_refused(tmp_path):
         data.create_dataset("demo_0/actions", data=np.zeros((3, 7)))
     with pytest.raises(DemoFileError, match="OSC_POSITION"):
         load_demos(path)
+
+
+@pytest.fixture(scope="module")
+def tiny_gp_library(tmp_path_factory):
+    """A barely trained option library on the gripper-pusher (the code paths, not the quality)."""
+    from hirl.config import DiscoverConfig
+    from hirl.demos import collect_demos, load_demos, write_demos
+    from hirl.options.trainer import IntentionGAN
+
+    d = tmp_path_factory.mktemp("gp")
+    write_demos(d / "gp.hdf5", collect_demos("hirl/GripperPusher-v0", episodes=4, seed=0, progress=False),
+                env_id="hirl/GripperPusher-v0")
+    cfg = DiscoverConfig(demos=d / "gp.hdf5", out=d / "run", steps=256, n_steps=128, progress=False, eval_episodes=0)
+    lib = IntentionGAN(config=cfg, demos=load_demos(d / "gp.hdf5")).learn().to_library()
+    lib.save(d / "library")
+    lib.save_metrics({"matched_intention": [0, 1]})
+    return lib
+
+
+def test_manual_switch_runs_the_chain(tiny_gp_library):
+    from hirl.evaluate import manual_switch
+
+    m = manual_switch(tiny_gp_library, episodes=3, seed=5)
+    assert m["manual_switch_episodes"] == 3 and 0.0 <= m["manual_switch_success"] <= 1.0
+    assert m["manual_switch_plan"] == [0, 1] and m["manual_switch_task"]["start"] == "table"
+
+
+def test_report_writes_time_lapse_and_video(tiny_gp_library, tmp_path):
+    from PIL import Image
+
+    from hirl.report import time_lapse
+
+    png = time_lapse(tiny_gp_library, tmp_path / "tl.png", tmp_path / "switch.gif", seed=1, panels=3)
+    assert png.stat().st_size > 10_000
+    gif = Image.open(tmp_path / "switch.gif")
+    assert gif.n_frames > 50  # 160 steps, a frame every 2
