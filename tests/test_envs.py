@@ -10,7 +10,9 @@ from hirl.envs import ENV_IDS, SkillTaskWrapper, skill_info
 from hirl.envs.reacher import fingertip_position, inverse_kinematics
 
 CASES = [("hirl/PointMass-v0", {}), ("hirl/PointMass-v0", {"num_goals": 3, "random_goals": True}),
-         ("hirl/MultiReacher-v0", {"num_targets": 1}), ("hirl/MultiReacher-v0", {"num_targets": 2}),
+         ("hirl/MultiReacher-v0", {"num_targets": 1}),
+         ("hirl/MultiReacher-v0", {"num_targets": 1, "expert_elbow": "random"}),
+         ("hirl/MultiReacher-v0", {"num_targets": 2}),
          ("hirl/MultiReacher-v0", {"num_targets": 3, "placement": "uniform"}),
          ("hirl/MultiReacher-v0", {"num_targets": 2, "placement": "fixed"}),
          ("hirl/MultiReacher-v0", {"num_targets": 4}), ("hirl/GripperPusher-v0", {})]
@@ -107,3 +109,18 @@ def test_rgb_render_is_an_image():
     assert frame.shape == (96, 96, 3) and frame.dtype == np.uint8
     assert frame.std() > 5  # not a blank frame
     env.close()
+
+
+def test_reacher_expert_elbow_random_gives_two_paths():
+    env = gym.make("hirl/MultiReacher-v0", num_targets=1, expert_elbow="random")
+    rng = np.random.default_rng(0)
+    signs = set()
+    for e in range(12):
+        obs, _ = env.reset(seed=e)
+        expert = env.unwrapped.make_expert(0, rng)
+        for _ in range(50):
+            obs, *_ = env.step(expert(obs))
+        signs.add(int(np.sign(np.arctan2(obs[3], obs[1]))))  # elbow angle's sign at the end
+    assert signs == {-1, 1}
+    with pytest.raises(ValueError, match="expert_elbow"):
+        gym.make("hirl/MultiReacher-v0", expert_elbow="sideways")

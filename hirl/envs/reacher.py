@@ -47,13 +47,15 @@ def fingertip_position(q: np.ndarray) -> np.ndarray:
     )
 
 
-def inverse_kinematics(target: np.ndarray, q_now: np.ndarray) -> np.ndarray:
-    """Joint angles that put the fingertip on ``target``: of the two elbow solutions, the nearer one."""
+def inverse_kinematics(target: np.ndarray, q_now: np.ndarray, elbow: int = 0) -> np.ndarray:
+    """Joint angles that put the fingertip on ``target``: of the two elbow solutions the nearer one
+    (``elbow=0``), or the one with the elbow angle's sign ``elbow`` (+1 / -1)."""
     x, y = float(target[0]), float(target[1])
     r2 = x * x + y * y
     c = np.clip((r2 - LINK1**2 - LINK2**2) / (2 * LINK1 * LINK2), -1.0, 1.0)
     best, best_d = None, np.inf
-    for q1 in (np.arccos(c), -np.arccos(c)):
+    branches = (np.arccos(c), -np.arccos(c)) if elbow == 0 else (elbow * np.arccos(c),)
+    for q1 in branches:
         q0 = np.arctan2(y, x) - np.arctan2(LINK2 * np.sin(q1), LINK1 + LINK2 * np.cos(q1))
         # joint0 is unlimited: take the turn nearest the current angle
         q0 = q_now[0] + (q0 - q_now[0] + np.pi) % (2 * np.pi) - np.pi
@@ -79,6 +81,7 @@ class MultiTargetReacherEnv(MujocoEnv):
         min_separation: float = 0.1,
         placement: str = "sectors",
         layout_seed: int = 0,
+        expert_elbow: str = "nearest",
         frame_skip: int = 2,
         render_mode: str | None = None,
         width: int = 240,
@@ -88,6 +91,9 @@ class MultiTargetReacherEnv(MujocoEnv):
             raise ValueError(f"num_targets must be >= 1, got {num_targets}")
         if placement not in ("sectors", "uniform", "fixed"):
             raise ValueError(f"placement must be 'sectors', 'uniform' or 'fixed', got {placement!r}")
+        if expert_elbow not in ("nearest", "random"):
+            raise ValueError(f"expert_elbow must be 'nearest' or 'random', got {expert_elbow!r}")
+        self.expert_elbow = expert_elbow
         self.num_targets = int(num_targets)
         self.placement = placement
         self.success_radius = float(success_radius)
@@ -189,14 +195,18 @@ class MultiTargetReacherEnv(MujocoEnv):
     def make_expert(
         self, skill: int, rng: np.random.Generator, noise: float = 0.03, kp: float = 0.3, kd: float = 0.075
     ) -> Expert:
-        """IK + joint-space PD towards target ``skill``; gains keep most torques inside [-1, 1]."""
+        """IK + joint-space PD towards target ``skill``; gains keep most torques inside [-1, 1].
+
+        With the env's ``expert_elbow="random"`` each expert (one per demo) keeps one elbow solution, drawn
+        from ``rng``: the demos then reach each target along two different paths (paper Fig. 4 right)."""
         j = check_skill(skill, self.skill_names)
+        elbow = int(rng.choice([-1, 1])) if self.expert_elbow == "random" else 0
 
         def expert(obs: np.ndarray) -> np.ndarray:
             q = np.arctan2(obs[2:4], obs[0:2])
             dq = obs[4:6]
             target = obs[8 + 2 * j : 10 + 2 * j]
-            q_star = inverse_kinematics(target, q)
+            q_star = inverse_kinematics(target, q, elbow)
             a = kp * (q_star - q) - kd * dq + noise * rng.standard_normal(2)
             return np.clip(a, -1.0, 1.0).astype(np.float32)
 
