@@ -209,3 +209,22 @@ def test_bc_term_is_part_of_every_actor_step(tmp_path, pm_demos, generator):
 def test_bc_term_refused_for_trpo():
     with pytest.raises(ConfigError, match="bc_coef"):
         DiscoverConfig(generator="trpo", bc_coef=0.5)
+
+
+def test_periodic_checkpoint_keeps_the_wall_time(tmp_path, pm_demos):
+    """A checkpoint written mid-run carries the time spent so far (a killed run's total stays right)."""
+    from hirl.checkpoint import load_checkpoint
+
+    cfg = _cfg(tmp_path, pm_demos, steps=2048, checkpoint_every=512)
+    gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
+    seen = []
+    real_save = gan.save_checkpoint
+
+    def spy(path=None):
+        p = real_save(path)
+        seen.append(float(load_checkpoint(p, kind="hirl-discover-checkpoint")["wall_time"]))
+        return p
+
+    gan.save_checkpoint = spy  # type: ignore[method-assign]
+    gan.learn()
+    assert len(seen) >= 2 and seen[0] > 0 and seen == sorted(seen)

@@ -196,6 +196,7 @@ class IntentionGAN:
         self.last_stats: dict[str, float] = {}
         self.updates = 0
         self.wall_time = 0.0
+        self._learn_t0: float | None = None
         self.bc_curve: list[float] = []
         self._bc_sum, self._bc_count = 0.0, 0
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
@@ -390,12 +391,13 @@ class IntentionGAN:
         remaining = c.steps - done
         if remaining > 0:
             cb = _GANCallback(self, progress=c.progress if progress is None else progress)
-            t0 = time.time()
+            self._learn_t0 = time.time()
             try:
                 self.learner.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=not resume and done == 0,
                                    tb_log_name="discover")
             finally:
-                self.wall_time += time.time() - t0
+                self.wall_time += time.time() - self._learn_t0
+                self._learn_t0 = None
                 cb.close_bar()
             self.save_checkpoint()
         return self
@@ -418,7 +420,8 @@ class IntentionGAN:
             "post_opt": self.post_opt.state_dict(),
             "history": json.dumps(self.history.to_dict()),
             "updates": self.updates,
-            "wall_time": self.wall_time,
+            # the time of this learn() call so far too: a resumed run's total stays right
+            "wall_time": self.wall_time + (time.time() - self._learn_t0 if self._learn_t0 is not None else 0.0),
             "rng": {
                 "torch": torch.get_rng_state(),
                 "numpy_global": json.dumps(_np_state_json(np.random.get_state(legacy=True))),
