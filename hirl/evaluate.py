@@ -61,8 +61,9 @@ def skill_starts(env: gym.Env) -> list[dict[str, Any]] | None:
     return None if all(o == opts[0] for o in opts) else opts
 
 
-MAX_PARALLEL_ENVS = 64
-"""At most this many envs are alive at once in a batched rollout (robosuite envs are heavy); the jobs run in
+MAX_PARALLEL_ENVS = 16
+"""At most this many envs are alive at once in a batched rollout (robosuite envs are heavy: three scorings
+of 64 gripper-pushers each beside two trainings ran this 24 GiB machine out of memory); the jobs run in
 waves that reuse them."""
 
 
