@@ -50,22 +50,15 @@ def eef_path(fast: bool, actions: np.ndarray, seed: int = 0) -> np.ndarray:
 
 
 def expert_success(fast: bool, episodes: int) -> list[float]:
+    from hirl.envs.base import run_expert
     from hirl.envs.gripper_pusher_gym import GripperPusherEnv
 
     env = GripperPusherEnv(fast_control=fast)
     out = []
     for skill in (0, 1):
         rng = np.random.default_rng(skill)
-        ok = 0
-        for ep in range(episodes):
-            obs, _ = env.reset(seed=1000 + ep, options=env.skill_reset_options(skill))
-            expert = env.make_expert(skill, rng)
-            done = False
-            while not done:
-                obs, _, term, trunc, info = env.step(expert(obs))
-                done = term or trunc
-            ok += bool(info["skill_success"][skill])
-        out.append(ok / episodes)
+        wins = [run_expert(env, skill, rng, seed=1000 + ep)["skill_success"][skill] for ep in range(episodes)]
+        out.append(float(np.mean(wins)))
     env.close()
     return out
 

@@ -22,6 +22,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.envs.registration import load_env_creator
 from scipy.optimize import linear_sum_assignment
 from sklearn.metrics import normalized_mutual_info_score
 
@@ -263,9 +264,10 @@ def format_table(m: dict[str, Any]) -> str:
 def full_task_kwargs(library: OptionLibrary) -> dict[str, Any] | None:
     """The env kwargs of the env's full task (``FULL_TASK`` on the env class: the gripper-pusher's grasp
     then push from the table), or None for envs whose skills are not chained."""
-    env = library.make_env()
-    task = getattr(env.unwrapped, "FULL_TASK", None)
-    env.close()
+    # read off the env class: building a robosuite env only to look at a class attribute costs ~0.5 s
+    entry = gym.spec(library.env_id).entry_point
+    cls = load_env_creator(entry) if isinstance(entry, str) else entry
+    task = getattr(cls, "FULL_TASK", None)
     return None if task is None else dict(task)
 
 
@@ -283,32 +285,34 @@ def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30
                   order: tuple[int, ...] = (0, 1)) -> dict[str, Any]:
     """The paper's manual switch on the full task: run the intention matched to skill ``order[0]`` until
     that skill's success test holds, then the next one's, ...; success = the task's ``is_success`` at the end.
-    Episodes are seeded ``seed .. seed+episodes-1`` and run in lockstep."""
+    Episodes are seeded ``seed .. seed+episodes-1`` and run in lockstep waves."""
     task = full_task_kwargs(library)
     if task is None:
         raise ValueError(f"{library.env_id} has no chained full task (no FULL_TASK on the env)")
     plan = [matched_intentions(library)[k] for k in order]
-    envs = [library.make_env(**task) for _ in range(episodes)]
-    obs = np.stack([env.reset(seed=seed + e)[0] for e, env in enumerate(envs)])
-    phase = np.zeros(episodes, int)
+    envs = [library.make_env(**task) for _ in range(min(episodes, MAX_PARALLEL_ENVS))]
     switched_at = np.full(episodes, -1)
-    alive = np.ones(episodes, bool)
     success = np.zeros(episodes, bool)
-    t = 0
-    while alive.any():
-        codes = np.stack([library.intention.encode(plan[p]) for p in phase])
-        actions = library.act_codes(obs, codes, deterministic=deterministic)
-        for j in np.flatnonzero(alive):
-            o, _, term, trunc, info = envs[j].step(actions[j])
-            obs[j] = o
-            skill = order[phase[j]]
-            if phase[j] < len(order) - 1 and info["skill_success"][skill]:
-                phase[j] += 1
-                switched_at[j] = t
-            success[j] = bool(info.get("is_success", False))
-            if term or trunc:
-                alive[j] = False
-        t += 1
+    for start in range(0, episodes, len(envs)):  # waves that reuse the envs, as in run_policy_batch
+        wave = list(range(start, min(start + len(envs), episodes)))
+        obs = np.stack([envs[w].reset(seed=seed + e)[0] for w, e in enumerate(wave)])
+        phase = np.zeros(len(wave), int)
+        alive = np.ones(len(wave), bool)
+        t = 0
+        while alive.any():
+            codes = np.stack([library.intention.encode(plan[p]) for p in phase])
+            actions = library.act_codes(obs, codes, deterministic=deterministic)
+            for w in np.flatnonzero(alive):
+                e = wave[w]
+                o, _, term, trunc, info = envs[w].step(actions[w])
+                obs[w] = o
+                if phase[w] < len(order) - 1 and info["skill_success"][order[phase[w]]]:
+                    phase[w] += 1
+                    switched_at[e] = t
+                success[e] = bool(info.get("is_success", False))
+                if term or trunc:
+                    alive[w] = False
+            t += 1
     for env in envs:
         env.close()
     return {"manual_switch_success": float(success.mean()), "manual_switch_episodes": episodes,

@@ -94,16 +94,13 @@ def test_fast_controller_is_faithful_to_the_stock_one():
 
 @pytest.mark.parametrize("fast", [False, True])
 def test_experts_on_both_controller_paths(fast):
+    from hirl.envs.base import run_expert
+
     env = GripperPusherEnv(fast_control=fast)
     rng = np.random.default_rng(0)
     for skill in (0, 1):
         for ep in range(3):
-            obs, _ = env.reset(seed=50 + ep, options=env.skill_reset_options(skill))
-            expert = env.make_expert(skill, rng)
-            done = False
-            while not done:
-                obs, _, term, trunc, info = env.step(expert(obs))
-                done = term or trunc
+            info = run_expert(env, skill, rng, seed=50 + ep)
             assert info["skill_success"][skill], (skill, ep)
             if skill == 0:
                 assert not info["skill_success"][1]

@@ -18,36 +18,25 @@ def _demos(tmp_path, n):
     return path
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(4 * 3600)
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_reacher2_separates_with_the_intention_cost(tmp_path, seed):
-    path = _demos(tmp_path, 2)
-    cfg = DiscoverConfig(demos=path, out=tmp_path / "run", steps=1_000_000, lambda_i=0.2, seed=seed,
+def _discover_and_score(tmp_path, n, steps, seed, lambda_i=0.2):
+    path = _demos(tmp_path, n)
+    cfg = DiscoverConfig(demos=path, out=tmp_path / "run", steps=steps, intentions=n, lambda_i=lambda_i, seed=seed,
                          progress=False, eval_episodes=0)
     gan = IntentionGAN(config=cfg, demos=load_demos(path)).learn()
-    m = score(gan.to_library(), episodes=50, demos=load_demos(path))
-    assert m["coverage"] == 2 and min(m["per_skill_success"]) >= 0.9, m["success_matrix"]
+    return score(gan.to_library(), episodes=50, demos=load_demos(path))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(4 * 3600)
+@pytest.mark.parametrize(("n", "steps"), [(2, 1_000_000), (4, 1_500_000)])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reacher_separates_with_the_intention_cost(tmp_path, n, steps, seed):
+    m = _discover_and_score(tmp_path, n, steps, seed)
+    assert m["coverage"] == n and min(m["per_skill_success"]) >= 0.9, m["success_matrix"]
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(4 * 3600)
 def test_reacher2_gail_baseline_collapses(tmp_path):
-    path = _demos(tmp_path, 2)
-    cfg = DiscoverConfig(demos=path, out=tmp_path / "run", steps=1_000_000, lambda_i=0.0, seed=0,
-                         progress=False, eval_episodes=0)
-    gan = IntentionGAN(config=cfg, demos=load_demos(path)).learn()
-    m = score(gan.to_library(), episodes=50, demos=load_demos(path))
+    m = _discover_and_score(tmp_path, 2, 1_000_000, 0, lambda_i=0.0)
     assert m["coverage"] < 2 and m["generation_nmi"] < 0.2, m["success_matrix"]
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(4 * 3600)
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_reacher4_separates_with_the_intention_cost(tmp_path, seed):
-    path = _demos(tmp_path, 4)
-    cfg = DiscoverConfig(demos=path, out=tmp_path / "run", steps=1_500_000, intentions=4, seed=seed,
-                         progress=False, eval_episodes=0)
-    gan = IntentionGAN(config=cfg, demos=load_demos(path)).learn()
-    m = score(gan.to_library(), episodes=50, demos=load_demos(path))
-    assert m["coverage"] == 4 and min(m["per_skill_success"]) >= 0.9, m["success_matrix"]

@@ -99,3 +99,17 @@ class SkillTaskWrapper(gym.Wrapper):
         info["skill"] = self.skill
         info["is_success"] = bool(info["skill_success"][self.skill])
         return self._obs(obs), reward, terminated, truncated, info
+
+
+def run_expert(env: gym.Env, skill: int, rng: np.random.Generator, *, seed: int | None = None) -> dict[str, Any]:
+    """One episode of ``skill``'s expert from the skill's own start (``skill_reset_options`` where the env
+    has it); returns the last step's ``info``."""
+    base = skill_info(env)
+    opts = base.skill_reset_options(skill) if hasattr(base, "skill_reset_options") else None
+    obs, info = env.reset(seed=seed, options=opts)
+    expert = base.make_expert(skill, rng)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(expert(obs))
+        done = terminated or truncated
+    return info

@@ -199,6 +199,8 @@ class IntentionGAN:
         self._learn_t0: float | None = None
         self.bc_curve: list[float] = []
         self._bc_sum, self._bc_count = 0.0, 0
+        # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
+        self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
             self._install_bc()
 
@@ -248,10 +250,9 @@ class IntentionGAN:
             codes = (torch.nn.functional.one_hot(guess, self.space.num_intentions).float()
                      if self.space.categorical else guess.reshape(len(s), -1))
             return self._nll(torch.cat([s, codes], 1), a).mean()
-        grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
-        n, m = len(s), len(grid)
-        big = torch.cat([s.repeat_interleave(m, 0), grid.repeat(n, 1)], 1)
-        return self._nll(big, a.repeat_interleave(m, 0)).mean()
+        from hirl.options.warmstart import mixture_log_probs
+
+        return -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._bc_grid).mean()
 
     def _nll(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         if isinstance(self.learner, SAC):
@@ -274,10 +275,7 @@ class IntentionGAN:
         rollouts then come from a policy the RL update keeps pulling away from, and the final policy --
         the one without the last BC nudge -- was far worse than the training curves.)
         """
-        if self.config.generator == "trpo":
-            raise HirlError("bc_coef: the BC term needs a gradient-step actor (ppo or sac); TRPO's actor "
-                            "moves by line search")
-        learner = self.learner
+        learner = self.learner  # (DiscoverConfig refuses the BC term with trpo)
         if isinstance(learner, SAC):
             opt, params = learner.actor.optimizer, list(learner.actor.parameters())
         else:
