@@ -194,12 +194,11 @@ class PushExpert:
         self.table, self.half, self.rng, self.noise, self.gain = table, half, rng, noise, gain
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        eef, block, goal = obs[0:3], obs[8:11], obs[14:16]
+        block, goal = obs[8:11], obs[14:16]
         to_goal = goal - block[:2]
         carry = self.table + self.half + 0.015
         # stay high enough to clear while far, come down as the goal nears
         z = carry if np.linalg.norm(to_goal) < 0.08 else max(carry, min(block[2], carry + 0.05))
         delta = np.array([to_goal[0], to_goal[1], z - block[2]])
         xyz = _toward(delta, self.gain) + self.noise * self.rng.standard_normal(3)
-        _ = eef
         return np.clip(np.concatenate([xyz, [1.0]]), -1.0, 1.0).astype(np.float32)
