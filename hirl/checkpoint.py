@@ -9,14 +9,17 @@ uses ``torch.load(weights_only=True)``: a file with a pickled object payload is 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import pickle
+import random
 import tempfile
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from hirl.errors import CheckpointError
@@ -78,3 +81,23 @@ def load_checkpoint(path: str | os.PathLike[str], *, kind: str) -> dict[str, Any
     if obj["kind"] != kind:
         raise CheckpointError(f"{p}: is a {obj['kind']!r} file, expected {kind!r}")
     return obj
+
+
+def global_rng_state() -> dict[str, Any]:
+    """The torch, numpy (legacy global) and Python RNG states, in checkpoint-safe form (tensors and JSON)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state(legacy=True)  # type: ignore[misc]
+    return {"torch": torch.get_rng_state(),
+            "numpy_global": json.dumps([name, np.asarray(keys).tolist(), int(pos), int(has_gauss), float(cached)]),
+            "python": json.dumps(random.getstate())}
+
+
+def set_global_rng_state(state: dict[str, Any]) -> None:
+    """Restore what :func:`global_rng_state` captured."""
+    torch.set_rng_state(state["torch"])
+    s = json.loads(state["numpy_global"])
+    np.random.set_state((s[0], np.asarray(s[1], dtype=np.uint32), s[2], s[3], s[4]))
+    random.setstate(_tuples(json.loads(state["python"])))
+
+
+def _tuples(x: Any) -> Any:
+    return tuple(_tuples(v) for v in x) if isinstance(x, list) else x

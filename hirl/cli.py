@@ -3,9 +3,11 @@
     hirl demos     --env ID [--env-kwargs JSON] --episodes N --out FILE
     hirl discover  --demos FILE [--env ID] --intentions K [--continuous] [--lambda-i X] [--steps N]
                    [--seed S] --out DIR [--config FILE] [--resume]
-    hirl evaluate  DIR [--episodes N] [--json]
+    hirl compose   LIBRARY --out DIR [--steps N] [--option-steps N] [--reward sparse|shaped] [--flat-baseline]
+                   [--seed S] [--resume]
+    hirl evaluate  DIR [--episodes N] [--json] [--video FILE]   (an option library or a composed agent)
     hirl report    DIR [DIR ...] --out DIR
-    hirl run       the main job (demos, discover with and without the intention cost, evaluate, report)
+    hirl run       the main job (demos, discover with and without the intention cost, compose, report)
 
 ``hirl COMMAND --help`` explains every option. User mistakes print one line on stderr, exit code 2.
 """
@@ -24,6 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import tyro
 
 from hirl.config import (
+    ComposeConfig,
     DemosConfig,
     DiscoverConfig,
     EvaluateConfig,
@@ -37,6 +40,7 @@ from hirl.errors import HirlError
 COMMANDS: dict[str, type] = {
     "demos": DemosConfig,
     "discover": DiscoverConfig,
+    "compose": ComposeConfig,
     "evaluate": EvaluateConfig,
     "report": ReportConfig,
     "run": RunConfig,
@@ -131,11 +135,49 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     return lib_dir
 
 
+def cmd_compose(cfg: ComposeConfig) -> Path:
+    from hirl.hierarchy import compose, format_agent_table
+
+    agents = compose(cfg)
+    for agent in agents.values():
+        t = agent.training
+        _say(f"{agent.kind}: {t['env_steps']} env steps ({t['decisions']} PPO steps) in {t['wall_time']:.0f} s")
+        if agent.metrics:
+            _say(format_agent_table(agent.metrics))
+    summary = json.loads((cfg.out / "summary.json").read_text())
+    sw = summary.get("manual_switch", {})
+    if "manual_switch_success" in sw:
+        _say(f"manual switch on the same episodes: success {sw['manual_switch_success']:.2f}")
+    _say(f"agent: {cfg.out / 'agent'}   summary: {cfg.out / 'summary.json'}   "
+         f"tensorboard: tensorboard --logdir {cfg.out / 'tb'}")
+    return cfg.out / "agent"
+
+
+def _evaluate_agent(cfg: EvaluateConfig, agent_dir: Path) -> dict[str, Any]:
+    from hirl.hierarchy import Agent, evaluate_agent, format_agent_table
+
+    agent = Agent.load(agent_dir)
+    m = evaluate_agent(agent, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic)
+    if cfg.video is not None:
+        from hirl.report import agent_video
+
+        agent_video(agent, cfg.video, seed=cfg.seed)
+        m["video"] = str(cfg.video)
+    print(json.dumps(m) if cfg.json else format_agent_table(m))
+    return m
+
+
 def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     from hirl.demos import load_demos
     from hirl.evaluate import format_table, score
+    from hirl.hierarchy import Agent
     from hirl.options.library import OptionLibrary
 
+    for cand in (cfg.library, cfg.library / "agent"):
+        if Agent.is_agent_dir(cand):
+            return _evaluate_agent(cfg, cand)
+    if cfg.video is not None:
+        raise HirlError("--video renders an agent made by `hirl compose`; for an option library use `hirl report`")
     lib_dir = cfg.library / "library" if (cfg.library / "library" / "library.json").exists() else cfg.library
     lib = OptionLibrary.load(lib_dir)
     demos = None
@@ -210,7 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         name, cfg = parse(argv)
-        handlers: dict[str, Any] = {"demos": cmd_demos, "discover": cmd_discover, "evaluate": cmd_evaluate,
+        handlers: dict[str, Any] = {"demos": cmd_demos, "discover": cmd_discover, "compose": cmd_compose,
+                                    "evaluate": cmd_evaluate,
                                     "report": cmd_report, "run": cmd_run}
         handlers[name](cfg)
     except (HirlError, FileExistsError) as exc:

@@ -19,6 +19,7 @@ from hirl.errors import ConfigError
 
 Generator = Literal["ppo", "trpo", "sac"]
 RewardForm = Literal["gail", "logd", "logit"]
+TaskReward = Literal["sparse", "shaped"]
 VecEnvKind = Literal["dummy", "subproc"]
 
 
@@ -250,10 +251,11 @@ class DemosConfig:
 
 @dataclass
 class EvaluateConfig:
-    """Score an option library: what each intention does, coverage, per-skill success, NMI."""
+    """Score an option library (what each intention does, coverage, per-skill success, NMI) or an agent made
+    by `hirl compose` (full-task success)."""
 
     library: tyro.conf.Positional[Path] = field(default=Path("runs/discover"))
-    """Option library directory (made by `hirl discover`)."""
+    """Option library directory (made by `hirl discover`) or agent directory (made by `hirl compose`)."""
     episodes: int = 50
     """Evaluation episodes per intention."""
     seed: int = 10_000
@@ -262,10 +264,83 @@ class EvaluateConfig:
     """Print the metrics as one JSON object on stdout."""
     deterministic: bool = True
     """Use the policy's mean action."""
+    video: Path | None = None
+    """A hierarchical or flat agent (made by `hirl compose`): also write one full-task episode as a GIF here."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
+
+
+@dataclass
+class ComposeConfig:
+    """Learn a PPO high-level policy that picks the frozen options of a library, on the env's full task."""
+
+    library: tyro.conf.Positional[Path] = field(default=Path("runs/discover"))
+    """Option library directory (made by `hirl discover`; a discover --out directory works too)."""
+    out: Path = Path("runs/compose")
+    """Output directory: the hierarchical agent, checkpoints, tensorboard logs."""
+    env: str | None = None
+    """Gymnasium env id of the full task; default: the library's (another env is refused)."""
+    env_kwargs: str | None = None
+    """JSON env kwargs on top of the library's and the env's full task (FULL_TASK on the env class)."""
+    steps: int = 100_000
+    """Budget in low-level env steps (each option runs up to --option-steps of them per decision)."""
+    option_steps: int = 10
+    """Env steps an option runs per high-level decision (fewer when the episode ends first)."""
+    reward: TaskReward = "sparse"
+    """Task reward: sparse (1 when the task succeeds; the episode then ends) or shaped (the env's dense one)."""
+    seed: int = 0
+    """Random seed (envs, networks)."""
+    n_envs: int = 2
+    """Parallel full-task environments (in this process)."""
+    learning_rate: float = 3e-4
+    """PPO learning rate."""
+    n_steps: int = 128
+    """PPO rollout length per env (high-level decisions; flat: env steps x --option-steps)."""
+    batch_size: int = 64
+    """PPO minibatch size."""
+    n_epochs: int = 10
+    """PPO epochs per rollout."""
+    gamma: float = 0.99
+    """Discount per decision (flat PPO: per env step, gamma ** (1 / option_steps))."""
+    ent_coef: float = 0.01
+    """PPO entropy coefficient."""
+    policy_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the high-level (and flat) policy and value networks."""
+    flat_baseline: bool = False
+    """Also train flat PPO from scratch on the same task with the same env-step budget (in --out/flat)."""
+    eval_episodes: int = 100
+    """Full-task evaluation episodes written into the agent (0 = skip); the manual switch is scored beside."""
+    checkpoint_every: int = 20_000
+    """Low-level env steps between checkpoints (atomic; --resume continues from the last one)."""
+    torch_threads: int = 1
+    """torch intra-op threads."""
+    progress: bool = True
+    """Show a progress bar."""
+    resume: bool = False
+    """Continue from the last checkpoint in --out."""
+    force: bool = False
+    """Overwrite an existing agent in --out."""
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, key: str, msg: str) -> None:
+            if not cond:
+                raise ConfigError(f"{key}: {msg}")
+
+        need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
+        need(self.option_steps >= 1, "option_steps", f"must be >= 1, got {self.option_steps}")
+        need(self.reward in ("sparse", "shaped"), "reward", f"sparse or shaped, got {self.reward!r}")
+        for key in ("n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "torch_threads"):
+            need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
+        need(self.learning_rate > 0, "learning_rate", f"must be > 0, got {self.learning_rate}")
+        need(0 < self.gamma <= 1, "gamma", f"must be in (0, 1], got {self.gamma}")
+        need(self.ent_coef >= 0, "ent_coef", f"must be >= 0, got {self.ent_coef}")
+        need(self.eval_episodes >= 0, "eval_episodes", f"must be >= 0, got {self.eval_episodes}")
+        parse_env_kwargs(self.env_kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        return DiscoverConfig.to_dict(self)  # type: ignore[arg-type]
 
 
 @dataclass

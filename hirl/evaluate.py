@@ -261,11 +261,12 @@ def format_table(m: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def full_task_kwargs(library: OptionLibrary) -> dict[str, Any] | None:
+def full_task_kwargs(env: OptionLibrary | str) -> dict[str, Any] | None:
     """The env kwargs of the env's full task (``FULL_TASK`` on the env class: the gripper-pusher's grasp
-    then push from the table), or None for envs whose skills are not chained."""
+    then push from the table), or None for envs whose skills are not chained. ``env``: an id or a library."""
+    env_id = env if isinstance(env, str) else env.env_id
     # read off the env class: building a robosuite env only to look at a class attribute costs ~0.5 s
-    entry = gym.spec(library.env_id).entry_point
+    entry = gym.spec(env_id).entry_point
     cls = load_env_creator(entry) if isinstance(entry, str) else entry
     task = getattr(cls, "FULL_TASK", None)
     return None if task is None else dict(task)
@@ -282,11 +283,13 @@ def matched_intentions(library: OptionLibrary) -> list[int]:
 
 
 def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30_000, deterministic: bool = True,
-                  order: tuple[int, ...] = (0, 1)) -> dict[str, Any]:
+                  order: tuple[int, ...] = (0, 1), env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
     """The paper's manual switch on the full task: run the intention matched to skill ``order[0]`` until
-    that skill's success test holds, then the next one's, ...; success = the task's ``is_success`` at the end.
-    Episodes are seeded ``seed .. seed+episodes-1`` and run in lockstep waves."""
-    task = full_task_kwargs(library)
+    that skill's success test holds, then the next one's, ...; success = the task's ``is_success`` when the
+    episode ends (at the horizon; earlier with ``env_kwargs={"terminate_on_success": True}``, as composition
+    scores it). ``env_kwargs`` replace the full task's kwargs. Episodes are seeded ``seed .. seed+episodes-1``
+    and run in lockstep waves."""
+    task = full_task_kwargs(library) if env_kwargs is None else dict(env_kwargs)
     if task is None:
         raise ValueError(f"{library.env_id} has no chained full task (no FULL_TASK on the env)")
     plan = [matched_intentions(library)[k] for k in order]

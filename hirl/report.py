@@ -189,7 +189,7 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
     switch: dict[str, Any] | None = None
     if full_task_kwargs(libs[0]) is not None and libs[0].metrics:
         switch = manual_switch(libs[0], episodes=switch_episodes, seed=seed + 10_000)
-        figs.append(("Manual switch, grasp then push (paper Fig. 6); video: switch.gif",
+        figs.append(("Manual switch, " + " then ".join(libs[0].skill_names) + " (paper Fig. 6); video: switch.gif",
                      time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
     lines = ["# hirl report", ""]
     if switch is not None:
@@ -251,17 +251,25 @@ def switch_episode_frames(lib: OptionLibrary, *, seed: int = 30_000, size: tuple
 
 def time_lapse(lib: OptionLibrary, path: Path, gif: Path | None = None, *, seed: int = 30_000,
                panels: int = 6) -> Path:
-    """Fig. 6 of the paper: the manual switch (grasp intention, then push intention) as a strip of frames;
+    """Fig. 6 of the paper: the manual switch (e.g. grasp intention, then push intention) as a strip of frames;
     with ``gif`` also the whole episode as an animated GIF (20 fps / ``every``)."""
     frames, steps, switched = switch_episode_frames(lib, seed=seed)
-    pick = np.linspace(0, len(frames) - 1, panels).round().astype(int)
-    fig, axes = plt.subplots(1, panels, figsize=(2.4 * panels, 2.6))
-    for ax, i in zip(axes, pick, strict=True):
+    names = lib.skill_names
+    tags = [names[0] if switched < 0 or t < switched else names[1] for t in steps]
+    title = (f"manual switch: {names[0]} intention until its test holds (t={switched}), then {names[1]} intention")
+    return _strip(frames, steps, tags, title, path, gif, panels=panels)
+
+
+def _strip(frames: list[np.ndarray], steps: list[int], tags: list[str], title: str, path: Path,
+           gif: Path | None, *, panels: int = 6) -> Path:
+    """A strip of ``panels`` frames spread over the episode (PNG) and, with ``gif``, all of them animated."""
+    pick = np.linspace(0, len(frames) - 1, min(panels, len(frames))).round().astype(int)
+    fig, axes = plt.subplots(1, len(pick), figsize=(2.4 * len(pick), 2.6), squeeze=False)
+    for ax, i in zip(axes[0], pick, strict=True):
         ax.imshow(frames[i])
-        tag = "grasp" if switched < 0 or steps[i] < switched else "push"
-        ax.set_title(f"t={steps[i]} ({tag})", fontsize=9)
+        ax.set_title(f"t={steps[i]} ({tags[i]})", fontsize=9)
         ax.axis("off")
-    fig.suptitle(f"manual switch: grasp intention until grasped (t={switched}), then push intention", fontsize=10)
+    fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -271,3 +279,41 @@ def time_lapse(lib: OptionLibrary, path: Path, gif: Path | None = None, *, seed:
         imgs = [Image.fromarray(f) for f in frames]
         imgs[0].save(gif, save_all=True, append_images=imgs[1:], duration=100, loop=0)
     return path
+
+
+def agent_video(agent: Any, gif: str | os.PathLike[str], *, seed: int = 10_000, every: int = 2,
+                size: tuple[int, int] = (256, 256)) -> Path:
+    """One full-task episode of a composed (or flat) agent: an animated GIF at ``gif`` and a strip of frames
+    beside it (same name, ``.png``), each frame tagged with the option running."""
+    gif = Path(gif)
+    gif.parent.mkdir(parents=True, exist_ok=True)
+    frames: list[np.ndarray] = []
+    steps: list[int] = []
+    tags: list[str] = []
+    tag, t = ["start"], [0]
+    env: Any = None
+
+    def hook(obs: np.ndarray, info: dict[str, Any]) -> None:
+        t[0] += 1
+        if t[0] % every == 0:
+            frames.append(np.asarray(env.render()))
+            steps.append(t[0])
+            tags.append(tag[0])
+
+    env = agent.make_env(on_env_step=hook, render_mode="rgb_array", render_size=size)
+    obs, _ = env.reset(seed=seed)
+    frames.append(np.asarray(env.render()))
+    steps.append(0)
+    tags.append("start")
+    done, info = False, {}
+    while not done:
+        action = agent.act(obs)
+        hier = agent.kind == "hierarchical" and np.asarray(action).size == 1
+        tag[0] = f"option {int(np.asarray(action).item())}" if hier else agent.kind
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc
+    env.close()
+    outcome = "success" if info.get("is_success") else "failure"
+    title = f"{agent.kind} agent on {agent.env_id}, seed {seed}: {outcome} after {t[0]} env steps"
+    _strip(frames, steps, tags, title, gif.with_suffix(".png"), gif)
+    return gif

@@ -463,6 +463,18 @@ class GripperPusher(ManipulationEnv):
     def _check_success(self) -> bool:
         return self.in_goal()
 
+    def shaped_task_reward(self) -> float:
+        """A dense reward of the full task in [0, 1] (for composition with ``reward="shaped"`` and flat RL):
+        a quarter for the hand at the block, a quarter for holding it lifted, half for the block's closeness
+        to the goal; 1 with the block in the goal."""
+        if self.in_goal():
+            return 1.0
+        block = self.block_position
+        reach = 1.0 - np.tanh(10.0 * np.linalg.norm(self.eef_position - block))
+        lift = float(np.clip((block[2] - self.table_height - self.block_half) / 0.02, 0.0, 1.0))
+        hold = lift * float(self.grasping())
+        return float(0.25 * reach + 0.25 * hold + 0.5 * (1.0 - np.tanh(5.0 * self.goal_distance())))
+
     def reward(self, action: Any = None) -> float:
         """Sparse: 1 when the block is in the goal. Shaped (``reward_shaping``): reach + grasp + carry."""
         if self._check_success():

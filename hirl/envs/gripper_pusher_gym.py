@@ -8,7 +8,8 @@ Skills (ground truth in ``info``, for scoring only): ``grasp`` (from the table s
 hold it lifted) and ``push`` (from the in-hand start: bring the held block into the goal region).
 ``reset(options={"start": "table" | "in_hand"})`` picks a start for one episode; the env's ``start``
 kwarg sets the default (``"mixed"``: either, 50/50). The full task is ``start="table"`` with success
-*block in goal* (``info["is_success"]``); ``terminate_on_success`` ends such episodes early.
+*block in goal* (``info["is_success"]``, reward 1 per step in the goal; ``info["shaped_reward"]`` is a dense
+version); ``terminate_on_success`` ends such episodes early.
 
 Observation (18 floats): end-effector position and velocity, finger joint positions, block position,
 block minus end effector, goal xy, goal minus block xy. Action: ``[dx, dy, dz, gripper]`` in ``[-1, 1]``
@@ -122,6 +123,7 @@ class GripperPusherEnv(gym.Env):
             "skill_success": np.array([e.grasped(), in_goal]),
             "effector": e.eef_position[:2].copy(),
             "is_success": in_goal,
+            "shaped_reward": e.shaped_task_reward(),
             "start": e.current_start,
             "block": e.block_position,
         }

@@ -6,6 +6,12 @@ expert heads for is not. Skill ``k`` is "reach goal k": its reward is minus the 
 it succeeds when the mass ends within ``success_radius`` of it.
 
 Observation: ``[x, y, vx, vy, g1x, g1y, ..., gKx, gKy]``; action: acceleration in ``[-1, 1]^2``.
+
+``task="sequence"`` is the toy's chained full task (the gripper-pusher's grasp-then-push in miniature, for
+composition tests): visit goal 0, then reach goal 1; the reward is 1 on the step it succeeds
+(``info["is_success"]``), ``info["shaped_reward"]`` is minus the distance to the goal due next, and
+``terminate_on_success`` ends the episode there. Which goals were visited is not in the observation: the
+mass standing at goal 0 is what says that goal 1 is next.
 """
 
 from __future__ import annotations
@@ -22,6 +28,8 @@ class PointMassEnv(gym.Env):
     """K-goal point mass (see module docstring)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
+    FULL_TASK = {"task": "sequence", "horizon": 60}  # noqa: RUF012
+    """The chained task (goal 0, then goal 1), for the manual switch and composition."""
 
     def __init__(
         self,
@@ -34,7 +42,10 @@ class PointMassEnv(gym.Env):
         dt: float = 0.1,
         damping: float = 0.5,
         accel: float = 3.0,
+        task: str | None = None,
+        terminate_on_success: bool = False,
         render_mode: str | None = None,
+        render_size: tuple[int, int] = (96, 96),
     ):
         if num_goals < 1:
             raise ValueError(f"num_goals must be >= 1, got {num_goals}")
@@ -48,7 +59,15 @@ class PointMassEnv(gym.Env):
         self.dt = float(dt)
         self.damping = float(damping)
         self.accel = float(accel)
+        if task not in (None, "sequence"):
+            raise ValueError(f"task must be None or 'sequence', got {task!r}")
+        if task == "sequence" and num_goals < 2:
+            raise ValueError("task='sequence' needs num_goals >= 2")
+        self.task = task
+        self.terminate_on_success = bool(terminate_on_success)
+        self._visited = False
         self.render_mode = render_mode
+        self.render_size = (int(render_size[0]), int(render_size[1]))
         self.skill_names = tuple(f"goal{k}" for k in range(self.num_goals))
         lim = 2.0 * self.goal_radius + 1.0
         n = 4 + 2 * self.num_goals
@@ -87,6 +106,7 @@ class PointMassEnv(gym.Env):
         self._pos = rng.uniform(-0.1, 0.1, size=2)
         self._vel = np.zeros(2)
         self._t = 0
+        self._visited = False
         return self._obs(), {}
 
     def _skill_terms(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -100,9 +120,17 @@ class PointMassEnv(gym.Env):
         self._pos = self._pos + self.dt * self._vel
         self._t += 1
         rewards, success = self._skill_terms(a)
-        info = {"skill_rewards": rewards, "skill_success": success, "effector": self._pos.copy()}
-        truncated = self._t >= self.horizon
-        return self._obs(), 0.0, False, truncated, info
+        info: dict[str, Any] = {"skill_rewards": rewards, "skill_success": success, "effector": self._pos.copy()}
+        reward, terminated = 0.0, False
+        if self.task == "sequence":
+            done = bool(self._visited and success[1])
+            self._visited = self._visited or bool(success[0])
+            nxt = self._goals[1] if self._visited else self._goals[0]
+            info["is_success"] = done
+            info["shaped_reward"] = 1.0 if done else -float(np.linalg.norm(nxt - self._pos)) / self.goal_radius
+            reward, terminated = float(done), done and self.terminate_on_success
+        truncated = self._t >= self.horizon and not terminated
+        return self._obs(), reward, terminated, truncated, info
 
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
         """A PD controller towards goal ``skill`` whose actions mostly stay inside the bounds."""
@@ -119,16 +147,18 @@ class PointMassEnv(gym.Env):
 
     def render(self):
         """A small top-down image: goals red, mass blue."""
-        size = 96
+        size = self.render_size[0]
         img = np.full((size, size, 3), 255, np.uint8)
         scale = size / (2.6 * self.goal_radius)
+
+        r = max(2, size // 48)
 
         def px(p):
             return np.clip((np.asarray(p) * scale + size / 2).astype(int), 0, size - 1)
 
         for g in self._goals:
             x, y = px(g)
-            img[max(y - 2, 0) : y + 3, max(x - 2, 0) : x + 3] = (220, 40, 40)
+            img[max(y - r, 0) : y + r + 1, max(x - r, 0) : x + r + 1] = (220, 40, 40)
         x, y = px(self._pos)
-        img[max(y - 2, 0) : y + 3, max(x - 2, 0) : x + 3] = (30, 60, 220)
-        return img[::-1]
+        img[max(y - r, 0) : y + r + 1, max(x - r, 0) : x + r + 1] = (30, 60, 220)
+        return np.ascontiguousarray(img[::-1])

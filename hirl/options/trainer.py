@@ -35,7 +35,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from tqdm.auto import tqdm
 
-from hirl.checkpoint import load_checkpoint, save_checkpoint
+from hirl.checkpoint import global_rng_state, load_checkpoint, save_checkpoint, set_global_rng_state
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
@@ -421,9 +421,7 @@ class IntentionGAN:
             # the time of this learn() call so far too: a resumed run's total stays right
             "wall_time": self.wall_time + (time.time() - self._learn_t0 if self._learn_t0 is not None else 0.0),
             "rng": {
-                "torch": torch.get_rng_state(),
-                "numpy_global": json.dumps(_np_state_json(np.random.get_state(legacy=True))),
-                "python": json.dumps(random.getstate()),
+                **global_rng_state(),
                 "gan": json.dumps(self.rng.bit_generator.state),
                 "intention_wrappers": json.dumps(self.venv.env_method("get_rng_state")),
             },
@@ -471,9 +469,7 @@ class IntentionGAN:
         self.updates = int(ck["updates"])
         self.wall_time = float(ck["wall_time"])
         rng = ck["rng"]
-        torch.set_rng_state(rng["torch"])
-        np.random.set_state(_np_state_from_json(json.loads(rng["numpy_global"])))
-        random.setstate(_tuples(json.loads(rng["python"])))
+        set_global_rng_state(rng)
         self.rng.bit_generator.state = json.loads(rng["gan"])
         # fresh episodes, deterministically seeded from the checkpoint's step
         self.venv.seed(self.config.seed + int(ck["num_timesteps"]))
@@ -496,19 +492,6 @@ class IntentionGAN:
         from hirl.options.library import OptionLibrary
 
         return OptionLibrary.from_trainer(self)
-
-
-def _np_state_json(state: Any) -> list[Any]:
-    name, keys, pos, has_gauss, cached = state
-    return [name, np.asarray(keys).tolist(), int(pos), int(has_gauss), float(cached)]
-
-
-def _np_state_from_json(s: list[Any]) -> tuple:
-    return (s[0], np.asarray(s[1], dtype=np.uint32), s[2], s[3], s[4])
-
-
-def _tuples(x: Any) -> Any:
-    return tuple(_tuples(v) for v in x) if isinstance(x, list) else x
 
 
 class _GANCallback(BaseCallback):
