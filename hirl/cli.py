@@ -55,6 +55,21 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr)
 
 
+def writable_dir(path: Path, what: str) -> Path:
+    """Create ``path`` (a directory) if needed and check a file can be written in it, before any work is
+    done, so a bad ``--out`` costs nothing; a :class:`HirlError` names the option, the path and the reason."""
+    import tempfile
+
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".hirl-write-test."):
+            pass
+    except OSError as exc:
+        raise HirlError(f"{what} {path}: cannot write there ({exc.strerror or exc}); choose a writable "
+                        "directory") from None
+    return path
+
+
 def _usage() -> str:
     lines = ["usage: hirl COMMAND [options]   (hirl COMMAND --help for its options)", "", "commands:"]
     for name, cls in COMMANDS.items():
@@ -93,8 +108,10 @@ def cmd_demos(cfg: DemosConfig) -> None:
     kw = parse_env_kwargs(cfg.env_kwargs)
     if cfg.out.exists() and not cfg.force:
         raise HirlError(f"{cfg.out} exists; pass --force to overwrite it")
+    writable_dir(cfg.out.parent, "--out: the folder of")
     demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
-                          skills=list(cfg.skills) or None, progress=cfg.progress)
+                          skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
+                          progress=cfg.progress)
     write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     d = load_demos(cfg.out)
     _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}) to {cfg.out}")
@@ -113,6 +130,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     if cfg.out.exists() and (cfg.out / "checkpoint.pt").exists() and not (cfg.resume or cfg.force):
         raise HirlError(f"{cfg.out} holds a checkpoint; pass --resume to continue it or --force to start over")
     demos0 = load_demos(cfg.demos)
+    writable_dir(cfg.out, "--out")
     env_id = cfg.env or demos0.env_id
     kw = cfg.env_kwargs_dict()
     kw = demos0.env_kwargs if kw is None else kw
@@ -138,6 +156,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
 def cmd_compose(cfg: ComposeConfig) -> Path:
     from hirl.hierarchy import compose, format_agent_table
 
+    writable_dir(cfg.out, "--out")
     agents = compose(cfg)
     for agent in agents.values():
         t = agent.training
@@ -161,6 +180,7 @@ def _evaluate_agent(cfg: EvaluateConfig, agent_dir: Path) -> dict[str, Any]:
     if cfg.video is not None:
         from hirl.report import agent_video
 
+        writable_dir(cfg.video.parent, "--video: the folder of")
         agent_video(agent, cfg.video, seed=cfg.seed)
         m["video"] = str(cfg.video)
     print(json.dumps(m) if cfg.json else format_agent_table(m))
@@ -197,7 +217,8 @@ def cmd_report(cfg: ReportConfig) -> Path:
 
     if not cfg.libraries:
         raise HirlError("name at least one option library directory")
-    path = write_report(list(cfg.libraries), cfg.out, episodes=cfg.episodes, seed=cfg.seed,
+    writable_dir(cfg.out, "--out")
+    path = write_report(list(cfg.libraries), cfg.out, episodes=cfg.episodes, seed=cfg.seed, compose=cfg.compose,
                         switch_episodes=cfg.switch_episodes)
     _say(f"report: {path}")
     return path
@@ -206,12 +227,16 @@ def cmd_report(cfg: ReportConfig) -> Path:
 def cmd_run(cfg: RunConfig) -> Path:
     from hirl.config import parse_env_kwargs
 
-    out = cfg.out
+    out = writable_dir(cfg.out, "--out")
     demos = out / "demos.hdf5"
     kw = parse_env_kwargs(cfg.env_kwargs)
     if not demos.exists() or cfg.force:
+        from hirl.evaluate import full_task_kwargs
+
+        chained = full_task_kwargs(cfg.env) is not None
         cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
-                              seed=cfg.seed, force=True))
+                              seed=cfg.seed, end_on_success=tuple(cfg.end_on_success) if chained else (),
+                              force=True))
     base = read_config_file(cfg.config) if cfg.config else {}
     libs = []
     todo: list[dict[str, Any]] = []
@@ -222,6 +247,7 @@ def cmd_run(cfg: RunConfig) -> Path:
         values = {**base, "demos": str(demos), "out": str(run_dir), "env": cfg.env, "env_kwargs": json.dumps(kw),
                   "intentions": cfg.intentions, "lambda_i": lam, "steps": cfg.steps, "seed": cfg.seed,
                   "generator": cfg.generator, "eval_episodes": cfg.eval_episodes, "resume": resume,
+                  "bc_steps": cfg.bc_steps,
                   "force": True if not resume else cfg.force, "progress_position": pos}
         if cfg.generator == "trpo" and "bc_coef" not in base:
             values["bc_coef"] = 0.0  # TRPO's actor moves by line search: no BC term
@@ -240,7 +266,21 @@ def cmd_run(cfg: RunConfig) -> Path:
     else:
         for v in todo:
             _discover_from_values(v)
-    return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report"))
+    compose_dir = None
+    from hirl.evaluate import full_task_kwargs
+
+    if cfg.compose and full_task_kwargs(cfg.env) is not None:
+        compose_dir = out / "compose"
+        done = (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume)
+        if done:
+            _say(f"{compose_dir} exists; reusing it (--force retrains, --resume continues)")
+        else:
+            cmd_compose(ComposeConfig(library=libs[0], out=compose_dir, steps=cfg.compose_steps,
+                                      option_steps=cfg.option_steps, seed=cfg.seed,
+                                      flat_baseline=cfg.flat_baseline, eval_episodes=cfg.eval_episodes,
+                                      resume=cfg.resume and (compose_dir / "checkpoint_hierarchical.pt").exists(),
+                                      force=True))
+    return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir))
 
 
 def _discover_from_values(values: dict[str, Any]) -> str:
@@ -258,6 +298,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         handlers[name](cfg)
     except (HirlError, FileExistsError) as exc:
         _err(str(exc))
+        return 2
+    except OSError as exc:  # a file the user named cannot be read or written
+        _err(f"{exc.filename or ''}: {exc.strerror or exc}" if exc.filename else str(exc))
         return 2
     except KeyboardInterrupt:
         _err("interrupted; a discover run continues with --resume from its last checkpoint")

@@ -238,6 +238,8 @@ class DemosConfig:
     """Random seed (reset seeds and expert noise)."""
     skills: tuple[int, ...] = ()
     """Skills to include (default: all)."""
+    end_on_success: tuple[int, ...] = ()
+    """Skills whose demos stop once their success test holds (e.g. the gripper-pusher's grasp: 0)."""
     force: bool = False
     """Overwrite an existing file."""
     progress: bool = True
@@ -355,28 +357,35 @@ class ReportConfig:
     """Episodes per intention for the rollout figures."""
     switch_episodes: int = 100
     """Episodes of the manual switch (chained tasks such as the gripper-pusher)."""
+    compose: Path | None = None
+    """A `hirl compose` output directory to report beside (its summary and a video of its agent)."""
     seed: int = 20_000
     """Seed of the first rollout episode."""
 
 
 @dataclass
 class RunConfig:
-    """The main job: demos -> discover (with the intention cost and the λ_I = 0 baseline) -> evaluate -> report."""
+    """The main job: demos -> discover (with the intention cost and the λ_I = 0 baseline) -> compose -> report."""
 
-    env: str = "hirl/MultiReacher-v0"
-    """Gymnasium env id."""
-    env_kwargs: str | None = '{"num_targets": 2}'
+    env: str = "hirl/GripperPusher-v0"
+    """Gymnasium env id (the Reacher job: --env hirl/MultiReacher-v0 --env-kwargs '{"num_targets": 2}')."""
+    env_kwargs: str | None = None
     """JSON env kwargs."""
     out: Path = Path("runs/main")
-    """Output directory (demos, libraries, report)."""
+    """Output directory (demos, libraries, agents, report)."""
     episodes: int = 200
     """Expert demonstrations."""
     intentions: int = 2
     """Categorical intentions K."""
-    lambda_i: float = 0.2
+    lambda_i: float = 0.5
     """Intention-cost weight of the main run (the baseline uses 0)."""
-    steps: int = 1_000_000
-    """Env steps per discover run (Reacher-2 with the BC term: >= 0.98 success per target at 1M, 3 seeds)."""
+    steps: int = 150_000
+    """Env steps per discover run."""
+    bc_steps: int = 3_000
+    """Unsupervised BC warm-start steps of each discover run (0 = off)."""
+    end_on_success: tuple[int, ...] = (0,)
+    """Skills whose demos stop once done (default: the first skill of a chained task, the gripper-pusher's grasp;
+    ignored for envs without a FULL_TASK)."""
     generator: Generator = "ppo"
     """RL learner of the policy."""
     seed: int = 0
@@ -385,16 +394,26 @@ class RunConfig:
     """Also run the λ_I = 0 GAIL baseline."""
     parallel: bool = True
     """Run the two discover runs side by side in two processes (one core each)."""
-    eval_episodes: int = 50
-    """Evaluation episodes per intention."""
+    eval_episodes: int = 100
+    """Evaluation episodes per intention (and of the composed agent)."""
+    compose: bool = True
+    """Compose the main run's options on the env's full task (envs with a FULL_TASK, e.g. the gripper-pusher)."""
+    compose_steps: int = 60_000
+    """Env steps of the high-level PPO (and of the flat PPO baseline)."""
+    option_steps: int = 10
+    """Env steps per high-level decision."""
+    flat_baseline: bool = True
+    """Also train flat PPO on the full task with the same env steps."""
     config: Path | None = None
     """Optional discover config file (TOML/JSON) for the other settings."""
     resume: bool = False
-    """Resume interrupted discover runs."""
+    """Resume interrupted runs."""
     force: bool = False
     """Overwrite existing outputs."""
 
     def __post_init__(self) -> None:
         if self.steps <= 0 or self.episodes < 1 or self.intentions < 1 or self.lambda_i < 0:
             raise ConfigError("steps > 0, episodes >= 1, intentions >= 1 and lambda_i >= 0 are required")
+        if self.compose_steps <= 0 or self.option_steps < 1 or self.bc_steps < 0:
+            raise ConfigError("compose_steps > 0, option_steps >= 1 and bc_steps >= 0 are required")
         parse_env_kwargs(self.env_kwargs)

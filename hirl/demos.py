@@ -36,7 +36,7 @@ from tqdm.auto import tqdm
 
 from hirl.checkpoint import atomic_target
 from hirl.envs import robosuite_alias
-from hirl.envs.base import skill_info
+from hirl.envs.base import check_skill, skill_info
 from hirl.errors import DemoFileError
 from hirl.spaces import describe_space, space_str, spaces_match
 
@@ -112,12 +112,15 @@ def collect_demos(
     seed: int = 0,
     skills: list[int] | None = None,
     only_successful: bool = True,
+    end_on_success: tuple[int, ...] = (),
     progress: bool = True,
 ) -> list[dict[str, Any]]:
     """Roll out the env's experts, skills in turn, and return the demos (dicts of arrays and labels).
 
     Episode ``e`` resets with seed ``seed + e`` and its expert draws noise from ``seed``'s stream, so the
     same arguments give the same demos. With ``only_successful`` a failed expert episode is replaced.
+    Demos of the skills in ``end_on_success`` stop at the first step where the skill's success test holds
+    (a chained skill such as the gripper-pusher's grasp is over once done; what follows is the next skill's).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -125,6 +128,8 @@ def collect_demos(
     base = skill_info(env)
     names = base.skill_names
     skills = list(range(len(names))) if skills is None else [int(s) for s in skills]
+    for s in end_on_success:
+        check_skill(s, names)
     rng = np.random.default_rng(seed)
     demos: list[dict[str, Any]] = []
     attempt = 0
@@ -151,6 +156,8 @@ def collect_demos(
             rec["rewards"].append(float(info["skill_rewards"][skill]))
             rec["dones"].append(bool(terminated))
             obs = nxt
+            if skill in end_on_success and bool(info["skill_success"][skill]):
+                break
         success = bool(info["skill_success"][skill])
         if only_successful and not success:
             continue

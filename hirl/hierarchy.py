@@ -331,6 +331,9 @@ class _ComposeCallback(BaseCallback):
         rewards = np.asarray(self.locals["rewards"], float)
         if not np.isfinite(rewards).all():
             raise NonFiniteError(f"non-finite task reward at env step {run.env_steps} ({run.kind} compose)")
+        if not np.isfinite(np.asarray(self.locals["new_obs"], float)).all():
+            raise NonFiniteError(f"non-finite observation from the env at env step {run.env_steps} "
+                                 f"({run.kind} compose)")
         run.env_steps += int(sum(int(i.get("option_steps", 1)) for i in infos))
         for e in np.flatnonzero(dones):
             run.history["episode_env_steps"].append(run.env_steps)

@@ -169,7 +169,11 @@ def training_curves(libs: list[OptionLibrary], path: Path) -> Path | None:
 
 
 def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathLike[str], *, episodes: int = 10,
-                 seed: int = 20_000, switch_episodes: int = 100) -> Path:
+                 seed: int = 20_000, switch_episodes: int = 100,
+                 compose: str | os.PathLike[str] | None = None) -> Path:
+    """report.md with the paper's figures for the libraries (the first is the main one), the manual switch
+    for chained tasks and, with ``compose`` (a `hirl compose` output directory), the composition results
+    and a video of the composed agent."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     libs = []
@@ -210,12 +214,42 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
     for title, p in figs:
         if p is not None:
             lines += [f"## {title}", "", f"![{title}]({p.name})", ""]
+    if compose is not None:
+        lines += compose_section(Path(compose), out)
     if switch is not None and summary:
         summary[0].update(switch)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
+
+
+def compose_section(compose_dir: Path, out: Path) -> list[str]:
+    """Markdown lines: the composed agent beside flat PPO and the manual switch (from ``summary.json``),
+    and a strip + GIF of one episode of the composed agent."""
+    from hirl.hierarchy import Agent
+
+    summary = json.loads((compose_dir / "summary.json").read_text())
+    lines = ["## Composition: a PPO high-level policy over the frozen options", "",
+             f"Full task of {summary['env_id']} ({summary['env_kwargs']}), reward {summary['reward']}, "
+             f"{summary['option_steps']} env steps per decision, budget {summary['budget_env_steps']} env steps, "
+             f"seed {summary['seed']}.", "",
+             "| agent | full-task success | episodes | env steps trained | wall time |", "|---|---|---|---|---|"]
+    for kind in ("hierarchical", "flat"):
+        r = summary.get(kind)
+        if r and "full_task_success" in r:
+            lines.append(f"| {kind} PPO | {r['full_task_success']:.2f} | {r['episodes']} (seeds {r['seed']}..) | "
+                         f"{r['env_steps']} | {r['wall_time']:.0f} s |")
+    sw = summary.get("manual_switch", {})
+    if "manual_switch_success" in sw:
+        lines.append(f"| manual switch (intentions {sw['manual_switch_plan']}) | {sw['manual_switch_success']:.2f} | "
+                     f"{sw['manual_switch_episodes']} (seeds {sw['manual_switch_seed']}..) | - | - |")
+    lines.append("")
+    if Agent.is_agent_dir(compose_dir / "agent"):
+        gif = agent_video(Agent.load(compose_dir / "agent"), out / "agent_episode.gif")
+        lines += ["One episode of the composed agent (video: agent_episode.gif)", "",
+                  f"![composed agent]({gif.with_suffix('.png').name})", ""]
+    return lines
 
 
 def switch_episode_frames(lib: OptionLibrary, *, seed: int = 30_000, size: tuple[int, int] = (256, 256),

@@ -59,6 +59,10 @@ def test_demos_discover_evaluate_report(tmp_path):
     (["evaluate", "/nonexistent/lib"], "not an option library"),
     (["discover", "--config", "/nonexistent.toml"], "does not exist"),
     (["demos", "--env-kwargs", "{oops", "--out", "/tmp/x.hdf5"], "env_kwargs"),
+    (["demos", "--env", "hirl/PointMass-v0", "--out", "/proc/hirl-nope/d.hdf5"], "cannot write there"),
+    (["report", "/nonexistent/lib", "--out", "/proc/hirl-nope"], "cannot write there"),
+    (["compose", "/nonexistent/lib", "--out", "/proc/hirl-nope"], "cannot write there"),
+    (["compose", "/nonexistent/lib", "--out", "/tmp/hirl-test-compose", "--option-steps", "0"], "option_steps"),
 ])
 def test_user_mistakes_are_one_line(args, match, capsys):
     assert main(args) == 2
@@ -82,11 +86,17 @@ def test_help_explains_options():
 
 def test_main_job_runs_on_a_tiny_budget(tmp_path):
     r = run_cli("run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes", 6, "--steps", 1024,
-                "--eval-episodes", 2, "--out", tmp_path / "main")
+                "--eval-episodes", 2, "--compose-steps", 400, "--out", tmp_path / "main")
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "main" / "report" / "summary.json").read_text())
-    assert [s["lambda_i"] for s in summary] == [0.2, 0.0]
+    assert [s["lambda_i"] for s in summary] == [0.5, 0.0]
     assert (tmp_path / "main" / "report" / "final_positions.png").exists()
+    # the point mass has a chained full task: the main job composes its options too, with both baselines
+    comp = json.loads((tmp_path / "main" / "compose" / "summary.json").read_text())
+    assert {"hierarchical", "flat", "manual_switch"} <= set(comp)
+    assert comp["hierarchical"]["env_steps"] >= 400 and comp["flat"]["env_steps"] >= 400
+    report = (tmp_path / "main" / "report" / "report.md").read_text()
+    assert "Composition" in report and (tmp_path / "main" / "report" / "agent_episode.gif").exists()
 
 
 def test_sigkill_then_resume(tmp_path):

@@ -159,3 +159,70 @@ def test_cli_compose_then_evaluate_with_video(pm_library, tmp_path, capsys):
     assert Image.open(tmp_path / "ep.gif").n_frames >= 3
     assert (tmp_path / "ep.png").stat().st_size > 5_000
     assert main(["compose", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+
+
+def test_compose_killed_with_sigkill_resumes(pm_library, tmp_path):
+    """A real `hirl compose` process killed mid-run continues from its last checkpoint with --resume."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import torch
+
+    out = tmp_path / "c"
+    args = [sys.executable, "-m", "hirl.cli", "compose", str(pm_library), "--out", str(out), "--option-steps", "5",
+            "--n-steps", "32", "--checkpoint-every", "1000", "--eval-episodes", "0", "--no-progress"]
+    proc = subprocess.Popen([*args, "--steps", "1000000"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ck = out / "checkpoint_hierarchical.pt"
+    deadline = time.time() + 120
+    while time.time() < deadline and not ck.exists():
+        time.sleep(0.2)
+    time.sleep(1.0)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert ck.exists(), "no checkpoint was written before the kill"
+    done = int(torch.load(ck, weights_only=True)["env_steps"])
+    assert 0 < done < 1_000_000
+    r = subprocess.run([*args, "--steps", str(done + 2000), "--resume"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    agent = Agent.load(out / "agent")
+    assert done + 2000 <= agent.training["env_steps"] < done + 2000 + 10
+    assert agent.training["episode_env_steps"][0] < done  # what was learnt before the kill is kept
+
+
+def test_unsafe_or_broken_agent_files_are_refused(pm_library, tmp_path):
+    import pickle
+
+    import torch
+
+    d = tmp_path / "c"
+    compose(ComposeConfig(library=pm_library, out=d, steps=300, eval_episodes=0, progress=False))
+    agent_dir = d / "agent"
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    good = (agent_dir / "policy.pt").read_bytes()
+    torch.save({"format": 1, "kind": "hirl-agent", "policy": Evil()}, agent_dir / "policy.pt",
+               pickle_protocol=pickle.HIGHEST_PROTOCOL)
+    with pytest.raises(CheckpointError, match="refused"):
+        Agent.load(agent_dir)
+    (agent_dir / "policy.pt").write_bytes(good[: len(good) // 2])
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        Agent.load(agent_dir)
+    (agent_dir / "policy.pt").write_bytes(good)
+    Agent.load(agent_dir)
+    meta = json.loads((agent_dir / "agent.json").read_text())
+    (agent_dir / "agent.json").write_text(json.dumps({**meta, "format": 99}))
+    with pytest.raises(CheckpointError, match="newer"):
+        Agent.load(agent_dir)
+    (agent_dir / "agent.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        Agent.load(agent_dir)
+    # a compose checkpoint of another kind of run is refused by name
+    (d / "checkpoint_hierarchical.pt").write_bytes((d / "agent" / "options" / "weights.pt").read_bytes())
+    with pytest.raises(CheckpointError, match="expected 'hirl-compose-checkpoint'"):
+        compose(ComposeConfig(library=pm_library, out=d, steps=600, resume=True, eval_episodes=0, progress=False))

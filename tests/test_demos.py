@@ -42,6 +42,20 @@ def test_same_seed_same_demos(tmp_path):
     assert not np.allclose(a[0]["actions"], c[0]["actions"])
 
 
+def test_end_on_success_stops_a_skills_demos_once_done():
+    full = collect_demos("hirl/PointMass-v0", episodes=4, seed=0, progress=False)
+    cut = collect_demos("hirl/PointMass-v0", episodes=4, seed=0, end_on_success=(0,), progress=False)
+    # the first demo is the same episode, cut where goal 0 is reached (later ones draw other expert noise)
+    np.testing.assert_array_equal(cut[0]["actions"], full[0]["actions"][: len(cut[0]["actions"])])
+    for c in cut:
+        if c["skill"] == 0:
+            assert len(c["actions"]) < 30 and c["success"]
+        else:
+            assert len(c["actions"]) == 30
+    with pytest.raises(ValueError, match="out of range"):
+        collect_demos("hirl/PointMass-v0", episodes=2, end_on_success=(5,), progress=False)
+
+
 def test_no_overwrite_without_force(pm_demos, tmp_path):
     p = tmp_path / "d.hdf5"
     shutil.copy(pm_demos, p)

@@ -10,6 +10,10 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+WRITES = {"reacher_discovery.ipynb": ["final_positions.png"],
+          "grasp_then_push.ipynb": ["starts.png", "time_lapse.png", "switch.gif", "agent_episode.gif",
+                                    "compose/agent/agent.json"]}
+"""What each notebook must have written (into HIRL_NB_OUT) when it ran to the end."""
 
 
 def test_there_are_notebooks():
@@ -23,5 +27,7 @@ def test_notebook_runs_and_is_stripped(path, tmp_path, monkeypatch):
     monkeypatch.setenv("HIRL_NB_OUT", str(tmp_path))
     monkeypatch.setenv("HIRL_NB_STEPS", "2048")
     monkeypatch.setenv("HIRL_NB_EPISODES", "6")
+    monkeypatch.setenv("HIRL_NB_EVAL", "2")
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
-    assert os.path.exists(tmp_path / "final_positions.png")
+    for name in WRITES[path.name]:
+        assert os.path.exists(tmp_path / name), name

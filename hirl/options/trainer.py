@@ -544,6 +544,9 @@ class _GANCallback(BaseCallback):
                     h.episode_returns.append(ep[e].round(4).tolist())
                     h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
                     ep[e] = 0
+        new_obs = self.locals.get("new_obs")
+        if new_obs is not None and not np.isfinite(new_obs).all():
+            raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
         if not self._on_policy:
             obs_before = self.model._last_obs
             if obs_before is not None and not np.isfinite(obs_before).all():  # type: ignore[union-attr,arg-type]
@@ -563,6 +566,7 @@ class _GANCallback(BaseCallback):
 
     def _on_rollout_start(self) -> None:
         gan = self.gan
+        self._check_generator()
         if self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
             self.last_ckpt = self.model.num_timesteps
             gan.save_checkpoint()
@@ -584,8 +588,16 @@ class _GANCallback(BaseCallback):
         stats.update(gan.bc_stats())
         self._log(stats)
 
+    def _check_generator(self) -> None:
+        for name, p in self.model.policy.named_parameters():
+            if not torch.isfinite(p).all():
+                raise NonFiniteError(
+                    f"generator ({self.gan.config.generator}) parameter {name!r} is non-finite after its update "
+                    f"before env step {self.model.num_timesteps}: the RL loss diverged (lower --learning-rate)")
+
     def _log(self, stats: dict[str, float]) -> None:
         gan = self.gan
+        self._check_generator()
         stats = {**stats, **gan.reward_fn.last_stats}
         for k, v in stats.items():
             self.logger.record(k, v)

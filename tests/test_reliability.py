@@ -1,0 +1,77 @@
+"""Reliability: atomic writes, NaN guards that name the component and the step, deterministic runs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hirl.checkpoint import load_checkpoint, save_checkpoint
+from hirl.config import DiscoverConfig
+from hirl.demos import load_demos
+from hirl.envs.pointmass import PointMassEnv
+from hirl.errors import NonFiniteError
+from hirl.evaluate import rollout_options, score
+from hirl.options.trainer import IntentionGAN
+
+
+def _cfg(tmp_path, demos, **kw):
+    base = {"demos": demos, "out": tmp_path, "steps": 1024, "n_steps": 256, "batch_size": 64, "progress": False,
+            "eval_episodes": 0}
+    return DiscoverConfig(**{**base, **kw})
+
+
+def test_a_failed_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch):
+    path = tmp_path / "ck.pt"
+    save_checkpoint(path, {"x": torch.ones(3)}, kind="test")
+
+    def dies_half_way(obj, f, *a, **k):
+        with open(f, "wb") as fh:
+            fh.write(b"PK\x03\x04 half a zip")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", dies_half_way)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, {"x": torch.zeros(3)}, kind="test")
+    monkeypatch.undo()
+    assert torch.equal(load_checkpoint(path, kind="test")["x"], torch.ones(3))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ck.pt"]  # no temporary file left behind
+
+
+def test_non_finite_observation_stops_discovery_with_the_step(tmp_path, pm_demos, monkeypatch):
+    orig = PointMassEnv._obs
+    calls = {"n": 0}
+
+    def obs(self):
+        calls["n"] += 1
+        o = orig(self)
+        return o * np.nan if calls["n"] > 300 else o
+
+    monkeypatch.setattr(PointMassEnv, "_obs", obs)
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos))
+    with pytest.raises(NonFiniteError, match=r"non-finite observation.*env step \d+"):
+        gan.learn()
+
+
+def test_diverged_generator_stops_discovery_naming_the_parameter(tmp_path, pm_demos, monkeypatch):
+    from stable_baselines3 import PPO
+
+    orig = PPO.train
+
+    def train(self):
+        orig(self)
+        next(self.policy.parameters()).data.fill_(float("nan"))
+
+    monkeypatch.setattr(PPO, "train", train)
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, bc_coef=0.0), demos=load_demos(pm_demos))
+    with pytest.raises(NonFiniteError, match=r"generator \(ppo\) parameter .* before env step 512"):
+        gan.learn()
+
+
+def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos):
+    lib = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos)).learn().to_library()
+    a = score(lib, episodes=4, seed=5)
+    assert a == score(lib, episodes=4, seed=5)
+    r5, r6 = rollout_options(lib, episodes=4, seed=5), rollout_options(lib, episodes=4, seed=6)
+    np.testing.assert_array_equal(r5.effector, rollout_options(lib, episodes=4, seed=5).effector)
+    assert not np.allclose(r5.effector, r6.effector, equal_nan=True)
