@@ -21,6 +21,7 @@ Generator = Literal["ppo", "trpo", "sac"]
 RewardForm = Literal["gail", "logd", "logit"]
 TaskReward = Literal["sparse", "shaped"]
 VecEnvKind = Literal["dummy", "subproc"]
+BCCodes = Literal["posterior", "policy"]
 
 
 @dataclass
@@ -112,6 +113,10 @@ class DiscoverConfig:
     ppo and sac only (pass 0 with trpo). Reacher-2: success 0.68/0.76 at 3M without, 0.98/1.00 at 1M with."""
     bc_batch: int = 256
     """Expert pairs per BC minibatch (one per generator gradient step)."""
+    bc_codes: BCCodes = "posterior"
+    """Which intention a BC pair trains (lambda_I > 0): posterior = argmax p(i|s,a); policy = the intention whose
+    current policy explains the expert action best, argmax_i pi(a|s,i) (hard EM: where the demos are bimodal
+    at a state, each mode goes to the intention already closer to it)."""
     bc_coef_end: float | None = None
     """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
     checkpoint_every: int = 50_000
@@ -142,6 +147,7 @@ class DiscoverConfig:
         need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
         need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
         need(self.vec_env in ("dummy", "subproc"), "vec_env", f"dummy or subproc, got {self.vec_env!r}")
+        need(self.bc_codes in ("posterior", "policy"), "bc_codes", f"posterior or policy, got {self.bc_codes!r}")
         need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
         need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
              f"{self.reward_form!r}")

@@ -228,3 +228,16 @@ def test_periodic_checkpoint_keeps_the_wall_time(tmp_path, pm_demos):
     gan.save_checkpoint = spy  # type: ignore[method-assign]
     gan.learn()
     assert len(seen) >= 2 and seen[0] > 0 and seen == sorted(seen)
+
+
+def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_path, pm_demos):
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512, bc_codes="policy"), demos=load_demos(pm_demos))
+    state = gan.rng.bit_generator.state
+    loss = gan.bc_nll()
+    gan.rng.bit_generator.state = state
+    ei = torch.as_tensor(gan.rng.integers(0, len(gan.expert_obs), size=gan.config.bc_batch))
+    s, a = gan.expert_obs[ei], gan._policy_actions(gan.expert_act[ei])
+    with torch.no_grad():
+        per = torch.stack([gan._nll(torch.cat([s, code.expand(len(s), -1)], 1), a) for code in gan._bc_grid], 1)
+    assert torch.allclose(loss.detach(), per.min(1).values.mean())
+    assert loss.requires_grad

@@ -236,7 +236,8 @@ class IntentionGAN:
 
         lambda_I > 0: each expert pair trains the intention the posterior assigns it (argmax p(i|s,a), or the
         posterior mean for continuous codes) -- the posterior is trained on the policy's own pairs, so this
-        sharpens what each intention already does, with no labels. lambda_I = 0 (GAIL): every intention
+        sharpens what each intention already does, with no labels (``bc_codes="policy"``: the intention whose
+        policy explains the pair best, hard EM). lambda_I = 0 (GAIL): every intention
         clones every pair, so the baseline gets the same term without the latent structure.
         PPO: a Gaussian NLL of the mean with the policy's std held fixed (BC must not shrink exploration);
         SAC: the squashed Gaussian's log-likelihood.
@@ -245,6 +246,12 @@ class IntentionGAN:
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
         s, a_env = self.expert_obs[ei], self.expert_act[ei]
         a = self._policy_actions(a_env)
+        if c.lambda_i > 0 and c.bc_codes == "policy" and self.space.categorical:
+            from hirl.options.warmstart import mixture_log_probs
+
+            nll = -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._bc_grid)  # (N, K)
+            best = nll.detach().argmin(1)
+            return nll.gather(1, best[:, None]).mean()
         if c.lambda_i > 0:
             guess = self.posterior.predict(s, a_env)
             codes = (torch.nn.functional.one_hot(guess, self.space.num_intentions).float()
