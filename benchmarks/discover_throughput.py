@@ -43,6 +43,7 @@ def main() -> None:
     ap.add_argument("--n-envs", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--bc-batch", type=int, default=None, help="BC minibatch of the default run (default: hirl's)")
+    ap.add_argument("--bc-every", type=int, default=None, help="BC every k-th gradient step (default: hirl's)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     kw = json.loads(args.env_kwargs)
@@ -53,7 +54,8 @@ def main() -> None:
     demos = load_demos(demos_path)
     cfg = DiscoverConfig(demos=demos_path, out=f"{tmp}/run", env=args.env, env_kwargs=json.dumps(kw),
                          steps=args.steps, n_envs=args.n_envs, progress=False, eval_episodes=0,
-                         checkpoint_every=10**9, **({} if args.bc_batch is None else {"bc_batch": args.bc_batch}))
+                         checkpoint_every=10**9, **({} if args.bc_batch is None else {"bc_batch": args.bc_batch}),
+                         **({} if args.bc_every is None else {"bc_every": args.bc_every}))
     space = IntentionSpace(num_intentions=2)
 
     env = gym.make(args.env, **kw)
@@ -86,7 +88,8 @@ def main() -> None:
     print(f"env {args.env} {kw}, {args.n_envs} envs, {args.steps} steps x {args.repeats} repeats, 1 torch thread")
     print(f"raw simulator      {raw:9.0f} steps/s")
     print(f"plain SB3 PPO      {ppo_r:9.0f} steps/s   (runs: {[round(r) for r in rates['ppo']]})")
-    print(f"hirl discover      {disc_r:9.0f} steps/s   (BC term {cfg.bc_coef}, batch {cfg.bc_batch}; runs: "
+    print(f"hirl discover      {disc_r:9.0f} steps/s   (BC term {cfg.bc_coef}, batch {cfg.bc_batch}, "
+          f"every {cfg.bc_every}; runs: "
           f"{[round(r) for r in rates['discover']]})")
     print(f"hirl discover, no BC {nobc_r:7.0f} steps/s   (--bc-coef 0, the paper's loss; runs: "
           f"{[round(r) for r in rates['discover_nobc']]})")

@@ -113,6 +113,9 @@ class DiscoverConfig:
     ppo and sac only (pass 0 with trpo). Reacher-2: success 0.68/0.76 at 3M without, 0.98/1.00 at 1M with."""
     bc_batch: int = 256
     """Expert pairs per BC minibatch (one per generator gradient step)."""
+    bc_every: int = 1
+    """Add the BC term at every k-th generator gradient step only, with k times the weight (fewer BC calls:
+    the term's cost is per call)."""
     bc_codes: BCCodes = "posterior"
     """Which intention a BC pair trains (lambda_I > 0): posterior = argmax p(i|s,a); policy = the intention whose
     current policy explains the expert action best, argmax_i pi(a|s,i) (hard EM: where the demos are bimodal
@@ -153,8 +156,8 @@ class DiscoverConfig:
              f"{self.reward_form!r}")
         for key in ("disc_lr", "posterior_lr", "learning_rate"):
             need(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
-        for key in ("disc_batch", "bc_batch", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "buffer_size",
-                    "disc_every", "torch_threads"):
+        for key in ("disc_batch", "bc_batch", "bc_every", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
+                    "buffer_size", "disc_every", "torch_threads"):
             need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
         for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts", "bc_steps"):
             need(getattr(self, key) >= 0, key, f"must be >= 0, got {getattr(self, key)}")

@@ -75,3 +75,12 @@ def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos):
     r5, r6 = rollout_options(lib, episodes=4, seed=5), rollout_options(lib, episodes=4, seed=6)
     np.testing.assert_array_equal(r5.effector, rollout_options(lib, episodes=4, seed=5).effector)
     assert not np.allclose(r5.effector, r6.effector, equal_nan=True)
+
+
+def test_non_finite_learned_reward_names_the_part_and_the_step(tmp_path, pm_demos, monkeypatch):
+    from hirl.options.networks import IntentionPosterior
+
+    monkeypatch.setattr(IntentionPosterior, "reward", lambda self, s, a, code: torch.full((len(s),), float("nan")))
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos))
+    with pytest.raises(NonFiniteError, match=r"from the posterior for the rollout that ended at env step 512"):
+        gan.learn()

@@ -56,7 +56,8 @@ class LearnedReward:
         r_i = self.posterior.reward(s, a, code)
         reward = r_d + self.lambda_i * r_i
         if not torch.isfinite(reward).all():
-            raise NonFiniteError("non-finite reward from the discriminator/posterior")
+            part = "discriminator" if not torch.isfinite(r_d).all() else "posterior"
+            raise NonFiniteError(f"non-finite learned reward from the {part}")
         self.last_stats = {"reward/disc": float(r_d.mean()), "reward/intention": float(r_i.mean()),
                            "reward/total": float(reward.mean())}
         return reward

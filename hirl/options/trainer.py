@@ -288,9 +288,14 @@ class IntentionGAN:
         else:
             opt, params = learner.policy.optimizer, list(learner.policy.parameters())
         max_norm = getattr(self.learner, "max_grad_norm", None)
+        every = self.config.bc_every
+        calls = [0]
 
         def hook(optimizer: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
-            weight = self.bc_weight(self.learner.num_timesteps)
+            calls[0] += 1
+            if calls[0] % every:
+                return
+            weight = every * self.bc_weight(self.learner.num_timesteps)
             if weight <= 0:
                 return
             with torch.enable_grad():
@@ -590,7 +595,10 @@ class _GANCallback(BaseCallback):
                                  f"at env step {self.model.num_timesteps}")
         act = buf.actions.reshape(-1, buf.actions.shape[-1])
         stats = gan.update_networks(obs, act, self.model.num_timesteps)
-        relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"])
+        try:
+            relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"])
+        except NonFiniteError as exc:
+            raise NonFiniteError(f"{exc} for the rollout that ended at env step {self.model.num_timesteps}") from None
         stats.update(gan.reward_fn.last_stats)
         stats.update(gan.bc_stats())
         self._log(stats)
