@@ -241,3 +241,22 @@ def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_p
         per = torch.stack([gan._nll(torch.cat([s, code.expand(len(s), -1)], 1), a) for code in gan._bc_grid], 1)
     assert torch.allclose(loss.detach(), per.min(1).values.mean())
     assert loss.requires_grad
+
+
+def test_bc_every_k_calls_the_term_on_every_kth_step_only(tmp_path, pm_demos, monkeypatch):
+    calls = {"n": 0}
+    orig = IntentionGAN.bc_nll
+
+    def counted(self):
+        calls["n"] += 1
+        return orig(self)
+
+    monkeypatch.setattr(IntentionGAN, "bc_nll", counted)
+    counts = []
+    for k in (1, 4):
+        calls["n"] = 0
+        cfg = _cfg(tmp_path / f"k{k}", pm_demos, bc_coef=0.5, bc_every=k, steps=1024)
+        IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
+        counts.append(calls["n"])
+    # 1024 steps = 2 rollouts of 512 pairs, 10 epochs of 8 minibatches of 64: 160 optimizer steps
+    assert counts == [160, 40]
