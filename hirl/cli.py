@@ -144,7 +144,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     lib = gan.to_library()
     lib.save(lib_dir)
     if cfg.eval_episodes:
-        lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos))
+        lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos, progress=cfg.progress))
     m = lib.metrics
     if m:
         _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "
@@ -176,7 +176,7 @@ def _evaluate_agent(cfg: EvaluateConfig, agent_dir: Path) -> dict[str, Any]:
     from hirl.hierarchy import Agent, evaluate_agent, format_agent_table
 
     agent = Agent.load(agent_dir)
-    m = evaluate_agent(agent, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic)
+    m = evaluate_agent(agent, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, progress=True)
     if cfg.video is not None:
         from hirl.report import agent_video
 
@@ -204,7 +204,7 @@ def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     demo_path = lib.config.get("demos")
     if demo_path and Path(demo_path).exists():
         demos = load_demos(demo_path, env=lib.make_env())
-    m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos)
+    m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos, progress=True)
     if cfg.json:
         print(json.dumps(m))
     else:

@@ -25,6 +25,7 @@ import torch
 from gymnasium.envs.registration import load_env_creator
 from scipy.optimize import linear_sum_assignment
 from sklearn.metrics import normalized_mutual_info_score
+from tqdm.auto import tqdm
 
 from hirl.envs.base import skill_info
 from hirl.options.library import OptionLibrary
@@ -70,10 +71,11 @@ waves that reuse them."""
 
 def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int,
                      *, same_scene: bool = False, options: dict[str, Any] | None = None,
-                     max_envs: int = MAX_PARALLEL_ENVS) -> Rollouts:
+                     max_envs: int = MAX_PARALLEL_ENVS, progress: str | None = None) -> Rollouts:
     """Run ``policy_fn(obs_batch, code_batch) -> actions`` for every code on episodes seeded
     ``seed .. seed+episodes-1`` (the same scenes for every code; all ``seed`` with ``same_scene``),
-    in lockstep waves of at most ``max_envs`` envs; ``options`` go to every reset."""
+    in lockstep waves of at most ``max_envs`` envs; ``options`` go to every reset. ``progress``: the label of a
+    progress bar over the episodes (None: no bar)."""
     jobs = [(p, e) for p in range(len(codes)) for e in range(episodes)]
     n_jobs = len(jobs)
     envs = [make_env() for _ in range(min(n_jobs, max_envs))]
@@ -82,6 +84,7 @@ def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int
     success = np.zeros((n_jobs, k), bool)
     paths: list[list[np.ndarray]] = [[] for _ in range(n_jobs)]
     scenes: list[dict[str, Any]] = [{} for _ in range(episodes)]
+    bar = tqdm(total=n_jobs, desc=progress, unit="ep", disable=progress is None, leave=False)
     for start in range(0, n_jobs, len(envs)):
         wave = list(range(start, min(start + len(envs), n_jobs)))
         obs = np.stack([envs[w].reset(seed=seed + (0 if same_scene else jobs[j][1]), options=options)[0]
@@ -103,6 +106,8 @@ def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int
                                 else np.full(2, np.nan))
                 if term or trunc:
                     alive[w] = False
+        bar.update(len(wave))
+    bar.close()
     for env in envs:
         env.close()
     P = len(codes)
@@ -115,15 +120,17 @@ def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int
                     scenes=scenes)
 
 
-def run_per_skill_start(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int) -> Rollouts:
+def run_per_skill_start(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int,
+                        progress: str | None = None) -> Rollouts:
     """:func:`run_policy_batch`, where each skill's success and return come from episodes on that skill's own
     start (:func:`skill_starts`); the effector paths are those of the first skill's start."""
     probe = make_env()
     starts = skill_starts(probe)
     probe.close()
     if starts is None:
-        return run_policy_batch(make_env, policy_fn, codes, episodes, seed)
-    runs = [run_policy_batch(make_env, policy_fn, codes, episodes, seed, options=o) for o in starts]
+        return run_policy_batch(make_env, policy_fn, codes, episodes, seed, progress=progress)
+    runs = [run_policy_batch(make_env, policy_fn, codes, episodes, seed, options=o,
+                             progress=None if progress is None else f"{progress}, start {o}") for o in starts]
     k = len(starts)
     success = np.stack([runs[s].success[..., s] for s in range(k)], -1)
     returns = np.stack([runs[s].returns[..., s] for s in range(k)], -1)
@@ -132,13 +139,14 @@ def run_per_skill_start(make_env, policy_fn, codes: list[np.ndarray], episodes: 
 
 
 def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
-                    per_dim: int = 11) -> Rollouts:
+                    per_dim: int = 11, progress: str | None = None) -> Rollouts:
     codes = library.intention.evaluation_points(per_dim)
     return run_per_skill_start(library.make_env, lambda o, c: library.act_codes(o, c, deterministic=deterministic),
-                               codes, episodes, seed)
+                               codes, episodes, seed, progress=progress)
 
 
-def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int, seed: int) -> dict[str, list[float]]:
+def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int, seed: int,
+                      progress: str | None = None) -> dict[str, list[float]]:
     """Mean return of each skill's expert and of uniform random actions, on the evaluation seeds."""
     env = gym.make(env_id, **env_kwargs)
     base = skill_info(env)
@@ -156,8 +164,10 @@ def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int,
         return np.stack([rng.uniform(act_space.low, act_space.high).astype(np.float32) for _ in obs])
 
     eye = [np.eye(k, dtype=np.float32)[s] for s in range(k)]
-    ex = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), expert_fn, eye, episodes, seed)
-    rnd = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed)
+    ex = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), expert_fn, eye, episodes, seed,
+                             progress=None if progress is None else f"{progress}: experts")
+    rnd = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed,
+                              progress=None if progress is None else f"{progress}: random actions")
     return {
         "expert": [float(ex.returns[s, :, s].mean()) for s in range(k)],
         "expert_success": [float(ex.success[s, :, s].mean()) for s in range(k)],
@@ -197,15 +207,16 @@ def segmentation_scores(library: OptionLibrary, obs: np.ndarray, actions: np.nda
 
 
 def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
-          demos: Any | None = None, rollouts: Rollouts | None = None) -> dict[str, Any]:
-    """All the metrics of the module docstring, as one JSON-able dict."""
-    r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic)
+          demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False) -> dict[str, Any]:
+    """All the metrics of the module docstring, as one JSON-able dict (``progress``: bars over the episodes)."""
+    label = f"score {library.env_id}" if progress else None
+    r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic, progress=label)
     P, E, K = r.success.shape
     S = r.success.mean(1)  # (P, K)
     R = r.returns.mean(1)
     rows, cols = linear_sum_assignment(-S)
     matched = {int(k): int(p) for p, k in zip(rows, cols, strict=True)}
-    ref = reference_returns(library.env_id, library.env_kwargs, episodes=min(episodes, 20), seed=seed)
+    ref = reference_returns(library.env_id, library.env_kwargs, episodes=min(episodes, 20), seed=seed, progress=label)
     per_skill_success, norm_ret = [], []
     for k in range(K):
         p = matched.get(k)
@@ -283,7 +294,8 @@ def matched_intentions(library: OptionLibrary) -> list[int]:
 
 
 def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30_000, deterministic: bool = True,
-                  order: tuple[int, ...] = (0, 1), env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+                  order: tuple[int, ...] = (0, 1), env_kwargs: dict[str, Any] | None = None,
+                  progress: bool = False) -> dict[str, Any]:
     """The paper's manual switch on the full task: run the intention matched to skill ``order[0]`` until
     that skill's success test holds, then the next one's, ...; success = the task's ``is_success`` when the
     episode ends (at the horizon; earlier with ``env_kwargs={"terminate_on_success": True}``, as composition
@@ -296,6 +308,7 @@ def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30
     envs = [library.make_env(**task) for _ in range(min(episodes, MAX_PARALLEL_ENVS))]
     switched_at = np.full(episodes, -1)
     success = np.zeros(episodes, bool)
+    bar = tqdm(total=episodes, desc="manual switch", unit="ep", disable=not progress, leave=False)
     for start in range(0, episodes, len(envs)):  # waves that reuse the envs, as in run_policy_batch
         wave = list(range(start, min(start + len(envs), episodes)))
         obs = np.stack([envs[w].reset(seed=seed + e)[0] for w, e in enumerate(wave)])
@@ -316,6 +329,8 @@ def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30
                 if term or trunc:
                     alive[w] = False
             t += 1
+        bar.update(len(wave))
+    bar.close()
     for env in envs:
         env.close()
     return {"manual_switch_success": float(success.mean()), "manual_switch_episodes": episodes,

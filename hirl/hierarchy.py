@@ -258,8 +258,8 @@ class _StepHook(gym.Wrapper):
 
 
 # -- evaluation --------------------------------------------------------------------------------------------------
-def evaluate_agent(agent: Agent, *, episodes: int = 100, seed: int = 10_000, deterministic: bool = True
-                   ) -> dict[str, Any]:
+def evaluate_agent(agent: Agent, *, episodes: int = 100, seed: int = 10_000, deterministic: bool = True,
+                   progress: bool = False) -> dict[str, Any]:
     """Full-task success over episodes seeded ``seed .. seed+episodes-1`` (success = the task's
     ``is_success`` when the episode ends; the task ends on success), env steps and, for a hierarchical
     agent, which options it picked."""
@@ -267,7 +267,7 @@ def evaluate_agent(agent: Agent, *, episodes: int = 100, seed: int = 10_000, det
     success = np.zeros(episodes, bool)
     env_steps = np.zeros(episodes, int)
     picks: list[list[Any]] = []
-    for e in range(episodes):
+    for e in tqdm(range(episodes), desc=f"evaluate {agent.kind} agent", unit="ep", disable=not progress, leave=False):
         obs, _ = env.reset(seed=seed + e)
         done, seq = False, []
         info: dict[str, Any] = {}
@@ -498,22 +498,23 @@ def compose(cfg: ComposeConfig) -> dict[str, Agent]:
         agent = run.learn(resume=resume)
         agent.save(out / ("agent" if kind == "hierarchical" else "flat"))
         if cfg.eval_episodes:
-            agent.save_metrics(evaluate_agent(agent, episodes=cfg.eval_episodes))
+            agent.save_metrics(evaluate_agent(agent, episodes=cfg.eval_episodes, progress=cfg.progress))
         agents[kind] = agent
         summary[kind] = {**agent.metrics, "env_steps": agent.training["env_steps"],
                          "wall_time": agent.training["wall_time"]}
     if cfg.eval_episodes:
-        summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw)
+        summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
+                                                         progress=cfg.progress)
     atomic_write_bytes(out / "summary.json", json.dumps(summary, indent=1).encode())
     return agents
 
 
 def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict[str, Any],
-                          seed: int = 10_000) -> dict[str, Any]:
+                          seed: int = 10_000, progress: bool = False) -> dict[str, Any]:
     """The paper's manual switch scored on the composition's task and seeds (ends on success), or why not."""
     from hirl.evaluate import manual_switch
 
     try:
-        return manual_switch(lib, episodes=episodes, seed=seed, env_kwargs=env_kwargs)
+        return manual_switch(lib, episodes=episodes, seed=seed, env_kwargs=env_kwargs, progress=progress)
     except ValueError as exc:  # no matched intentions: the library was not scored
         return {"skipped": str(exc)}

@@ -30,6 +30,7 @@ end-effector deviation, and a test bounds it.
 
 from __future__ import annotations
 
+import logging
 from collections import OrderedDict
 from typing import Any
 
@@ -42,6 +43,7 @@ from robosuite.models.arenas import TableArena
 from robosuite.models.objects import BoxObject, CylinderObject
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.control_utils import opspace_matrices
+from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER
 from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import Observable, sensor
 from robosuite.utils.placement_samplers import UniformRandomSampler
@@ -49,6 +51,10 @@ from robosuite.utils.placement_samplers import UniformRandomSampler
 from hirl.envs.gripper_pusher_gym import OBS_KEYS
 
 START_MODES = ("table", "in_hand", "mixed")
+
+# robosuite logs an INFO line for every env it builds ("Loading controller configuration ..."); scoring and
+# composition build many, and those lines bury the progress bars. Warnings and errors still show.
+ROBOSUITE_DEFAULT_LOGGER.setLevel(max(ROBOSUITE_DEFAULT_LOGGER.level, logging.WARNING))
 
 
 def osc_position_config(robot: str = "Panda") -> dict[str, Any]:
