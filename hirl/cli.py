@@ -1,5 +1,6 @@
 """The ``hirl`` command line: thin. It parses a typed config, calls the library, says where results went.
 
+    hirl experts   --env ID --out DIR [--skills K ...] [--steps N] [--resume]   (SAC experts per behaviour)
     hirl demos     --env ID [--env-kwargs JSON] --episodes N --out FILE
     hirl discover  --demos FILE [--env ID] --intentions K [--continuous] [--lambda-i X] [--steps N]
                    [--seed S] --out DIR [--config FILE] [--resume]
@@ -30,6 +31,7 @@ from hirl.config import (
     DemosConfig,
     DiscoverConfig,
     EvaluateConfig,
+    ExpertsConfig,
     ReportConfig,
     RunConfig,
     config_from_dict,
@@ -38,6 +40,7 @@ from hirl.config import (
 from hirl.errors import HirlError
 
 COMMANDS: dict[str, type] = {
+    "experts": ExpertsConfig,
     "demos": DemosConfig,
     "discover": DiscoverConfig,
     "compose": ComposeConfig,
@@ -99,6 +102,40 @@ def parse(argv: Sequence[str]) -> tuple[str, Any]:
         desc += "\n\nAlso: --config FILE (TOML/JSON with these keys) gives the defaults."
     cfg = tyro.cli(cls, args=rest, default=default, prog=f"hirl {name}", description=desc)
     return name, cfg
+
+
+def cmd_experts(cfg: ExpertsConfig) -> Path:
+    import gymnasium as gym
+    import torch
+
+    from hirl.config import parse_env_kwargs
+    from hirl.envs.base import skill_info
+    from hirl.experts import ExpertRun, expert_returns
+
+    torch.set_num_threads(1)
+    kw = parse_env_kwargs(cfg.env_kwargs)
+    writable_dir(cfg.out, "--out")
+    names = skill_info(gym.make(cfg.env, **kw)).skill_names
+    skills = list(cfg.skills) or list(range(len(names)))
+    for k in skills:
+        if not 0 <= k < len(names):
+            raise HirlError(f"--skills: {k} out of range; {cfg.env} has skills {list(names)}")
+        run = ExpertRun(env_id=cfg.env, env_kwargs=kw, skill=k, out=cfg.out, steps=cfg.steps, seed=cfg.seed,
+                        checkpoint_every=cfg.checkpoint_every, learning_starts=cfg.learning_starts)
+        if run.expert_path.exists() and not (cfg.force or cfg.resume):
+            raise HirlError(f"{run.expert_path} exists; pass --force to retrain it or --resume to continue")
+        if run.checkpoint_path.exists() and not (cfg.resume or cfg.force):
+            raise HirlError(f"{run.checkpoint_path} exists; pass --resume to continue it or --force to start over")
+        path = run.learn(resume=cfg.resume and run.checkpoint_path.exists(), progress=cfg.progress)
+        _say(f"expert {names[k]}: {path} ({run.learner.num_timesteps} env steps, {run.wall_time:.0f} s)")
+    if cfg.eval_episodes:
+        have = [n for n in names if (cfg.out / f"{n}.pt").exists()]
+        if len(have) == len(names):
+            for name, r in expert_returns(cfg.env, {**kw, "experts": str(cfg.out)},
+                                          episodes=cfg.eval_episodes).items():
+                _say(f"  {name}: return {r['return']:.1f}, success {r['success']:.2f} ({cfg.eval_episodes} episodes)")
+    _say(f"use them with --env-kwargs '{{\"experts\": \"{cfg.out}\"}}'")
+    return cfg.out
 
 
 def cmd_demos(cfg: DemosConfig) -> None:
@@ -292,7 +329,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         name, cfg = parse(argv)
-        handlers: dict[str, Any] = {"demos": cmd_demos, "discover": cmd_discover, "compose": cmd_compose,
+        handlers: dict[str, Any] = {"experts": cmd_experts, "demos": cmd_demos, "discover": cmd_discover,
+                                    "compose": cmd_compose,
                                     "evaluate": cmd_evaluate,
                                     "report": cmd_report, "run": cmd_run}
         handlers[name](cfg)

@@ -284,6 +284,43 @@ class EvaluateConfig:
 
 
 @dataclass
+class ExpertsConfig:
+    """Train one expert per behaviour with SB3 SAC on the labelled task (envs without scripted experts)."""
+
+    env: str = "hirl/MultiWalker-v0"
+    """Gymnasium env id (hirl/MultiWalker-v0, hirl/MultiHumanoid-v0)."""
+    env_kwargs: str | None = None
+    """JSON env kwargs."""
+    out: Path = Path("experts/walker")
+    """Directory of the experts (<skill>.pt) and their checkpoints (<skill>.ckpt); pass it to the env as
+    --env-kwargs '{"experts": "DIR"}'."""
+    skills: tuple[int, ...] = ()
+    """Skills to train (default: all, one after the other; run several processes for several cores)."""
+    steps: int = 300_000
+    """Env steps of SAC per skill."""
+    seed: int = 0
+    """Random seed."""
+    learning_starts: int = 10_000
+    """SAC: env steps of random actions before learning."""
+    checkpoint_every: int = 20_000
+    """Env steps between checkpoints (atomic; --resume continues)."""
+    eval_episodes: int = 10
+    """Episodes to measure each expert's return and success after training (0 = skip)."""
+    progress: bool = True
+    """Show a progress bar."""
+    resume: bool = False
+    """Continue from the checkpoints in --out."""
+    force: bool = False
+    """Overwrite existing experts."""
+
+    def __post_init__(self) -> None:
+        if self.steps <= 0 or self.checkpoint_every < 1 or self.learning_starts < 0 or self.eval_episodes < 0:
+            raise ConfigError("steps > 0, checkpoint_every >= 1, learning_starts >= 0 and eval_episodes >= 0 "
+                              "are required")
+        parse_env_kwargs(self.env_kwargs)
+
+
+@dataclass
 class ComposeConfig:
     """Learn a PPO high-level policy that picks the frozen options of a library, on the env's full task."""
 

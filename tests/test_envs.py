@@ -16,15 +16,17 @@ CASES = [("hirl/PointMass-v0", {}), ("hirl/PointMass-v0", {"num_goals": 3, "rand
          ("hirl/MultiReacher-v0", {"num_targets": 3, "placement": "uniform"}),
          ("hirl/MultiReacher-v0", {"num_targets": 2, "placement": "fixed"}),
          ("hirl/MultiReacher-v0", {"num_targets": 4}), ("hirl/GripperPusher-v0", {})]
+LOCOMOTION = [("hirl/MultiWalker-v0", {}), ("hirl/MultiHumanoid-v0", {})]
+"""Envs whose experts hirl trains (`hirl experts`, SAC): checked here, their experts in test_locomotion.py."""
 
 
 def test_every_registered_id_is_tested():
-    assert {c[0] for c in CASES} == set(ENV_IDS)
+    assert {c[0] for c in CASES + LOCOMOTION} == set(ENV_IDS)
     for env_id in ENV_IDS:
         assert env_id in gym.registry
 
 
-@pytest.mark.parametrize(("env_id", "kw"), CASES)
+@pytest.mark.parametrize(("env_id", "kw"), CASES + LOCOMOTION)
 def test_checkers_pass(env_id, kw):
     gym_check_env(gym.make(env_id, **kw).unwrapped, skip_render_check=True)
     sb3_check_env(gym.make(env_id, **kw).unwrapped, warn=False)
@@ -51,7 +53,7 @@ def test_experts_succeed_on_their_skill(env_id, kw):
         assert wins >= 19, f"{env_id} expert {k}: {wins}/20"
 
 
-@pytest.mark.parametrize(("env_id", "kw"), CASES)
+@pytest.mark.parametrize(("env_id", "kw"), CASES + LOCOMOTION)
 def test_same_seed_same_episode(env_id, kw):
     def run(seed):
         env = gym.make(env_id, **kw)

@@ -6,6 +6,8 @@ id                                     what
 ``hirl/PointMass-v0``                  2-D point mass, K goals (``num_goals``), numpy only
 ``hirl/MultiReacher-v0``               MuJoCo Reacher with N targets (``num_targets``)
 ``hirl/GripperPusher-v0``              robosuite Panda, block and goal: grasp, then push
+``hirl/MultiWalker-v0``                Walker2d-v5: run forward / run backward / jump
+``hirl/MultiHumanoid-v0``              Humanoid-v5: run forward / run backward / balance
 =====================================  ===================================================
 
 Every env carries its skills' ground truth in ``info`` (see :mod:`hirl.envs.base`).
@@ -21,7 +23,8 @@ import gymnasium as gym
 
 from hirl.envs.base import Expert, MultiSkillEnv, SkillTaskWrapper, skill_info
 
-ENV_IDS = ("hirl/PointMass-v0", "hirl/MultiReacher-v0", "hirl/GripperPusher-v0")
+ENV_IDS = ("hirl/PointMass-v0", "hirl/MultiReacher-v0", "hirl/GripperPusher-v0", "hirl/MultiWalker-v0",
+           "hirl/MultiHumanoid-v0")
 
 
 def register_envs() -> None:
@@ -37,6 +40,9 @@ def register_envs() -> None:
     if "hirl/GripperPusher-v0" not in gym.registry:
         # the horizon is the env's own `horizon` kwarg (a truncation); robosuite is imported on make only
         gym.register(id="hirl/GripperPusher-v0", entry_point="hirl.envs.gripper_pusher_gym:GripperPusherEnv")
+    for name, cls in (("MultiWalker", "MultiTaskWalkerEnv"), ("MultiHumanoid", "MultiTaskHumanoidEnv")):
+        if f"hirl/{name}-v0" not in gym.registry:
+            gym.register(id=f"hirl/{name}-v0", entry_point=f"hirl.envs.locomotion:{cls}", max_episode_steps=1000)
 
 
 register_envs()

@@ -1,0 +1,221 @@
+"""Experts trained by hirl itself: SB3 SAC on one behaviour's labelled task (``hirl experts``).
+
+For envs without scripted experts (Walker-2D, Humanoid) each behaviour's expert is SAC trained on
+:class:`~hirl.envs.base.SkillTaskWrapper` (the env with that behaviour's reward, no label in the
+observation). Training shows progress, logs to tensorboard, checkpoints atomically (weights, optimizers,
+entropy coefficient, replay buffer, RNG states) and resumes with ``resume=True``. The result is
+``DIR/<skill>.pt``: the actor's tensors only (a few hundred kB, weights-only loading) with the spaces
+and the measured return, which the env's ``make_expert`` loads.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.sac.policies import SACPolicy
+from tqdm.auto import tqdm
+
+from hirl.checkpoint import global_rng_state, load_checkpoint, save_checkpoint, set_global_rng_state
+from hirl.envs.base import SkillTaskWrapper, skill_info
+from hirl.errors import CheckpointError
+from hirl.spaces import describe_space, space_str, spaces_match
+
+EXPERT_KIND = "hirl-expert"
+CHECKPOINT_KIND = "hirl-expert-checkpoint"
+
+
+def load_expert(path: str | Path, observation_space: gym.Space, action_space: gym.Space) -> SACPolicy:
+    """The expert policy in ``path`` (made by :func:`train_expert`), refused if its spaces differ."""
+    ck = load_checkpoint(path, kind=EXPERT_KIND)
+    meta = json.loads(ck["meta"])
+    for what, mine, theirs in (("observation", meta["observation_space"], observation_space),
+                               ("action", meta["action_space"], action_space)):
+        if not spaces_match(mine, theirs):
+            raise CheckpointError(f"{path}: expert trained with {what} space {space_str(mine)}, this env has "
+                                  f"{theirs}; train experts for this env")
+    assert isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box)
+    policy = SACPolicy(observation_space, action_space, lambda _: 0.0, net_arch=meta["net_arch"])
+    try:
+        policy.actor.load_state_dict(ck["actor"])
+    except (RuntimeError, KeyError) as exc:
+        raise CheckpointError(f"{path}: actor weights do not fit ({exc})") from None
+    policy.set_training_mode(False)
+    return policy
+
+
+class _ExpertCallback(BaseCallback):
+    def __init__(self, run: ExpertRun, progress: bool):
+        super().__init__()
+        self.run, self.progress = run, progress
+        self.bar: tqdm | None = None
+        self.ret = 0.0
+
+    def _on_training_start(self) -> None:
+        if self.progress:
+            self.bar = tqdm(total=self.run.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
+                            desc=f"expert {self.run.skill_name}", smoothing=0.05)
+
+    def _on_step(self) -> bool:
+        self.ret += float(self.locals["rewards"][0])
+        if self.locals["dones"][0]:
+            self.run.returns.append(round(self.ret, 2))
+            self.run.return_steps.append(int(self.model.num_timesteps))
+            self.logger.record("expert/episode_return", self.ret)
+            self.ret = 0.0
+        if self.model.num_timesteps - self.run.last_ckpt >= self.run.checkpoint_every:
+            self.run.save_checkpoint()
+        if self.bar is not None:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+            if self.run.returns:
+                self.bar.set_postfix({"return": f"{np.mean(self.run.returns[-10:]):.0f}"}, refresh=False)
+        return True
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+class ExpertRun:
+    """SAC on one skill's labelled task, with checkpoints in ``out / <skill>.ckpt``."""
+
+    def __init__(self, *, env_id: str, env_kwargs: dict[str, Any], skill: int, out: Path, steps: int, seed: int = 0,
+                 checkpoint_every: int = 20_000, learning_starts: int = 10_000, net_arch: tuple[int, ...] = (256, 256)):
+        self.env_id, self.env_kwargs, self.skill, self.out = env_id, dict(env_kwargs), int(skill), Path(out)
+        self.steps, self.seed, self.checkpoint_every = int(steps), int(seed), int(checkpoint_every)
+        env = gym.make(env_id, **{k: v for k, v in env_kwargs.items() if k != "experts"})
+        self.skill_name = skill_info(env).skill_names[self.skill]
+        self.env = SkillTaskWrapper(env, self.skill, label_in_obs=False)
+        self.net_arch = list(net_arch)
+        self.learner = SAC("MlpPolicy", self.env, seed=seed, device="cpu", verbose=0, learning_starts=learning_starts,
+                           tensorboard_log=str(self.out / "tb"), policy_kwargs={"net_arch": self.net_arch})
+        self.returns: list[float] = []
+        self.return_steps: list[int] = []
+        self.wall_time = 0.0
+        self.last_ckpt = 0
+        self._t0: float | None = None
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out / f"{self.skill_name}.ckpt"
+
+    def _log_ent_coef(self) -> torch.Tensor:
+        t = self.learner.log_ent_coef  # SAC's learned entropy coefficient (not in its state dicts)
+        assert t is not None
+        return t
+
+    @property
+    def expert_path(self) -> Path:
+        return self.out / f"{self.skill_name}.pt"
+
+    def save_checkpoint(self) -> None:
+        m = self.learner
+        rb = m.replay_buffer
+        assert rb is not None
+        size = rb.buffer_size if rb.full else rb.pos
+        wall = self.wall_time + (time.time() - self._t0 if self._t0 is not None else 0.0)
+        save_checkpoint(self.checkpoint_path, {
+            "env_id": self.env_id, "skill": self.skill, "params": m.get_parameters(),
+            "log_ent_coef": self._log_ent_coef().detach().clone(), "num_timesteps": int(m.num_timesteps),
+            "n_updates": int(m._n_updates), "wall_time": wall,
+            "returns": json.dumps([self.returns, self.return_steps]),
+            "replay": {k: torch.from_numpy(getattr(rb, k)[:size].copy())
+                       for k in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")},
+            "replay_pos": int(rb.pos), "replay_full": bool(rb.full), "rng": global_rng_state()}, kind=CHECKPOINT_KIND)
+        self.last_ckpt = int(m.num_timesteps)
+
+    def load_checkpoint(self) -> None:
+        p = self.checkpoint_path
+        ck = load_checkpoint(p, kind=CHECKPOINT_KIND)
+        if ck["env_id"] != self.env_id or int(ck["skill"]) != self.skill:
+            raise CheckpointError(f"{p}: a checkpoint of {ck['env_id']} skill {ck['skill']}, not {self.env_id} "
+                                  f"skill {self.skill}; use another --out")
+        m = self.learner
+        try:
+            m.set_parameters(ck["params"], exact_match=True)
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"{p}: weights do not fit this configuration: {exc}") from None
+        with torch.no_grad():
+            self._log_ent_coef().copy_(ck["log_ent_coef"])
+        m.num_timesteps, m._n_updates = int(ck["num_timesteps"]), int(ck["n_updates"])
+        self.wall_time = float(ck["wall_time"])
+        self.returns, self.return_steps = json.loads(ck["returns"])
+        rb = m.replay_buffer
+        assert rb is not None
+        for k, v in ck["replay"].items():
+            getattr(rb, k)[: len(v)] = v.numpy()
+        rb.pos, rb.full = int(ck["replay_pos"]), bool(ck["replay_full"])
+        set_global_rng_state(ck["rng"])
+        m.env.seed(self.seed + m.num_timesteps)  # type: ignore[union-attr]
+        m._last_obs = m.env.reset()  # type: ignore[union-attr,assignment]
+        self.last_ckpt = m.num_timesteps
+
+    def learn(self, *, resume: bool = False, progress: bool = True) -> Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        if resume:
+            if not self.checkpoint_path.exists():
+                raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
+            self.load_checkpoint()
+        if self.learner.num_timesteps < self.steps:
+            cb = _ExpertCallback(self, progress)
+            self._t0 = time.time()
+            try:
+                self.learner.learn(total_timesteps=self.steps - self.learner.num_timesteps, callback=cb,
+                                   reset_num_timesteps=not resume, tb_log_name=self.skill_name)
+            finally:
+                self.wall_time += time.time() - self._t0
+                self._t0 = None
+                cb.close()
+            self.save_checkpoint()
+        return self.save_expert()
+
+    def save_expert(self) -> Path:
+        meta = {"env_id": self.env_id, "skill": self.skill, "skill_name": self.skill_name, "algo": "sac",
+                "net_arch": self.net_arch, "observation_space": describe_space(self.env.observation_space),
+                "action_space": describe_space(self.env.action_space), "env_steps": int(self.learner.num_timesteps),
+                "wall_time": self.wall_time, "seed": self.seed,
+                "last_returns": self.returns[-10:]}
+        save_checkpoint(self.expert_path, {"meta": json.dumps(meta), "actor": self.learner.actor.state_dict()},
+                        kind=EXPERT_KIND)
+        return self.expert_path
+
+
+def expert_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int = 10, seed: int = 50_000
+                   ) -> dict[str, dict[str, float]]:
+    """Each skill's expert (from ``env_kwargs["experts"]``): mean return and success of that skill."""
+    env = gym.make(env_id, **env_kwargs)
+    base = skill_info(env)
+    out: dict[str, dict[str, float]] = {}
+    for k, name in enumerate(base.skill_names):
+        rets, succ = [], []
+        for e in range(episodes):
+            rng = np.random.default_rng(seed + e)
+            ret = [0.0]
+
+            def on(info: dict[str, Any], k: int = k, ret: list[float] = ret) -> None:
+                ret[0] += float(info["skill_rewards"][k])
+
+            info = _run_with(env, k, rng, seed + e, on)
+            rets.append(ret[0])
+            succ.append(bool(info["skill_success"][k]))
+        out[name] = {"return": float(np.mean(rets)), "success": float(np.mean(succ))}
+    env.close()
+    return out
+
+
+def _run_with(env: gym.Env, skill: int, rng: np.random.Generator, seed: int, on_step: Any) -> dict[str, Any]:
+    obs, info = env.reset(seed=seed)
+    expert = skill_info(env).make_expert(skill, rng)
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(expert(obs))
+        on_step(info)
+        done = term or trunc
+    return info

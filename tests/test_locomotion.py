@@ -1,0 +1,71 @@
+"""Walker-2D / Humanoid multi-task envs and the SAC experts hirl trains for them (`hirl experts`)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from hirl.demos import collect_demos
+from hirl.errors import CheckpointError
+from hirl.experts import ExpertRun, load_expert
+
+
+@pytest.mark.parametrize("env_id", ["hirl/MultiWalker-v0", "hirl/MultiHumanoid-v0"])
+def test_behaviour_rewards_and_early_falls(env_id):
+    env = gym.make(env_id)
+    base = env.unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    steps = 0
+    while steps < 300:
+        _, r, term, trunc, info = env.step(rng.uniform(-0.4, 0.4, env.action_space.shape).astype(np.float32))
+        steps += 1
+        assert r == 0.0  # the mixture has no task of its own
+        fwd, back = info["skill_rewards"][:2]
+        assert fwd - back == pytest.approx(2 * info["x_velocity"])
+        if term or trunc:
+            break
+    if steps < base.min_steps:  # fell early: no behaviour succeeded
+        assert not info["skill_success"].any()
+
+
+def test_no_experts_is_a_clear_error():
+    with pytest.raises(ValueError, match="hirl experts --env hirl/MultiWalker-v0"):
+        gym.make("hirl/MultiWalker-v0").unwrapped.make_expert(0, np.random.default_rng(0))
+
+
+def test_expert_training_resumes_and_feeds_demos(tmp_path):
+    kw = {"env_id": "hirl/MultiWalker-v0", "env_kwargs": {}, "skill": 1, "out": tmp_path, "seed": 0,
+          "checkpoint_every": 200, "learning_starts": 100, "net_arch": (32, 32)}
+    run = ExpertRun(steps=300, **kw)
+    run.learn(progress=False)
+    assert run.checkpoint_path.exists() and run.expert_path.exists()
+    again = ExpertRun(steps=500, **kw)
+    again.learn(resume=True, progress=False)
+    assert again.learner.num_timesteps == 500
+    assert again.return_steps[: len(run.return_steps)] == run.return_steps  # the history before is kept
+    env = gym.make("hirl/MultiWalker-v0", experts=str(tmp_path))
+    pol = load_expert(again.expert_path, env.observation_space, env.action_space)
+    assert env.action_space.contains(pol.predict(env.reset(seed=0)[0], deterministic=True)[0])
+    expert = env.unwrapped.make_expert(1, np.random.default_rng(0))
+    obs, _ = env.reset(seed=1)
+    assert env.action_space.contains(expert(obs))
+    hum = gym.make("hirl/MultiHumanoid-v0")
+    with pytest.raises(CheckpointError, match="observation space"):
+        load_expert(again.expert_path, hum.observation_space, hum.action_space)
+    demos = collect_demos("hirl/MultiWalker-v0", env_kwargs={"experts": str(tmp_path)}, episodes=1, skills=[1],
+                          only_successful=False, progress=False)
+    assert demos[0]["skill_name"] == "backward" and len(demos[0]["actions"]) > 0
+
+
+def test_cli_experts_refuses_to_overwrite(tmp_path, capsys):
+    from hirl.cli import main
+
+    args = ["experts", "--out", str(tmp_path), "--skills", "2", "--steps", "150", "--learning-starts", "100",
+            "--eval-episodes", "0", "--no-progress"]
+    assert main(args) == 0
+    assert (tmp_path / "jump.pt").exists()
+    assert main(args) == 2 and "--force" in capsys.readouterr().err
+    assert main([*args[:4], "7", *args[5:]]) == 2
+    assert "out of range" in capsys.readouterr().err
