@@ -84,3 +84,18 @@ def test_non_finite_learned_reward_names_the_part_and_the_step(tmp_path, pm_demo
     gan = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos))
     with pytest.raises(NonFiniteError, match=r"from the posterior for the rollout that ended at env step 512"):
         gan.learn()
+
+
+def test_foreign_and_newer_checkpoints_are_refused(tmp_path):
+    from hirl.errors import CheckpointError
+
+    p = tmp_path / "x.pt"
+    torch.save({"weights": torch.ones(2)}, p)  # a torch file, but not one of hirl's
+    with pytest.raises(CheckpointError, match="not a hirl checkpoint"):
+        load_checkpoint(p, kind="test")
+    torch.save({"format": 99, "kind": "test"}, p)
+    with pytest.raises(CheckpointError, match="newer than this hirl reads"):
+        load_checkpoint(p, kind="test")
+    p.write_text("just text")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(p, kind="test")
