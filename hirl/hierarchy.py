@@ -366,21 +366,19 @@ class _Run:
         self.wall_time = 0.0
         self._t0: float | None = None
         self.history: dict[str, list[Any]] = {"episode_env_steps": [], "episode_success": []}
-        k = 1 if kind == "hierarchical" else cfg.option_steps
+        per_decision = 1 if kind == "hierarchical" else cfg.option_steps  # env steps per PPO step
 
-        def make(i: int) -> Callable[[], gym.Env]:
-            def thunk() -> gym.Env:
-                env = full_task_env(env_id, env_kwargs, reward=cfg.reward)
-                if kind == "hierarchical":
-                    assert library is not None
-                    env = OptionEnv(env, library, option_steps=cfg.option_steps)
-                return Monitor(env)
-            return thunk
+        def make_env() -> gym.Env:
+            env = full_task_env(env_id, env_kwargs, reward=cfg.reward)
+            if kind == "hierarchical":
+                assert library is not None
+                env = OptionEnv(env, library, option_steps=cfg.option_steps)
+            return Monitor(env)
 
-        self.venv = DummyVecEnv([make(i) for i in range(cfg.n_envs)])
+        self.venv = DummyVecEnv([make_env] * cfg.n_envs)
         self.venv.seed(cfg.seed)
         arch = list(cfg.policy_hidden)
-        self.learner = PPO("MlpPolicy", self.venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps * k,
+        self.learner = PPO("MlpPolicy", self.venv, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps * per_decision,
                            batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
                            gamma=cfg.gamma if kind == "hierarchical" else cfg.gamma ** (1.0 / cfg.option_steps),
                            ent_coef=cfg.ent_coef, seed=cfg.seed, device="cpu", verbose=0,
