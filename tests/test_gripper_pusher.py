@@ -77,6 +77,17 @@ def test_start_modes():
         env.reset(options={"start": "floor"})
 
 
+def test_in_hand_start_height_is_a_setting():
+    env = GripperPusherEnv(carry_height=(0.015, 0.02), carry_steps=30)
+    e = env.sim_env
+    for seed in range(3):
+        env.reset(seed=seed, options={"start": "in_hand"})
+        lift = e.block_position[2] - (e.table_height + e.block_half)
+        assert 0.005 < lift < 0.035 and e.lifted_grasp(), lift
+    with pytest.raises(ValueError, match="carry_height"):
+        GripperPusherEnv(carry_height=(0.1, 0.05))
+
+
 def test_fast_controller_is_faithful_to_the_stock_one():
     def path(fast: bool) -> np.ndarray:
         env = GripperPusherEnv(start="table", fast_control=fast)

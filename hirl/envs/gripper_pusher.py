@@ -150,6 +150,8 @@ class GripperPusher(ManipulationEnv):
         goal_radius: radius of the goal region. grasp_hold: steps a grasp must hold to count.
         drift_steps: control steps of random hand drift at a table reset (the random start pose).
         carry_steps: control steps that carry the held block to its random start at an in-hand reset.
+        carry_height: range (m) of the held block's height over its resting height at an in-hand start
+        (low heights need more carry_steps: 12 steps end 5 cm or more above the table).
     """
 
     def __init__(
@@ -195,6 +197,7 @@ class GripperPusher(ManipulationEnv):
         grasp_hold: int = 5,
         drift_steps: int = 6,
         carry_steps: int = 12,
+        carry_height: tuple[float, float] = (0.05, 0.11),
     ):
         if start not in START_MODES:
             raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
@@ -214,6 +217,9 @@ class GripperPusher(ManipulationEnv):
         self.grasp_hold = int(grasp_hold)
         self.drift_steps = int(drift_steps)
         self.carry_steps = int(carry_steps)
+        self.carry_height = (float(carry_height[0]), float(carry_height[1]))
+        if not 0.0 <= self.carry_height[0] <= self.carry_height[1]:
+            raise ValueError(f"carry_height must be (low, high) with 0 <= low <= high, got {carry_height}")
         self.block_half = 0.02
         self.goal_pos = np.zeros(3)
         self.current_start = "table" if start == "mixed" else start
@@ -331,8 +337,9 @@ class GripperPusher(ManipulationEnv):
 
     def reset(self) -> OrderedDict:
         """robosuite's reset, then the start mode's set-up: ``table``, a short random drift of the hand;
-        ``in_hand``, the block put between the fingers, the gripper closed on it and the hand carried to a
-        random point 5-11 cm over the block's table region (where a grasp ends)."""
+        ``in_hand``, the block put between the fingers, the gripper closed on it and the hand carried (in
+        ``carry_steps`` control steps) to a random point ``carry_height`` (default 5-11 cm) over the block's
+        table region (where a grasp ends)."""
         super().reset()
         self._in_reset = True
         try:
@@ -348,10 +355,10 @@ class GripperPusher(ManipulationEnv):
                 self.sim.forward()
             grip_action = 1.0 if self.current_start == "in_hand" else -1.0
             if self.current_start == "in_hand":
-                # carry the held block to where a grasp leaves it: over the table's block region, lifted
-                # 7-13 cm -- the push skill then starts from the states the grasp skill ends in
+                # carry the held block to where a grasp leaves it: over the table's block region, lifted by
+                # carry_height -- the push skill then starts from the states the grasp skill ends in
                 xy = self.table_offset[:2] + self.rng.uniform(-1, 1, 2) * self.block_range
-                z = self.table_height + self.block_half + self.rng.uniform(0.05, 0.11)
+                z = self.table_height + self.block_half + self.rng.uniform(*self.carry_height)
                 target = np.array([xy[0], xy[1], z])
                 for _ in range(self.carry_steps):
                     delta = (target - self.block_position) / 0.05

@@ -33,7 +33,7 @@ OBS_KEYS = ("eef_pos", "eef_vel", "gripper_qpos", "block_pos", "block_minus_eef"
 a robomimic file of this env lists them under ``obs/``."""
 ROBOSUITE_NAME = "GripperPusher"
 TASK_KWARGS = ("block_range", "goal_range", "goal_min_distance", "goal_radius", "grasp_hold", "drift_steps",
-               "carry_steps", "table_full_size", "table_friction")
+               "carry_steps", "carry_height", "table_full_size", "table_friction")
 
 
 def from_robosuite_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
