@@ -262,11 +262,11 @@ def cmd_report(cfg: ReportConfig) -> Path:
 
 
 def cmd_run(cfg: RunConfig) -> Path:
-    from hirl.config import parse_env_kwargs
+    from hirl.config import MAIN_JOB_KWARGS, parse_env_kwargs
 
     out = writable_dir(cfg.out, "--out")
     demos = out / "demos.hdf5"
-    kw = parse_env_kwargs(cfg.env_kwargs)
+    kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
     if not demos.exists() or cfg.force:
         from hirl.evaluate import full_task_kwargs
 

@@ -409,6 +409,14 @@ class ReportConfig:
     """Seed of the first rollout episode."""
 
 
+MAIN_JOB_KWARGS: dict[str, dict[str, Any]] = {
+    "hirl/GripperPusher-v0": {"carry_height": [0.01, 0.11], "carry_steps": 30},
+}
+"""The main job's env kwargs when none are given: the gripper-pusher's push demos then start as low as 1 cm
+over the table, where a grasp leaves the block (with the default 5-11 cm the learnt push failed after 15 % of
+the grasps; measured in the README)."""
+
+
 @dataclass
 class RunConfig:
     """The main job: demos -> discover (with the intention cost and the λ_I = 0 baseline) -> compose -> report."""
@@ -416,7 +424,8 @@ class RunConfig:
     env: str = "hirl/GripperPusher-v0"
     """Gymnasium env id (the Reacher job: --env hirl/MultiReacher-v0 --env-kwargs '{"num_targets": 2}')."""
     env_kwargs: str | None = None
-    """JSON env kwargs."""
+    """JSON env kwargs (default for the gripper-pusher: in-hand starts 1-11 cm over the table, see MAIN_JOB_KWARGS;
+    other envs: none)."""
     out: Path = Path("runs/main")
     """Output directory (demos, libraries, agents, report)."""
     episodes: int = 200
