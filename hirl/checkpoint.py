@@ -101,3 +101,21 @@ def set_global_rng_state(state: dict[str, Any]) -> None:
 
 def _tuples(x: Any) -> Any:
     return tuple(_tuples(v) for v in x) if isinstance(x, list) else x
+
+
+def read_json_meta(path: str | os.PathLike[str], *, kind: str, version: int, what: str, missing: str) -> dict[str, Any]:
+    """The JSON metadata file of a saved artefact (option library, agent), checked for kind and format
+    version; ``what`` names the artefact in errors, ``missing`` is the error when the file is absent."""
+    p = Path(path)
+    if not p.exists():
+        raise CheckpointError(missing)
+    try:
+        meta = json.loads(p.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{p}: not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("kind") != kind:
+        found = meta.get("kind") if isinstance(meta, dict) else None
+        raise CheckpointError(f"{p}: not a hirl {what} (kind {found!r})")
+    if int(meta.get("format", 0)) > version:
+        raise CheckpointError(f"{p}: format {meta['format']} is newer than this hirl reads ({version}); upgrade hirl")
+    return meta

@@ -39,6 +39,7 @@ from hirl.checkpoint import (
     atomic_write_bytes,
     global_rng_state,
     load_checkpoint,
+    read_json_meta,
     save_checkpoint,
     set_global_rng_state,
 )
@@ -207,18 +208,8 @@ class Agent:
     def load(cls, directory: str | Path) -> Agent:
         d = Path(directory)
         meta_path = d / "agent.json"
-        if not meta_path.exists():
-            raise CheckpointError(f"{d}: not an agent (no agent.json); make one with `hirl compose`")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise CheckpointError(f"{meta_path}: not valid JSON ({exc})") from None
-        if not isinstance(meta, dict) or meta.get("kind") != AGENT_KIND:
-            kind = meta.get("kind") if isinstance(meta, dict) else None
-            raise CheckpointError(f"{meta_path}: not a hirl agent (kind {kind!r})")
-        if int(meta.get("format", 0)) > FORMAT_VERSION:
-            raise CheckpointError(f"{meta_path}: format {meta['format']} is newer than this hirl reads "
-                                  f"({FORMAT_VERSION}); upgrade hirl")
+        meta = read_json_meta(meta_path, kind=AGENT_KIND, version=FORMAT_VERSION, what="agent",
+                              missing=f"{d}: not an agent (no agent.json); make one with `hirl compose`")
         try:
             kind = meta["agent"]
             obs_space = _box(meta["observation_space"])

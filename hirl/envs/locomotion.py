@@ -73,6 +73,14 @@ class _MultiTask:
                 success.append(lived and bool(healthy > 0) and float(np.hypot(mean_vx, mean_vy)) < 0.2)
         return np.asarray(rewards, np.float64), np.asarray(success, bool)
 
+    def _ground_truth(self, info: dict[str, Any], action: np.ndarray, vy: float, z: float,
+                      effector: np.ndarray) -> None:
+        """Add each behaviour's reward and success for this step to ``info``."""
+        ctrl = float(self._ctrl_cost_weight * np.sum(np.square(action)))  # type: ignore[attr-defined]
+        healthy = float(self.healthy_reward)  # type: ignore[attr-defined]
+        rewards, success = self._skill_terms(float(info["x_velocity"]), vy, z, healthy, ctrl)
+        info.update(skill_rewards=rewards, skill_success=success, effector=effector)
+
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
         """The SAC expert ``hirl experts`` trained for ``skill`` (deterministic action plus a little noise)."""
         k = check_skill(skill, self.skill_names)
@@ -115,12 +123,8 @@ class MultiTaskWalkerEnv(_MultiTask, Walker2dEnv):
 
     def step(self, action):
         obs, _, terminated, truncated, info = Walker2dEnv.step(self, action)
-        healthy = float(self.healthy_reward)
-        ctrl = float(self._ctrl_cost_weight * np.sum(np.square(action)))
         z = float(self.data.qpos[1])
-        rewards, success = self._skill_terms(float(info["x_velocity"]), 0.0, z, healthy, ctrl)
-        info.update(skill_rewards=rewards, skill_success=success,
-                    effector=np.array([self.data.qpos[0], z]))
+        self._ground_truth(info, action, 0.0, z, np.array([self.data.qpos[0], z]))
         return obs, 0.0, terminated, truncated, info
 
 
@@ -141,10 +145,6 @@ class MultiTaskHumanoidEnv(_MultiTask, HumanoidEnv):
 
     def step(self, action):
         obs, _, terminated, truncated, info = HumanoidEnv.step(self, action)
-        healthy = float(self.healthy_reward)
-        ctrl = float(self._ctrl_cost_weight * np.sum(np.square(action)))
-        xy = mass_center(self.model, self.data)
-        rewards, success = self._skill_terms(float(info["x_velocity"]), float(info["y_velocity"]),
-                                             float(self.data.qpos[2]), healthy, ctrl)
-        info.update(skill_rewards=rewards, skill_success=success, effector=np.asarray(xy, float))
+        self._ground_truth(info, action, float(info["y_velocity"]), float(self.data.qpos[2]),
+                           np.asarray(mass_center(self.model, self.data), float))
         return obs, 0.0, terminated, truncated, info

@@ -24,7 +24,7 @@ import torch
 from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.sac.policies import SACPolicy
 
-from hirl.checkpoint import atomic_write_bytes, load_checkpoint, save_checkpoint
+from hirl.checkpoint import atomic_write_bytes, load_checkpoint, read_json_meta, save_checkpoint
 from hirl.errors import CheckpointError
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.networks import Discriminator, IntentionPosterior
@@ -172,18 +172,8 @@ class OptionLibrary:
     def load(cls, directory: str | os.PathLike[str], env: gym.Env | None = None) -> OptionLibrary:
         d = Path(directory)
         meta_path = d / "library.json"
-        if not meta_path.exists():
-            raise CheckpointError(f"{d}: not an option library (no library.json); make one with `hirl discover`")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise CheckpointError(f"{meta_path}: not valid JSON ({exc})") from None
-        if not isinstance(meta, dict) or meta.get("kind") != WEIGHTS_KIND:
-            kind = meta.get("kind") if isinstance(meta, dict) else None
-            raise CheckpointError(f"{meta_path}: not a hirl option library (kind {kind!r})")
-        if int(meta.get("format", 0)) > FORMAT_VERSION:
-            raise CheckpointError(f"{meta_path}: format {meta['format']} is newer than this hirl reads "
-                                  f"({FORMAT_VERSION}); upgrade hirl")
+        meta = read_json_meta(meta_path, kind=WEIGHTS_KIND, version=FORMAT_VERSION, what="option library",
+                              missing=f"{d}: not an option library (no library.json); make one with `hirl discover`")
         try:
             intention = IntentionSpace(**meta["intention"])
             obs_space, act_space = _box(meta["observation_space"]), _box(meta["action_space"])
