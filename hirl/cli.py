@@ -178,6 +178,12 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)
     gan.learn(resume=cfg.resume)
+    if gan.segment_stats:  # a fresh run with --segment gmm: how the segmentation behind the warm start did
+        (cfg.out / "segment.json").write_text(json.dumps(gan.segment_stats, indent=1))
+        nmi = gan.segment_stats.get("segment_nmi")
+        _say(f"warm-start segmentation ({cfg.segment}): posterior accuracy on it "
+             f"{gan.segment_stats.get('posterior/accuracy', float('nan')):.2f}"
+             + (f", NMI vs the demos' hidden labels {nmi:.2f}" if nmi is not None else ""))
     lib = gan.to_library()
     lib.save(lib_dir)
     if cfg.eval_episodes:

@@ -22,6 +22,7 @@ RewardForm = Literal["gail", "logd", "logit"]
 TaskReward = Literal["sparse", "shaped"]
 VecEnvKind = Literal["dummy", "subproc"]
 BCCodes = Literal["posterior", "policy"]
+Segment = Literal["none", "gmm"]
 
 
 @dataclass
@@ -106,6 +107,12 @@ class DiscoverConfig:
     bc_steps: int = 0
     """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off). With lambda_I > 0
     it fits a mixture over the intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart)."""
+    segment: Segment = "none"
+    """Unsupervised segmentation behind the warm start (categorical intentions, lambda_I > 0): none = the
+    warm start fits a mixture over the intentions (EM); gmm = a K-component Gaussian mixture over the
+    standardised expert (s, a) pairs segments them first, the warm start clones each pair into its
+    component's intention and the posterior is pre-trained on the components (no labels: it groups pairs
+    by where they lie in state-action space). With lambda_I = 0 both are plain BC of the whole mixture."""
     bc_coef: float = 0.5
     """Weight of a behaviour-cloning term in the generator's actor loss (0 = off: the paper's method). Every
     gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
@@ -150,6 +157,9 @@ class DiscoverConfig:
         need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
         need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
         need(self.vec_env in ("dummy", "subproc"), "vec_env", f"dummy or subproc, got {self.vec_env!r}")
+        need(self.segment in ("none", "gmm"), "segment", f"none or gmm, got {self.segment!r}")
+        need(self.segment == "none" or not self.continuous, "segment",
+             "gmm segments into K categories; use it without --continuous")
         need(self.bc_codes in ("posterior", "policy"), "bc_codes", f"posterior or policy, got {self.bc_codes!r}")
         need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
         need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "

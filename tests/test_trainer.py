@@ -184,6 +184,50 @@ def test_bc_warm_start_fits_the_demos(tmp_path, pm_demos, generator):
     assert curve[-1] < curve[0] - 0.3  # negative log-likelihood of the expert actions fell
 
 
+def test_gmm_segments_finds_state_separated_skills():
+    """Two skills in different regions of state space with different action laws: the mixture labels
+    them apart (up to a permutation), with no labels given."""
+    from sklearn.metrics import normalized_mutual_info_score
+
+    from hirl.options.warmstart import gmm_segments
+
+    rng = np.random.default_rng(0)
+    s0, s1 = rng.normal([0, 0], 0.3, (300, 2)), rng.normal([2, 1], 0.3, (200, 2))
+    a0, a1 = -s0 + 0.05 * rng.standard_normal(s0.shape), 0.5 * s1[:, ::-1] + 0.05 * rng.standard_normal(s1.shape)
+    obs, act = np.concatenate([s0, s1]).astype(np.float32), np.concatenate([a0, a1]).astype(np.float32)
+    truth = np.r_[np.zeros(300), np.ones(200)]
+    labels = gmm_segments(obs, act, 2, seed=0)
+    assert set(labels) == {0, 1}
+    assert normalized_mutual_info_score(truth, labels) > 0.95
+
+
+@pytest.mark.parametrize("generator", ["ppo", "sac"])
+def test_gmm_warm_start_clones_each_segment_into_its_intention(tmp_path, pm_demos, generator):
+    """--segment gmm: the posterior learns the segmentation and each intention's policy explains its own
+    segment's expert actions better than the other intention does."""
+    from hirl.options.warmstart import gmm_segments, mixture_log_probs, policy_log_prob
+
+    cfg = _cfg(tmp_path, pm_demos, generator=generator, bc_steps=600, steps=256, segment="gmm", lambda_i=0.5)
+    demos = load_demos(pm_demos)
+    gan = IntentionGAN(config=cfg, demos=demos)
+    gan.warm_start()
+    labels = gmm_segments(demos.obs, demos.actions, 2, seed=cfg.seed)
+    assert gan.segment_stats["posterior/accuracy"] > 0.9
+    assert 0.0 <= gan.segment_stats["segment_nmi"] <= 1.0
+    pred = gan.posterior.predict(gan.expert_obs, gan.expert_act).numpy()
+    assert (pred == labels).mean() > 0.9
+    lp = mixture_log_probs(policy_log_prob(gan.learner.policy), gan.expert_obs,
+                           gan._policy_actions(gan.expert_act), torch.eye(2)).detach().numpy()
+    own = lp[np.arange(len(labels)), labels].mean()
+    other = lp[np.arange(len(labels)), 1 - labels].mean()
+    assert own > other + 1.0, (own, other)
+
+
+def test_gmm_segment_needs_categories():
+    with pytest.raises(ConfigError, match="segment"):
+        DiscoverConfig(segment="gmm", continuous=True)
+
+
 @pytest.mark.parametrize("generator", ["ppo", "sac"])
 def test_bc_term_is_part_of_every_actor_step(tmp_path, pm_demos, generator):
     """bc_coef > 0 adds BC's gradient to the generator's own steps: the expert NLL falls far more than

@@ -198,6 +198,7 @@ class IntentionGAN:
         self.wall_time = 0.0
         self._learn_t0: float | None = None
         self.bc_curve: list[float] = []
+        self.segment_stats: dict[str, float] = {}
         self._bc_sum, self._bc_count = 0.0, 0
         # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
         self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
@@ -221,9 +222,34 @@ class IntentionGAN:
         params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
         opt = torch.optim.Adam(params, lr=1e-3)
         acts = self._policy_actions(self.expert_act).numpy()
-        self.bc_curve = warm_start(policy, opt, self.demos.obs, acts, self.space,
+        labels = None
+        if c.segment == "gmm" and c.lambda_i > 0:
+            from hirl.options.warmstart import gmm_segments
+
+            labels = gmm_segments(self.demos.obs, self.demos.actions, self.space.num_intentions, c.seed)
+            self.pretrain_posterior(labels)
+        self.bc_curve = warm_start(policy, opt, self.demos.obs, acts, self.space, labels=labels,
                                    mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size, rng=self.rng)
         return self.bc_curve
+
+    def pretrain_posterior(self, labels: np.ndarray) -> dict[str, float]:
+        """Fit p(i|s,a) to a segmentation of the expert pairs (``bc_steps`` Adam steps); records how well the
+        segmentation matches the demos' hidden labels (reported only, never used) as ``segment_nmi``."""
+        c = self.config
+        code = torch.nn.functional.one_hot(torch.as_tensor(labels), self.space.num_intentions).float()
+        stats: dict[str, float] = {}
+        for _ in range(c.bc_steps):
+            idx = torch.as_tensor(self.rng.integers(0, len(labels), size=min(c.batch_size, len(labels))))
+            loss, stats = self.posterior.loss(self.expert_obs[idx], self.expert_act[idx], code[idx])
+            self.post_opt.zero_grad()
+            loss.backward()
+            self.post_opt.step()
+        if (self.demos.labels >= 0).all():
+            from sklearn.metrics import normalized_mutual_info_score
+
+            stats["segment_nmi"] = float(normalized_mutual_info_score(self.demos.labels, labels))
+        self.segment_stats = stats
+        return stats
 
     def bc_weight(self, step: int) -> float:
         c = self.config

@@ -9,6 +9,13 @@ The intention-aware part is gated by lambda_I, like the GAN's intention cost: wi
 objective is  (1/K) sum_i log pi(a | s, i)  -- plain behaviour cloning of the whole mixture for every
 intention -- so the GAIL baseline gets the same warm start minus the latent structure.
 
+``gmm_segments`` is the alternative front end (``--segment gmm``): a Gaussian mixture over the
+standardised (s, a) pairs assigns each pair a component first, and the warm start clones every pair
+into its component's intention (``labels=``) instead of letting the mixture likelihood decide. An MLP
+per intention can fit *all* the pairs when the skills live in different parts of the state space (the
+gripper-pusher's grasp and push), so the mixture likelihood has no reason to split them by skill; a
+Gaussian component per intention has.
+
 ``intention_labels`` gives, for expert pairs, the posterior over intentions under the warm-started
 policy (responsibilities); the trainer uses them to pre-train p(i|s,a) and, while the BC term lasts, to
 pick the intention that a BC step on an expert pair trains.
@@ -69,18 +76,39 @@ def bc_loss(log_prob: LogProbFn, obs: torch.Tensor, act: torch.Tensor, codes: to
     return -lp.mean()
 
 
+def gmm_segments(obs: np.ndarray, act: np.ndarray, k: int, seed: int, n_init: int = 3) -> np.ndarray:
+    """(N,) component index in 0..k-1 of each pair under a full-covariance Gaussian mixture fitted to the
+    standardised (s, a) pairs (sklearn, ``n_init`` restarts, best likelihood kept)."""
+    from sklearn.mixture import GaussianMixture
+
+    z = np.concatenate([obs, act], axis=1).astype(np.float64)
+    z = (z - z.mean(0)) / (z.std(0) + 1e-6)
+    gmm = GaussianMixture(k, covariance_type="full", reg_covar=1e-3, n_init=n_init, random_state=seed)
+    return gmm.fit_predict(z).astype(np.int64)
+
+
 def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.ndarray, act: np.ndarray,
                space: IntentionSpace, *, mixture: bool, steps: int, batch: int, rng: np.random.Generator,
-               n_codes: int = 8) -> list[float]:
-    """Fit the policy's actor to the expert pairs; returns the loss curve (one value per 50 steps)."""
+               n_codes: int = 8, labels: np.ndarray | None = None) -> list[float]:
+    """Fit the policy's actor to the expert pairs; returns the loss curve (one value per 50 steps).
+
+    ``labels`` (categorical spaces): clone each pair into intention ``labels[n]`` (from :func:`gmm_segments`)
+    instead of the mixture / plain BC objective.
+    """
     log_prob = policy_log_prob(policy)
     codes = _codes(space, n_codes)
     obs_t, act_t = torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(act, dtype=torch.float32)
+    onehot = None
+    if labels is not None:
+        onehot = torch.nn.functional.one_hot(torch.as_tensor(labels), space.num_intentions).float()
     curve: list[float] = []
     policy.set_training_mode(True)
     for step in range(steps):
         idx = torch.as_tensor(rng.integers(0, len(obs_t), size=min(batch, len(obs_t))))
-        loss = bc_loss(log_prob, obs_t[idx], act_t[idx], codes, mixture)
+        if onehot is not None:
+            loss = -log_prob(torch.cat([obs_t[idx], onehot[idx]], 1), act_t[idx]).mean()
+        else:
+            loss = bc_loss(log_prob, obs_t[idx], act_t[idx], codes, mixture)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
