@@ -103,6 +103,39 @@ def test_fast_controller_is_faithful_to_the_stock_one():
     assert np.linalg.norm(stock - fast, axis=1).max() < 0.005
 
 
+def test_held_osc_law_is_the_stock_osc_torque():
+    """At a policy step the fast path's arm torque (the held law, evaluated as G z + c + bias) equals what
+    robosuite's own OSC_POSITION controller computes at the same state -- which is why the fast path can
+    skip the stock controller's run."""
+    import mujoco
+
+    from hirl.envs.gripper_pusher import HeldOSC
+
+    env = GripperPusher(robots="Panda", start="table", fast_control=False, use_camera_obs=False,
+                        has_offscreen_renderer=False, ignore_done=True)
+    env.reset()
+    robot = env.robots[0]
+    arm, cc = robot.arms[0], robot.composite_controller
+    ids = np.asarray(robot._ref_actuators_indexes_dict[arm])
+    rng = env.sim.model.actuator_ctrlrange[ids]
+    checked = 0
+    for k, a in enumerate(scripted(40)):
+        if k % 8 == 7:
+            mujoco.mj_step1(env.sim.model._model, env.sim.data._data)
+            cc.update_state()
+            cc.set_goal(a)
+            held = HeldOSC(robot.part_controllers[arm], env.sim, ids)
+            held.capture()
+            mine = held.torques().copy()
+            stock = np.clip(robot.part_controllers[arm].run_controller(), rng[:, 0], rng[:, 1])
+            np.testing.assert_allclose(mine, stock, rtol=1e-6, atol=1e-6)
+            assert np.abs(stock).max() > 0.1  # a real torque, not zeros on both sides
+            checked += 1
+            env.sim.forward()
+        env.step(a)
+    assert checked == 5
+
+
 @pytest.mark.parametrize("fast", [False, True])
 def test_experts_on_both_controller_paths(fast):
     from hirl.envs.base import run_expert

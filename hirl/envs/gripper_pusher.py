@@ -99,32 +99,34 @@ class HeldOSC:
         _, lam_p, lam_o, null = opspace_matrices(m, c.J_full, jp, jo)
         kp, kd = np.asarray(c.kp, float), np.asarray(c.kd, float)
         a_p = jp.T @ lam_p * kp[:3]
-        a_o = 0.5 * jo.T @ lam_o * kp[3:]  # 0.5: the orientation error's factor, see torques()
+        a_o = 0.5 * jo.T @ lam_o * kp[3:]  # 0.5: the orientation error's factor, see below
         null_m = null.T @ m
         kp_null = 10.0
         kv_null = 2.0 * np.sqrt(kp_null)
         b = -(jp.T @ lam_p @ (kd[:3, None] * jp) + jo.T @ lam_o @ (kd[3:, None] * jo) + kv_null * null_m)
-        # one matrix for all the feedback terms: tau = G [x_d - x, vee(R_d R^T - R R_d^T), qdot, q_0 - q] + bias
-        self.g = np.hstack([a_p, a_o, b, kp_null * null_m])
-        self.z = np.empty(self.g.shape[1])
-        self.q0 = np.asarray(c.initial_joint, float).copy()
-        self.x_d = c.origin_pos + c.origin_ori @ c.goal_pos
-        self.r_d = np.ascontiguousarray(c.origin_ori @ c.goal_ori)
+        q0 = np.asarray(c.initial_joint, float)
+        x_d = c.origin_pos + c.origin_ori @ c.goal_pos
+        r_d = c.origin_ori @ c.goal_ori
+        # robosuite's orientation_error(R_d, R) = 0.5 sum_i r_i x rd_i = 0.5 vee(R_d R^T - R R_d^T), linear in
+        # R: vee(.) = V vec(R) with vec row-major. So the whole law is affine in the raw state
+        # z = [x, vec(R), qdot, q]:  tau = G z + c + bias(q, qdot), G and c fixed for the control step.
+        v = np.zeros((3, 9))
+        for row, (i, j) in enumerate(((2, 1), (0, 2), (1, 0))):  # S_ij - S_ji, S = R_d R^T
+            v[row, 3 * j:3 * j + 3] += r_d[i]
+            v[row, 3 * i:3 * i + 3] -= r_d[j]
+        self.g = np.ascontiguousarray(np.hstack([-a_p, a_o @ v, b, -kp_null * null_m]))
+        self.c0 = a_p @ x_d + kp_null * null_m @ q0
         self.ready = True
 
     def torques(self) -> np.ndarray:
-        d, z = self.data, self.z
-        r = d.site_xmat[self.site_id].reshape(3, 3)
-        # robosuite's orientation_error(R_d, R) = 0.5 sum_i r_i x rd_i = 0.5 vee(R_d R^T - R R_d^T)
-        s = self.r_d @ r.T
-        z[0:3] = self.x_d - d.site_xpos[self.site_id]
-        z[3], z[4], z[5] = s[2, 1] - s[1, 2], s[0, 2] - s[2, 0], s[1, 0] - s[0, 1]
-        n = len(self.q0)
-        z[6:6 + n] = d.qvel[self.qvel_index]
-        z[6 + n:] = self.q0 - d.qpos[self.qpos_index]
+        d = self.data
+        z = np.concatenate((d.site_xpos[self.site_id], d.site_xmat[self.site_id], d.qvel[self.qvel_index],
+                            d.qpos[self.qpos_index]))
         tau = self.g @ z
+        tau += self.c0
         tau += d.qfrc_bias[self.qvel_index]
-        return tau.clip(self.low, self.high)
+        np.maximum(tau, self.low, out=tau)
+        return np.minimum(tau, self.high, out=tau)
 
     def apply(self) -> None:
         self.data.ctrl[self.ctrl_index] = self.torques()
@@ -379,33 +381,69 @@ class GripperPusher(ManipulationEnv):
         return self._get_observations(force_update=True)
 
     # -- fast control and direct observations ------------------------------------------------------------
+    def _held_osc(self) -> HeldOSC:
+        if self._held is None:
+            robot = self.robots[0]
+            ids = np.asarray(robot._ref_actuators_indexes_dict[robot.arms[0]])
+            self._held = HeldOSC(robot.part_controllers[robot.arms[0]], self.sim, ids)
+        return self._held
+
     def _pre_action(self, action: np.ndarray, policy_step: bool = False) -> None:
-        if not self.fast_control or policy_step or self._held is None or not self._held.ready:
-            if self.fast_control and self.direct_obs and policy_step:
+        if not self.fast_control:
+            super()._pre_action(action, policy_step)
+        elif policy_step:
+            if self.direct_obs:
                 self._lean_control(action)
             else:
                 super()._pre_action(action, policy_step)
-            if self.fast_control and policy_step:
-                if self._held is None:
-                    robot = self.robots[0]
-                    ids = np.asarray(robot._ref_actuators_indexes_dict[robot.arms[0]])
-                    self._held = HeldOSC(robot.part_controllers[robot.arms[0]], self.sim, ids)
-                self._held.capture()
-            return
-        self._held.apply()  # the gripper's command is constant over a control step: it stays in ctrl
+                self._held_osc().capture()
+        else:
+            self._held_osc().apply()  # the gripper's command is constant over a control step: it stays in ctrl
 
     def _lean_control(self, action: np.ndarray) -> None:
-        """robosuite's ``Robot.control`` for a policy step (stock controllers, same torques) without the
-        proprioception history it keeps for observables (eef force/acc buffers), which direct_obs skips."""
+        """robosuite's ``Robot.control`` for a policy step without the proprioception history it keeps for
+        observables (eef force/acc buffers), which direct_obs skips: the stock controllers set their goals
+        from ``action`` (and update J, M); the gripper's stock controller gives its command; the arm's
+        torque is the held OSC law evaluated now, which is the stock OSC torque (the same terms at the same
+        state; a test checks it), so the stock arm controller's own run is skipped."""
         robot = self.robots[0]
         cc = robot.composite_controller
         cc.update_state()
         cc.set_goal(action)
         ctrl = self.sim.data.ctrl
         rng = self.sim.model.actuator_ctrlrange
-        for part, applied in cc.run_controller(robot._enabled_parts).items():
-            idx = robot._ref_actuators_indexes_dict[part]
-            ctrl[idx] = np.clip(applied, rng[idx, 0], rng[idx, 1])
+        arm = robot.arms[0]
+        held = self._held_osc()
+        held.capture()
+        held.apply()
+        held.c.new_update = True  # what the stock run_controller would have reset
+        for part in robot._enabled_parts:
+            if part != arm and robot._enabled_parts[part] and part in cc.part_controllers:
+                idx = robot._ref_actuators_indexes_dict[part]
+                ctrl[idx] = np.clip(cc.part_controllers[part].run_controller(), rng[idx, 0], rng[idx, 1])
+
+    def step(self, action: np.ndarray) -> tuple[OrderedDict, float, bool, dict]:
+        """robosuite's step; on the fast path (fast_control, direct_obs, lite_physics, no viewer) the same
+        substep loop -- mj_step1, control, mj_step2 -- on the raw MuJoCo model and data, without robosuite's
+        per-substep wrappers and (skipped anyway) observable updates."""
+        if not (self.fast_control and self.direct_obs and self.lite_physics) or self.viewer is not None:
+            return super().step(action)
+        if self.done:
+            raise ValueError("executing action in terminated episode")
+        self.timestep += 1
+        model, data = self.sim.model._model, self.sim.data._data
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        step1(model, data)
+        self._lean_control(action)
+        step2(model, data)
+        apply = self._held_osc().apply
+        for _ in range(int(self.control_timestep / self.model_timestep) - 1):  # as stock
+            step1(model, data)
+            apply()
+            step2(model, data)
+        self.cur_time += self.control_timestep
+        reward, done, info = self._post_action(action)
+        return OrderedDict(), reward, done, info
 
     def _update_observables(self, force: bool = False) -> None:
         if self.direct_obs and not force:
