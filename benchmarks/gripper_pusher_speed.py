@@ -7,7 +7,11 @@ Prints env steps/s of
 with the ratios to (1); then the end-effector deviation of the fast path from the stock one on a fixed
 100-step scripted action sequence (same seed, same start), and the scripted experts' success on both paths.
 
-    python benchmarks/gripper_pusher_speed.py [--steps 600] [--episodes 20]
+Rates include the resets (every 100 steps; the gym env's reset also runs its start mode's set-up
+steps, uncounted). ``--repeats R`` measures the three R times in turn and prints the medians and the
+median of the per-round ratios (a busy machine moves all three together).
+
+    python benchmarks/gripper_pusher_speed.py [--steps 600] [--episodes 20] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -67,6 +71,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 
     import robosuite
@@ -77,17 +82,25 @@ def main() -> None:
     common = {"robots": "Panda", "has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False,
               "hard_reset": False, "ignore_done": True, "control_freq": 20, "seed": 0}
     lift = robosuite.make("Lift", controller_configs=osc_position_config(), **common)
-    r_lift = rate(lift.step, lift.reset, args.steps)
-    lift.close()
     stock = GripperPusher(**common)
-    r_stock = rate(stock.step, stock.reset, args.steps)
-    stock.close()
     gym_env = GripperPusherEnv(horizon=10**9)
-    r_fast = rate(gym_env.step, lambda: gym_env.reset(seed=0), args.steps)
+    for label, episode in (("with a reset every 100 steps", 100), ("step() only, no resets", 10**9)):
+        rounds = []
+        for _ in range(args.repeats):
+            rounds.append((rate(lift.step, lift.reset, args.steps, episode),
+                           rate(stock.step, stock.reset, args.steps, episode),
+                           rate(gym_env.step, lambda: gym_env.reset(seed=0), args.steps, episode)))
+        r = np.array(rounds)
+        r_lift, r_stock, r_fast = np.median(r, axis=0)
+        q_stock, q_fast = np.median(r[:, 1] / r[:, 0]), np.median(r[:, 2] / r[:, 0])
+        print(f"{label}: {args.repeats} rounds of {args.steps} steps; per-round fast/Lift ratios "
+              f"{', '.join(f'{x:.2f}' for x in r[:, 2] / r[:, 0])}")
+        print(f"  stock robosuite Lift (OSC_POSITION)        {r_lift:8.0f} steps/s   1.00x")
+        print(f"  gripper-pusher, stock controller path      {r_stock:8.0f} steps/s   {q_stock:.2f}x")
+        print(f"  gripper-pusher gym env, fast path          {r_fast:8.0f} steps/s   {q_fast:.2f}x")
+    lift.close()
+    stock.close()
     gym_env.close()
-    print(f"stock robosuite Lift (OSC_POSITION)        {r_lift:8.0f} steps/s   1.00x")
-    print(f"gripper-pusher, stock controller path      {r_stock:8.0f} steps/s   {r_stock / r_lift:.2f}x")
-    print(f"gripper-pusher gym env, fast path          {r_fast:8.0f} steps/s   {r_fast / r_lift:.2f}x")
 
     acts = scripted_actions(100)
     dev = np.linalg.norm(eef_path(False, acts) - eef_path(True, acts), axis=1)

@@ -123,17 +123,42 @@ def test_held_osc_law_is_the_stock_osc_torque():
         if k % 8 == 7:
             mujoco.mj_step1(env.sim.model._model, env.sim.data._data)
             cc.update_state()
-            cc.set_goal(a)
             held = HeldOSC(robot.part_controllers[arm], env.sim, ids)
-            held.capture()
+            assert held.lean
+            held.capture_action(a[:3])  # the fast path: goal and matrices without the stock controller
+            lean = held.torques().copy()
+            cc.set_goal(a)
+            held.capture()  # the matrices from the stock controller's own update
             mine = held.torques().copy()
             stock = np.clip(robot.part_controllers[arm].run_controller(), rng[:, 0], rng[:, 1])
             np.testing.assert_allclose(mine, stock, rtol=1e-6, atol=1e-6)
+            np.testing.assert_allclose(lean, stock, rtol=1e-6, atol=1e-6)
             assert np.abs(stock).max() > 0.1  # a real torque, not zeros on both sides
             checked += 1
             env.sim.forward()
         env.step(a)
     assert checked == 5
+
+
+def test_grasp_test_matches_robosuites_check_grasp():
+    """The contact-list grasp test gives robosuite's ``_check_grasp`` answer at every step of expert
+    grasps and pushes (both outcomes occur)."""
+    env = GripperPusherEnv(start="mixed")
+    sim = env.sim_env
+    rng = np.random.default_rng(0)
+    seen = set()
+    for ep in range(4):
+        skill = ep % 2
+        obs, _ = env.reset(seed=ep, options={"start": ("table", "in_hand")[skill]})
+        expert = env.make_expert(skill, rng)
+        for _ in range(40):
+            obs, *_ = env.step(expert(obs))
+            sim._grasping = None
+            mine = sim.grasping()
+            stock = bool(sim._check_grasp(gripper=sim.robots[0].gripper["right"], object_geoms=sim.block))
+            assert mine == stock
+            seen.add(mine)
+    assert seen == {True, False}
 
 
 @pytest.mark.parametrize("fast", [False, True])

@@ -20,12 +20,15 @@ Ground truth (scoring): *grasped* -- both finger pads touch the block, the block
 centre (xy) and the block is on or just above the table. The full task's success is *in goal*.
 
 Fast control (``fast_control=True``): robosuite runs its whole OSC controller at each of the 25 physics
-substeps of a control step (~75 % of the step time). The fast path runs the stock controller once per
-control step, keeps its Jacobian, operational-space inertia and nullspace matrices, and re-evaluates
-only the PD feedback (position/orientation error, joint velocities, gravity/Coriolis bias) at each
-substep from the current state: the same control law with matrices held over 50 ms. The stock path stays
-the default for ``robosuite.make``; ``benchmarks/gripper_pusher_speed.py`` prints both rates and the
-end-effector deviation, and a test bounds it.
+substeps of a control step (~75 % of the step time). The fast path evaluates the OSC law's matrices
+(Jacobian, operational-space inertia, nullspace) once per control step and re-evaluates only the PD
+feedback (position/orientation error, joint velocities, gravity/Coriolis bias) at each substep from the
+current state: the same control law with matrices held over 50 ms, written as one affine map of the raw
+state. With ``direct_obs`` it also computes the OSC_POSITION goal itself (the stock controller's run is
+skipped; a test checks the torque equals the stock one at the same state), runs its own substep loop on
+the raw MuJoCo model/data and reads the grasp test from MuJoCo's contact list by geom id. The stock path
+stays the default for ``robosuite.make``; ``benchmarks/gripper_pusher_speed.py`` prints both rates and
+the end-effector deviation, and a test bounds it.
 """
 
 from __future__ import annotations
@@ -70,8 +73,9 @@ def osc_position_config(robot: str = "Panda") -> dict[str, Any]:
 class HeldOSC:
     """The OSC control law with its matrices held for one control step (see the module docstring).
 
-    ``capture`` runs after the stock controller computed the first substep's torques; ``torques`` then
-    gives the torque for the current state at the following substeps:
+    ``capture`` (after the stock controller's ``set_goal``) or ``capture_action`` (the same goal computed
+    here) fixes the matrices at the first substep; ``torques`` then gives the torque for the current state
+    at every substep:
 
         tau = A_p (x_d - x) + A_o e(R_d, R) + B qdot + C (q_0 - q) + bias(q, qdot)
 
@@ -82,21 +86,49 @@ class HeldOSC:
 
     def __init__(self, controller: Any, sim: Any, actuator_ids: np.ndarray):
         self.c = controller
+        self.model = sim.model._model
         self.data = sim.data._data  # the raw mujoco.MjData: no robosuite binding overhead per substep
         self.site_id = sim.model.site_name2id(controller.ref_name)
         self.qpos_index = _as_slice(np.asarray(controller.qpos_index))
         self.qvel_index = _as_slice(np.asarray(controller.qvel_index))
+        self._qv = np.asarray(controller.qvel_index)
         self.ctrl_index = _as_slice(np.asarray(actuator_ids))
         self.low = sim.model.actuator_ctrlrange[actuator_ids, 0].copy()
         self.high = sim.model.actuator_ctrlrange[actuator_ids, 1].copy()
+        nv = self.model.nv
+        self._jacp, self._jacr, self._full_m = np.zeros((3, nv)), np.zeros((3, nv)), np.zeros((nv, nv))
+        c = controller
+        # the configuration the lean goal (set_goal_from_action) reproduces: robosuite's OSC_POSITION default
+        self.lean = (c.input_type == "delta" and c.input_ref_frame == "base" and not c.use_ori
+                     and c.impedance_mode == "fixed" and c.position_limits is None
+                     and getattr(c, "_goal_update_mode", "achieved") == "achieved"
+                     and c.interpolator_pos is None and c.interpolator_ori is None and c.uncoupling)
         self.ready = False
 
     def capture(self) -> None:
+        """The law's matrices from the stock controller's state (after its ``set_goal``)."""
         c = self.c
         if c.interpolator_pos is not None or c.interpolator_ori is not None or not c.uncoupling:
             raise ValueError("fast_control supports the default OSC (no interpolator, uncoupled pos/ori)")
-        m, jp, jo = c.mass_matrix, c.J_pos, c.J_ori
-        _, lam_p, lam_o, null = opspace_matrices(m, c.J_full, jp, jo)
+        self._build(c.mass_matrix, c.J_pos, c.J_ori, c.origin_pos + c.origin_ori @ c.goal_pos,
+                    c.origin_ori @ c.goal_ori)
+
+    def capture_action(self, arm_action: np.ndarray) -> None:
+        """``set_goal(arm_action)`` + ``capture`` without the stock controller, for OSC_POSITION's default
+        configuration (``self.lean``): a delta in the base frame from the achieved position, the achieved
+        orientation held; J and M straight from MuJoCo (what the controller's ``update`` reads)."""
+        c, m, d, sid = self.c, self.model, self.data, self.site_id
+        delta = c.scale_action(arm_action)
+        x_d = d.site_xpos[sid] + c.origin_ori @ delta[:3]
+        r_d = d.site_xmat[sid].reshape(3, 3).copy()
+        mujoco.mj_jacSite(m, d, self._jacp, self._jacr, sid)
+        mujoco.mj_fullM(m, self._full_m, d.qM)
+        qv = self._qv
+        self._build(self._full_m[np.ix_(qv, qv)], self._jacp[:, qv], self._jacr[:, qv], x_d, r_d)
+
+    def _build(self, m: np.ndarray, jp: np.ndarray, jo: np.ndarray, x_d: np.ndarray, r_d: np.ndarray) -> None:
+        c = self.c
+        _, lam_p, lam_o, null = opspace_matrices(m, np.vstack([jp, jo]), jp, jo)
         kp, kd = np.asarray(c.kp, float), np.asarray(c.kd, float)
         a_p = jp.T @ lam_p * kp[:3]
         a_o = 0.5 * jo.T @ lam_o * kp[3:]  # 0.5: the orientation error's factor, see below
@@ -105,8 +137,6 @@ class HeldOSC:
         kv_null = 2.0 * np.sqrt(kp_null)
         b = -(jp.T @ lam_p @ (kd[:3, None] * jp) + jo.T @ lam_o @ (kd[3:, None] * jo) + kv_null * null_m)
         q0 = np.asarray(c.initial_joint, float)
-        x_d = c.origin_pos + c.origin_ori @ c.goal_pos
-        r_d = c.origin_ori @ c.goal_ori
         # robosuite's orientation_error(R_d, R) = 0.5 sum_i r_i x rd_i = 0.5 vee(R_d R^T - R R_d^T), linear in
         # R: vee(.) = V vec(R) with vec row-major. So the whole law is affine in the raw state
         # z = [x, vec(R), qdot, q]:  tau = G z + c + bias(q, qdot), G and c fixed for the control step.
@@ -282,6 +312,10 @@ class GripperPusher(ManipulationEnv):
         robot = self.robots[0]
         self.grip_site_id = self.sim.model.site_name2id(robot.gripper["right"].important_sites["grip_site"])
         self.finger_qpos_index = np.asarray(robot._ref_gripper_joint_pos_indexes["right"])
+        gripper, ids = robot.gripper["right"], self.sim.model.geom_name2id
+        pads = ("left_fingerpad", "right_fingerpad")
+        self._pad_geoms = tuple({ids(g) for g in gripper.important_geoms[k]} for k in pads)
+        self._block_geoms = {ids(g) for g in self.block.contact_geoms}
         self._held = None
 
     def _setup_observables(self) -> OrderedDict:
@@ -409,14 +443,23 @@ class GripperPusher(ManipulationEnv):
         robot = self.robots[0]
         cc = robot.composite_controller
         cc.update_state()
-        cc.set_goal(action)
-        ctrl = self.sim.data.ctrl
-        rng = self.sim.model.actuator_ctrlrange
         arm = robot.arms[0]
         held = self._held_osc()
-        held.capture()
+        if held.lean:
+            for part, controller in cc.part_controllers.items():  # the other parts' goals, as cc.set_goal
+                if part != arm:
+                    lo, hi = cc._action_split_indexes[part]
+                    a = action[lo:hi]
+                    controller.set_goal(cc.grippers[part].format_action(a) if part in cc.grippers else a)
+            lo, hi = cc._action_split_indexes[arm]
+            held.capture_action(action[lo:hi])
+        else:
+            cc.set_goal(action)
+            held.capture()
+            held.c.new_update = True  # what the stock run_controller would have reset
         held.apply()
-        held.c.new_update = True  # what the stock run_controller would have reset
+        ctrl = self.sim.data.ctrl
+        rng = self.sim.model.actuator_ctrlrange
         for part in robot._enabled_parts:
             if part != arm and robot._enabled_parts[part] and part in cc.part_controllers:
                 idx = robot._ref_actuators_indexes_dict[part]
@@ -490,9 +533,18 @@ class GripperPusher(ManipulationEnv):
         return float(self.table_offset[2])
 
     def grasping(self) -> bool:
-        """Both finger pads touch the block (robosuite's ``_check_grasp``; cached until the next step)."""
+        """Both finger pads touch the block (robosuite's ``_check_grasp`` test, read from MuJoCo's contact
+        list by geom id; cached until the next step)."""
         if self._grasping is None:
-            self._grasping = bool(self._check_grasp(gripper=self.robots[0].gripper["right"], object_geoms=self.block))
+            con = self.sim.data._data.contact
+            g1, g2 = con.geom1, con.geom2  # the active contacts (ncon of them)
+            block, touched = self._block_geoms, set()
+            for a, b in zip(g1.tolist(), g2.tolist(), strict=True):
+                if a in block:
+                    touched.add(b)
+                elif b in block:
+                    touched.add(a)
+            self._grasping = bool(touched & self._pad_geoms[0]) and bool(touched & self._pad_geoms[1])
         return self._grasping
 
     def lifted_grasp(self) -> bool:
