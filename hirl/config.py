@@ -124,9 +124,10 @@ class DiscoverConfig:
     """Add the BC term at every k-th generator gradient step only, with k times the weight (fewer BC calls:
     the term's cost is per call)."""
     bc_codes: BCCodes = "posterior"
-    """Which intention a BC pair trains (lambda_I > 0): posterior = argmax p(i|s,a); policy = the intention whose
-    current policy explains the expert action best, argmax_i pi(a|s,i) (hard EM: where the demos are bimodal
-    at a state, each mode goes to the intention already closer to it)."""
+    """Which intention a BC pair trains (lambda_I > 0): posterior = argmax p(i|s,a) (continuous: the posterior
+    mean); policy = the intention whose current policy explains the expert action best, argmax_i pi(a|s,i)
+    (hard EM: where the demos are bimodal at a state, each mode goes to the intention already closer to it;
+    continuous: the best of 5 code values per dimension)."""
     bc_coef_end: float | None = None
     """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
     checkpoint_every: int = 50_000
