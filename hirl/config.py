@@ -127,7 +127,7 @@ class DiscoverConfig:
     """Which intention a BC pair trains (lambda_I > 0): posterior = argmax p(i|s,a) (continuous: the posterior
     mean); policy = the intention whose current policy explains the expert action best, argmax_i pi(a|s,i)
     (hard EM: where the demos are bimodal at a state, each mode goes to the intention already closer to it;
-    continuous: the best of the 11 values per dimension that scoring evaluates, 0.2 apart)."""
+    continuous: the best of 5 code values per dimension)."""
     bc_coef_end: float | None = None
     """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
     checkpoint_every: int = 50_000

@@ -278,14 +278,14 @@ def test_periodic_checkpoint_keeps_the_wall_time(tmp_path, pm_demos):
 def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_path, pm_demos, continuous):
     gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512, bc_codes="policy", continuous=continuous),
                        demos=load_demos(pm_demos))
-    assert len(gan._em_grid) == (11 if continuous else 2)
+    assert len(gan._bc_grid) == (5 if continuous else 2)
     state = gan.rng.bit_generator.state
     loss = gan.bc_nll()
     gan.rng.bit_generator.state = state
     ei = torch.as_tensor(gan.rng.integers(0, len(gan.expert_obs), size=gan.config.bc_batch))
     s, a = gan.expert_obs[ei], gan._policy_actions(gan.expert_act[ei])
     with torch.no_grad():
-        per = torch.stack([gan._nll(torch.cat([s, code.expand(len(s), -1)], 1), a) for code in gan._em_grid], 1)
+        per = torch.stack([gan._nll(torch.cat([s, code.expand(len(s), -1)], 1), a) for code in gan._bc_grid], 1)
     assert torch.allclose(loss.detach(), per.min(1).values.mean())
     assert loss.requires_grad
 

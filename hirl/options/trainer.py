@@ -202,8 +202,6 @@ class IntentionGAN:
         self._bc_sum, self._bc_count = 0.0, 0
         # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
         self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
-        # hard EM (bc_codes="policy") picks among the codes that scoring evaluates (continuous: 0.2 apart)
-        self._em_grid = torch.as_tensor(np.stack(self.space.evaluation_points()), dtype=torch.float32)
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
             self._install_bc()
 
@@ -277,7 +275,7 @@ class IntentionGAN:
         if c.lambda_i > 0 and c.bc_codes == "policy":  # continuous: the best of the grid's codes
             from hirl.options.warmstart import mixture_log_probs
 
-            nll = -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._em_grid)  # (N, K)
+            nll = -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._bc_grid)  # (N, K)
             best = nll.detach().argmin(1)
             return nll.gather(1, best[:, None]).mean()
         if c.lambda_i > 0:
