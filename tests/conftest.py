@@ -16,6 +16,24 @@ warnings.filterwarnings("ignore", message=".*Box observation space.*infinity.*")
 torch.set_num_threads(1)
 
 
+def kill_after_checkpoint(args, checkpoint, counter: str, *, settle: float = 1.0, timeout: float = 120.0) -> int:
+    """Start ``args`` as a real process, SIGKILL it ``settle`` s after ``checkpoint`` first appears, and
+    return the checkpoint's ``counter`` (the steps it had saved)."""
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + timeout
+    while time.time() < deadline and not checkpoint.exists():
+        time.sleep(0.2)
+    time.sleep(settle)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert checkpoint.exists(), "no checkpoint was written before the kill"
+    return int(torch.load(checkpoint, weights_only=True)[counter])
+
+
 def make_demo_file(path, env_id, episodes, env_kwargs=None):
     """Expert demos of ``env_id`` (seed 0) written to ``path``."""
     from hirl.demos import collect_demos, write_demos

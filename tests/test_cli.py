@@ -101,11 +101,8 @@ def test_main_job_runs_on_a_tiny_budget(tmp_path):
 
 def test_sigkill_then_resume(tmp_path):
     """A discover run killed with SIGKILL resumes from its last checkpoint and finishes."""
-    import os
-    import signal
-    import time
-
     import torch
+    from conftest import kill_after_checkpoint
 
     demos = tmp_path / "d.hdf5"
     assert run_cli("demos", "--env", "hirl/PointMass-v0", "--episodes", 10, "--out", demos,
@@ -113,16 +110,8 @@ def test_sigkill_then_resume(tmp_path):
     out = tmp_path / "run"
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
             "60000", "--n-steps", "256", "--checkpoint-every", "2048", "--eval-episodes", "1", "--no-progress"]
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ck = out / "checkpoint.pt"
-    deadline = time.time() + 120
-    while time.time() < deadline and not ck.exists():
-        time.sleep(0.2)
-    time.sleep(1.5)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert ck.exists(), "no checkpoint was written before the kill"
-    done = int(torch.load(ck, weights_only=True)["num_timesteps"])
+    done = kill_after_checkpoint(args, ck, "num_timesteps", settle=1.5)
     assert 0 < done < 60000
     r = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr

@@ -163,27 +163,15 @@ def test_cli_compose_then_evaluate_with_video(pm_library, tmp_path, capsys):
 
 def test_compose_killed_with_sigkill_resumes(pm_library, tmp_path):
     """A real `hirl compose` process killed mid-run continues from its last checkpoint with --resume."""
-    import os
-    import signal
     import subprocess
     import sys
-    import time
 
-    import torch
+    from conftest import kill_after_checkpoint
 
     out = tmp_path / "c"
     args = [sys.executable, "-m", "hirl.cli", "compose", str(pm_library), "--out", str(out), "--option-steps", "5",
             "--n-steps", "32", "--checkpoint-every", "1000", "--eval-episodes", "0", "--no-progress"]
-    proc = subprocess.Popen([*args, "--steps", "1000000"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ck = out / "checkpoint_hierarchical.pt"
-    deadline = time.time() + 120
-    while time.time() < deadline and not ck.exists():
-        time.sleep(0.2)
-    time.sleep(1.0)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert ck.exists(), "no checkpoint was written before the kill"
-    done = int(torch.load(ck, weights_only=True)["env_steps"])
+    done = kill_after_checkpoint([*args, "--steps", "1000000"], out / "checkpoint_hierarchical.pt", "env_steps")
     assert 0 < done < 1_000_000
     r = subprocess.run([*args, "--steps", str(done + 2000), "--resume"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
