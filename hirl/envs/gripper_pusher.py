@@ -98,7 +98,7 @@ class HeldOSC:
         nv = self.model.nv
         self._jacp, self._jacr, self._full_m = np.zeros((3, nv)), np.zeros((3, nv)), np.zeros((nv, nv))
         c = controller
-        # the configuration the lean goal (set_goal_from_action) reproduces: robosuite's OSC_POSITION default
+        # the configuration capture_action reproduces: robosuite's OSC_POSITION default
         self.lean = (c.input_type == "delta" and c.input_ref_frame == "base" and not c.use_ori
                      and c.impedance_mode == "fixed" and c.position_limits is None
                      and getattr(c, "_goal_update_mode", "achieved") == "achieved"
