@@ -16,7 +16,7 @@ warnings.filterwarnings("ignore", message=".*Box observation space.*infinity.*")
 torch.set_num_threads(1)
 
 
-def kill_after_checkpoint(args, checkpoint, counter: str, *, settle: float = 1.0, timeout: float = 120.0) -> int:
+def _kill_after_checkpoint(args, checkpoint, counter: str, *, settle: float = 1.0, timeout: float = 120.0) -> int:
     """Start ``args`` as a real process, SIGKILL it ``settle`` s after ``checkpoint`` first appears, and
     return the checkpoint's ``counter`` (the steps it had saved)."""
     import signal
@@ -32,6 +32,12 @@ def kill_after_checkpoint(args, checkpoint, counter: str, *, settle: float = 1.0
     proc.wait()
     assert checkpoint.exists(), "no checkpoint was written before the kill"
     return int(torch.load(checkpoint, weights_only=True)[counter])
+
+
+@pytest.fixture
+def kill_after_checkpoint():
+    """``kill(args, checkpoint, counter, settle=1.0)``: run a real process, SIGKILL it once it checkpointed."""
+    return _kill_after_checkpoint
 
 
 def make_demo_file(path, env_id, episodes, env_kwargs=None):

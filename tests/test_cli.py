@@ -99,10 +99,9 @@ def test_main_job_runs_on_a_tiny_budget(tmp_path):
     assert "Composition" in report and (tmp_path / "main" / "report" / "agent_episode.gif").exists()
 
 
-def test_sigkill_then_resume(tmp_path):
+def test_sigkill_then_resume(tmp_path, kill_after_checkpoint):
     """A discover run killed with SIGKILL resumes from its last checkpoint and finishes."""
     import torch
-    from conftest import kill_after_checkpoint
 
     demos = tmp_path / "d.hdf5"
     assert run_cli("demos", "--env", "hirl/PointMass-v0", "--episodes", 10, "--out", demos,

@@ -161,12 +161,10 @@ def test_cli_compose_then_evaluate_with_video(pm_library, tmp_path, capsys):
     assert main(["compose", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
 
 
-def test_compose_killed_with_sigkill_resumes(pm_library, tmp_path):
+def test_compose_killed_with_sigkill_resumes(pm_library, tmp_path, kill_after_checkpoint):
     """A real `hirl compose` process killed mid-run continues from its last checkpoint with --resume."""
     import subprocess
     import sys
-
-    from conftest import kill_after_checkpoint
 
     out = tmp_path / "c"
     args = [sys.executable, "-m", "hirl.cli", "compose", str(pm_library), "--out", str(out), "--option-steps", "5",
