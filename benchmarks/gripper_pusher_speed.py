@@ -11,7 +11,10 @@ Rates include the resets (every 100 steps; the gym env's reset also runs its sta
 steps, uncounted). ``--repeats R`` measures the three R times in turn and prints the medians and the
 median of the per-round ratios (a busy machine moves all three together).
 
-    python benchmarks/gripper_pusher_speed.py [--steps 600] [--episodes 20] [--repeats 3]
+``--library DIR`` also scores a learned option library's intentions from each skill's own start on both
+paths (``--library-episodes`` seeded episodes each, the same seeds on both).
+
+    python benchmarks/gripper_pusher_speed.py [--steps 600] [--episodes 20] [--repeats 3] [--library DIR]
 """
 
 from __future__ import annotations
@@ -67,11 +70,28 @@ def expert_success(fast: bool, episodes: int) -> list[float]:
     return out
 
 
+def options_success(library: str, episodes: int, seed: int = 10_000) -> dict[str, list[list[float]]]:
+    """Success matrix (intentions x skills) of a library on the stock and the fast controller path."""
+    from hirl.evaluate import run_per_skill_start
+    from hirl.options.library import OptionLibrary
+
+    lib = OptionLibrary.load(library)
+    codes = lib.intention.evaluation_points()
+    out = {}
+    for name, fast in (("stock", False), ("fast", True)):
+        r = run_per_skill_start(lambda fast=fast: lib.make_env(fast_control=fast),
+                                lambda o, c: lib.act_codes(o, c, deterministic=True), codes, episodes, seed)
+        out[name] = r.success.mean(1).tolist()
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=600)
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--library", default=None, help="an option library of hirl/GripperPusher-v0 to score")
+    ap.add_argument("--library-episodes", type=int, default=50)
     args = ap.parse_args()
 
     import robosuite
@@ -108,6 +128,10 @@ def main() -> None:
           f"mean {1000 * dev.mean():.2f} mm")
     s_stock, s_fast = expert_success(False, args.episodes), expert_success(True, args.episodes)
     print(f"expert success over {args.episodes} episodes (grasp, push): stock {s_stock}, fast {s_fast}")
+    if args.library:
+        for name, m in options_success(args.library, args.library_episodes).items():
+            rows = "; ".join(f"intention {i}: " + ", ".join(f"{x:.2f}" for x in row) for i, row in enumerate(m))
+            print(f"option library, {name} path, success from each skill's own start (grasp, push): {rows}")
 
 
 if __name__ == "__main__":
