@@ -123,11 +123,13 @@ class DiscoverConfig:
     bc_every: int = 1
     """Add the BC term at every k-th generator gradient step only, with k times the weight (fewer BC calls:
     the term's cost is per call)."""
-    bc_codes: BCCodes = "posterior"
-    """Which intention a BC pair trains (lambda_I > 0): posterior = argmax p(i|s,a) (continuous: the posterior
-    mean); policy = the intention whose current policy explains the expert action best, argmax_i pi(a|s,i)
-    (hard EM: where the demos are bimodal at a state, each mode goes to the intention already closer to it;
-    continuous: the best of 5 code values per dimension)."""
+    bc_codes: BCCodes | None = None
+    """Which intention a BC pair trains (lambda_I > 0; default: posterior for categorical intentions, policy
+    for continuous ones -- Reacher-2, 2M steps: both targets covered on 3 of 3 seeds with policy, 0 of 2
+    with posterior at 1M): posterior = argmax p(i|s,a) (continuous: the posterior mean); policy = the
+    intention whose current policy explains the expert action best, argmax_i pi(a|s,i) (hard EM: where the
+    demos are bimodal at a state, each mode goes to the intention already closer to it; continuous: the
+    best of 5 code values per dimension)."""
     bc_coef_end: float | None = None
     """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
     checkpoint_every: int = 50_000
@@ -161,7 +163,8 @@ class DiscoverConfig:
         need(self.segment in ("none", "gmm"), "segment", f"none or gmm, got {self.segment!r}")
         need(self.segment == "none" or not self.continuous, "segment",
              "gmm segments into K categories; use it without --continuous")
-        need(self.bc_codes in ("posterior", "policy"), "bc_codes", f"posterior or policy, got {self.bc_codes!r}")
+        need(self.bc_codes in (None, "posterior", "policy"), "bc_codes",
+             f"posterior or policy, got {self.bc_codes!r}")
         need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
         need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
              f"{self.reward_form!r}")

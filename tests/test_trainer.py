@@ -274,9 +274,10 @@ def test_periodic_checkpoint_keeps_the_wall_time(tmp_path, pm_demos):
     assert len(seen) >= 2 and seen[0] > 0 and seen == sorted(seen)
 
 
-@pytest.mark.parametrize("continuous", [False, True])
-def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_path, pm_demos, continuous):
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512, bc_codes="policy", continuous=continuous),
+@pytest.mark.parametrize(("continuous", "codes"), [(False, "policy"), (True, "policy"), (True, None)])
+def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_path, pm_demos, continuous, codes):
+    """Hard-EM BC codes (continuous intentions: the default)."""
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512, bc_codes=codes, continuous=continuous),
                        demos=load_demos(pm_demos))
     assert len(gan._bc_grid) == (5 if continuous else 2)
     state = gan.rng.bit_generator.state

@@ -272,7 +272,8 @@ class IntentionGAN:
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
         s, a_env = self.expert_obs[ei], self.expert_act[ei]
         a = self._policy_actions(a_env)
-        if c.lambda_i > 0 and c.bc_codes == "policy":  # continuous: the best of the grid's codes
+        mode = c.bc_codes or ("posterior" if self.space.categorical else "policy")
+        if c.lambda_i > 0 and mode == "policy":  # continuous: the best of the grid's codes
             from hirl.options.warmstart import mixture_log_probs
 
             nll = -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._bc_grid)  # (N, K)
