@@ -202,6 +202,7 @@ class IntentionGAN:
         self._bc_sum, self._bc_count = 0.0, 0
         # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
         self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
+        self._bc_mode = config.bc_codes or ("posterior" if self.space.categorical else "policy")
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
             self._install_bc()
 
@@ -272,8 +273,7 @@ class IntentionGAN:
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
         s, a_env = self.expert_obs[ei], self.expert_act[ei]
         a = self._policy_actions(a_env)
-        mode = c.bc_codes or ("posterior" if self.space.categorical else "policy")
-        if c.lambda_i > 0 and mode == "policy":  # continuous: the best of the grid's codes
+        if c.lambda_i > 0 and self._bc_mode == "policy":  # continuous: the best of the grid's codes
             from hirl.options.warmstart import mixture_log_probs
 
             nll = -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._bc_grid)  # (N, K)
