@@ -1,6 +1,6 @@
 """Throughput of the PPO-configured discover loop vs plain SB3 PPO, side by side in one run.
 
-    python benchmarks/discover_throughput.py [--env-kwargs '{"num_targets": 2}'] [--steps 60000] [--n-envs 2]
+    python benchmarks/discover_throughput.py [--env-kwargs '{"num_targets": 2}'] [--steps 100000] [--n-envs 2]
 
 Measures, on the same env (hirl/MultiReacher-v0 with the intention wrapper), the same PPO
 hyper-parameters and network sizes, one torch thread:
@@ -8,7 +8,9 @@ hyper-parameters and network sizes, one torch thread:
   ppo      SB3 PPO.learn on the env's own (zero) reward
   discover hirl's IntentionGAN.learn: PPO + discriminator/posterior updates + reward relabelling, with its
            defaults (BC term on) and with --bc-coef 0 (the paper's loss)
-and prints steps/s, the ratio discover/ppo (target >= 0.90, i.e. overhead <= 10 %) and discover
+The three learners run in lockstep (two rollouts each in turn) and are timed by this process's CPU time,
+so the machine's speed drifting during the run (it does here, up to 2x) does not favour one of them.
+Prints steps/s, the ratio discover/ppo (target >= 0.90, i.e. overhead <= 10 %) and discover
 over 1,000 steps/s, the `imitation` library's GAIL on Reacher measured on this machine (GUIDE §6; that
 library is not installed here, it pins old gymnasium/SB3).
 """
@@ -19,6 +21,7 @@ import argparse
 import json
 import tempfile
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -30,7 +33,7 @@ import hirl  # noqa: F401
 from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
 from hirl.options.intention import IntentionSpace, IntentionWrapper
-from hirl.options.trainer import IntentionGAN, policy_kwargs_of, sb3_policy_kwargs
+from hirl.options.trainer import IntentionGAN, _GANCallback, policy_kwargs_of, sb3_policy_kwargs
 
 IMITATION_GAIL_STEPS_PER_S = 1000.0  # GUIDE §6: imitation's GAIL, Reacher, 1 env, this machine
 
@@ -39,9 +42,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", default="hirl/MultiReacher-v0")
     ap.add_argument("--env-kwargs", default='{"num_targets": 2}')
-    ap.add_argument("--steps", type=int, default=60_000)
+    ap.add_argument("--steps", type=int, default=100_000, help="env steps per learner")
     ap.add_argument("--n-envs", type=int, default=2)
-    ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--bc-batch", type=int, default=None, help="BC minibatch of the default run (default: hirl's)")
     ap.add_argument("--bc-every", type=int, default=None, help="BC every k-th gradient step (default: hirl's)")
     args = ap.parse_args()
@@ -68,33 +70,42 @@ def main() -> None:
             env.reset()
     raw = n / (time.perf_counter() - t)
 
-    rates: dict[str, list[float]] = {"ppo": [], "discover": [], "discover_nobc": []}
-    for rep in range(args.repeats):
-        venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
-        ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
-                  policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg)),
-                  gamma=cfg.gamma, seed=rep, device="cpu")
-        t = time.perf_counter()
-        ppo.learn(args.steps)
-        rates["ppo"].append(ppo.num_timesteps / (time.perf_counter() - t))
-        for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0)):
-            gan = IntentionGAN(config=DiscoverConfig(**{**cfg.to_dict(), "seed": rep, "out": f"{tmp}/{key}{rep}",
-                                                        "demos": demos_path, "bc_coef": bc}), demos=demos)
-            t = time.perf_counter()
-            gan.learn()
-            rates[key].append(gan.learner.num_timesteps / (time.perf_counter() - t))
-    ppo_r, disc_r = float(np.median(rates["ppo"])), float(np.median(rates["discover"]))
-    nobc_r = float(np.median(rates["discover_nobc"]))
-    print(f"env {args.env} {kw}, {args.n_envs} envs, {args.steps} steps x {args.repeats} repeats, 1 torch thread")
-    print(f"raw simulator      {raw:9.0f} steps/s")
-    print(f"plain SB3 PPO      {ppo_r:9.0f} steps/s   (runs: {[round(r) for r in rates['ppo']]})")
-    print(f"hirl discover      {disc_r:9.0f} steps/s   (BC term {cfg.bc_coef}, batch {cfg.bc_batch}, "
-          f"every {cfg.bc_every}; runs: "
-          f"{[round(r) for r in rates['discover']]})")
-    print(f"hirl discover, no BC {nobc_r:7.0f} steps/s   (--bc-coef 0, the paper's loss; runs: "
-          f"{[round(r) for r in rates['discover_nobc']]})")
-    print(f"discover / PPO                 = {disc_r / ppo_r:.3f}   (overhead {100 * (1 - disc_r / ppo_r):.1f} %)")
-    print(f"discover without BC / PPO      = {nobc_r / ppo_r:.3f}   (overhead {100 * (1 - nobc_r / ppo_r):.1f} %)")
+    # The three learners advance in lockstep, one chunk (2 rollouts) each in turn, so a drift in the
+    # machine's speed (measured here: 2x within minutes) hits all three alike; the first chunk (set-up,
+    # first rollout) is not timed. Ratios: total time over the timed chunks, and the median per round.
+    chunk = 2 * cfg.n_steps * args.n_envs
+    rounds = max(2, args.steps // chunk)
+    venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
+    ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
+              policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg)), gamma=cfg.gamma, seed=0, device="cpu")
+    gans = {key: IntentionGAN(config=DiscoverConfig(**{**cfg.to_dict(), "out": f"{tmp}/{key}", "demos": demos_path,
+                                                       "steps": rounds * chunk, "bc_coef": bc}), demos=demos)
+            for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0))}
+    callbacks = {key: _GANCallback(gan, progress=False) for key, gan in gans.items()}
+    learners: dict[str, Any] = {"ppo": ppo, **{k: g.learner for k, g in gans.items()}}
+    secs: dict[str, list[float]] = {k: [] for k in learners}
+    for r in range(rounds):
+        for key, learner in learners.items():
+            t = time.process_time()
+            learner.learn(chunk, callback=callbacks.get(key), reset_num_timesteps=r == 0,
+                          **({"tb_log_name": "discover"} if key != "ppo" else {}))
+            if r:
+                secs[key].append(time.process_time() - t)
+    rate = {k: (rounds - 1) * chunk / sum(v) for k, v in secs.items()}
+    ratio = {k: rate[k] / rate["ppo"] for k in gans}
+    per_round = {k: [p / d for p, d in zip(secs["ppo"], secs[k], strict=True)] for k in gans}
+    print(f"env {args.env} {kw}, {args.n_envs} envs, {rounds - 1} timed rounds of {chunk} steps each, "
+          f"1 torch thread, CPU time of this process")
+    print(f"raw simulator      {raw:9.0f} steps/s (wall)")
+    print(f"plain SB3 PPO      {rate['ppo']:9.0f} steps/s")
+    print(f"hirl discover      {rate['discover']:9.0f} steps/s   (BC term {cfg.bc_coef}, batch {cfg.bc_batch}, "
+          f"every {cfg.bc_every})")
+    print(f"hirl discover, no BC {rate['discover_nobc']:7.0f} steps/s   (--bc-coef 0, the paper's loss)")
+    for name, key in (("discover / PPO", "discover"), ("discover without BC / PPO", "discover_nobc")):
+        med = float(np.median(per_round[key]))
+        print(f"{name:<30} = {ratio[key]:.3f}   (overhead {100 * (1 - ratio[key]):.1f} %; median over rounds "
+              f"{med:.3f}, quartiles {np.percentile(per_round[key], 25):.3f}-{np.percentile(per_round[key], 75):.3f})")
+    disc_r, ppo_r = rate["discover"], rate["ppo"]
     print(f"discover / imitation GAIL ref  = {disc_r / IMITATION_GAIL_STEPS_PER_S:.2f}x  (ref 1,000 steps/s, GUIDE §6)")
     print(f"PPO / raw simulator            = {ppo_r / raw:.3f}")
 

@@ -13,6 +13,7 @@ CASES = [("hirl/PointMass-v0", {}), ("hirl/PointMass-v0", {"num_goals": 3, "rand
          ("hirl/MultiReacher-v0", {"num_targets": 1}),
          ("hirl/MultiReacher-v0", {"num_targets": 1, "expert_elbow": "random"}),
          ("hirl/MultiReacher-v0", {"num_targets": 2}),
+         ("hirl/MultiReacher-v0", {"num_targets": 1, "styles": "direct+tucked", "min_target_radius": 0.15}),
          ("hirl/MultiReacher-v0", {"num_targets": 3, "placement": "uniform"}),
          ("hirl/MultiReacher-v0", {"num_targets": 2, "placement": "fixed"}),
          ("hirl/MultiReacher-v0", {"num_targets": 4}), ("hirl/GripperPusher-v0", {})]
@@ -126,3 +127,28 @@ def test_reacher_expert_elbow_random_gives_two_paths():
     assert signs == {-1, 1}
     with pytest.raises(ValueError, match="expert_elbow"):
         gym.make("hirl/MultiReacher-v0", expert_elbow="sideways")
+
+
+def test_reacher_styles_are_two_skills_told_apart_by_the_path():
+    """styles="direct+tucked": per target a direct and a tucked skill; each expert passes its own test
+    and fails the other style's, and the tucked fingertip passes close to the base."""
+    env = gym.make("hirl/MultiReacher-v0", num_targets=2, styles="direct+tucked", min_target_radius=0.15)
+    base = env.unwrapped
+    assert base.skill_names == ("target0/direct", "target0/tucked", "target1/direct", "target1/tucked")
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        radii = []
+        for e in range(10):
+            obs, _ = env.reset(seed=100 * k + e)
+            expert = base.make_expert(k, rng)
+            tip = []
+            for _ in range(50):
+                obs, _, _, _, info = env.step(expert(obs))
+                tip.append(np.linalg.norm(obs[6:8]))
+            want = np.zeros(4, bool)
+            want[k] = True
+            assert (info["skill_success"] == want).all(), (k, e, info["skill_success"])
+            radii.append(min(tip))
+        assert (np.array(radii) < 0.1).all() if k % 2 else (np.array(radii) > 0.13).all()
+    with pytest.raises(ValueError, match="styles"):
+        gym.make("hirl/MultiReacher-v0", styles="zigzag")

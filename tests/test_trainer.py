@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
 
 from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
@@ -250,6 +251,62 @@ def test_bc_term_is_part_of_every_actor_step(tmp_path, pm_demos, generator):
     assert on < 0.5 * off, (off, on)
 
 
+def test_folded_bc_gives_the_gradient_of_the_ppo_loss_plus_the_bc_term(tmp_path, pm_demos):
+    """PPO's BC term rides in PPO's own minibatch pass: the gradient of any loss of (values, log_prob,
+    entropy) from the folded evaluate_actions equals that loss's gradient plus weight * grad(BC)."""
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, bc_coef=0.5, steps=512), demos=load_demos(pm_demos))
+    policy = gan.learner.policy
+    obs = torch.randn(32, gan.obs_dim + gan.space.code_dim)
+    act = torch.randn(32, gan.act_dim)
+    w = torch.linspace(0, 1, 32)
+
+    def loss_of(values, log_prob, entropy) -> torch.Tensor:
+        return (values.flatten() * w).pow(2).mean() - log_prob.mean() - entropy.mean()
+
+    def grads() -> list[torch.Tensor]:
+        out = [torch.zeros_like(p) if p.grad is None else p.grad.clone() for p in policy.parameters()]
+        policy.zero_grad()
+        return out
+
+    state = gan.rng.bit_generator.state
+    policy.zero_grad()
+    folded_loss = loss_of(*gan._folded_evaluate_actions(obs, act))
+    folded_loss.backward()
+    folded = grads()
+    gan.rng.bit_generator.state = state  # the same expert minibatch
+    plain_loss = loss_of(*ActorCriticPolicy.evaluate_actions(policy, obs, act))
+    (plain_loss + 0.5 * gan.bc_nll()).backward()
+    manual = grads()
+    loss_of(*ActorCriticPolicy.evaluate_actions(policy, obs, act)).backward()
+    plain = grads()
+    assert torch.allclose(folded_loss, plain_loss)  # the PPO quantities are unchanged
+    assert all(torch.allclose(f, m, atol=1e-6) for f, m in zip(folded, manual, strict=True))
+    assert not all(torch.allclose(f, p, atol=1e-6) for f, p in zip(folded, plain, strict=True))  # BC did contribute
+
+
+def test_bc_codes_follow_the_posterior_after_each_update(tmp_path, pm_demos):
+    """The posterior's codes for the expert pairs are cached between posterior updates, never past one."""
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, bc_coef=0.5, steps=512), demos=load_demos(pm_demos))
+
+    def check() -> torch.Tensor:
+        state = gan.rng.bit_generator.state
+        obs, _, m = gan.bc_batch()
+        gan.rng.bit_generator.state = state
+        ei = torch.as_tensor(gan.rng.integers(0, len(gan.expert_obs), size=gan.config.bc_batch))
+        want = torch.nn.functional.one_hot(gan.posterior.predict(gan.expert_obs[ei], gan.expert_act[ei]), 2)
+        assert m == 1 and torch.equal(obs[:, gan.obs_dim:], want.float())
+        return gan._posterior_codes().clone()
+
+    before = check()
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # train the posterior on made-up pairs until its guesses change
+        obs = np.concatenate([rng.normal(size=(256, gan.obs_dim)), np.eye(2)[rng.integers(0, 2, 256)]], 1)
+        obs[:, 0] = 3 * (obs[:, gan.obs_dim] - 0.5)
+        gan.update_networks(obs.astype(np.float32), rng.normal(size=(256, gan.act_dim)).astype(np.float32), 0)
+    after = check()
+    assert not torch.equal(before, after)
+
+
 def test_bc_term_refused_for_trpo():
     with pytest.raises(ConfigError, match="bc_coef"):
         DiscoverConfig(generator="trpo", bc_coef=0.5)
@@ -293,13 +350,13 @@ def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_p
 
 def test_bc_every_k_calls_the_term_on_every_kth_step_only(tmp_path, pm_demos, monkeypatch):
     calls = {"n": 0}
-    orig = IntentionGAN.bc_nll
+    orig = IntentionGAN.bc_batch
 
     def counted(self):
         calls["n"] += 1
         return orig(self)
 
-    monkeypatch.setattr(IntentionGAN, "bc_nll", counted)
+    monkeypatch.setattr(IntentionGAN, "bc_batch", counted)
     counts = []
     for k in (1, 4):
         calls["n"] = 0

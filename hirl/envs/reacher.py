@@ -17,6 +17,13 @@ Where the targets go (``placement``):
 its reward is Reacher-v5's (minus the fingertip distance, minus 0.1 times the squared torque) and it
 succeeds when the fingertip ends within ``success_radius`` (0.03 m) of target j.
 
+Two ways of reaching (``styles="direct+tucked"``, for the paper's Fig. 4 right): every target then has
+two skills, ``target{j}/direct`` (the expert turns the arm with the forearm out, the fingertip sweeps the
+outer arc) and ``target{j}/tucked`` (it folds the forearm in while the shoulder turns and unfolds near
+the target, the fingertip passes close to the base). Both are scored by the same end test, and the style
+by the fingertip's smallest distance from the base over the episode so far (below ``tuck_radius``: tucked).
+Use it with targets far from the base (``min_target_radius`` >= 0.15), where the direct path stays outside.
+
 Observation (``8 + 4N`` floats): ``cos q (2), sin q (2), dq (2), fingertip xy (2)``, then for each
 target its ``xy`` (2N) and the vector ``fingertip - target`` (2N). Action: two torques in ``[-1, 1]``.
 """
@@ -82,6 +89,8 @@ class MultiTargetReacherEnv(MujocoEnv):
         placement: str = "sectors",
         layout_seed: int = 0,
         expert_elbow: str = "nearest",
+        styles: str = "direct",
+        tuck_radius: float = 0.11,
         frame_skip: int = 2,
         render_mode: str | None = None,
         width: int = 240,
@@ -93,7 +102,12 @@ class MultiTargetReacherEnv(MujocoEnv):
             raise ValueError(f"placement must be 'sectors', 'uniform' or 'fixed', got {placement!r}")
         if expert_elbow not in ("nearest", "random"):
             raise ValueError(f"expert_elbow must be 'nearest' or 'random', got {expert_elbow!r}")
+        if styles not in ("direct", "direct+tucked"):
+            raise ValueError(f"styles must be 'direct' or 'direct+tucked', got {styles!r}")
         self.expert_elbow = expert_elbow
+        self.styles = styles
+        self.tuck_radius = float(tuck_radius)
+        self._min_radius = np.inf
         self.num_targets = int(num_targets)
         self.placement = placement
         self.success_radius = float(success_radius)
@@ -103,7 +117,10 @@ class MultiTargetReacherEnv(MujocoEnv):
         self._layout: np.ndarray | None = None
         if placement == "fixed":
             self._layout = self._sample_targets(np.random.default_rng(layout_seed), "sectors")
-        self.skill_names = tuple(f"target{j}" for j in range(self.num_targets))
+        if styles == "direct":
+            self.skill_names = tuple(f"target{j}" for j in range(self.num_targets))
+        else:
+            self.skill_names = tuple(f"target{j}/{m}" for j in range(self.num_targets) for m in ("direct", "tucked"))
         self._targets = np.zeros((self.num_targets, 2))
         obs_dim = 8 + 4 * self.num_targets
         obs_space = gym.spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float64)
@@ -155,6 +172,8 @@ class MultiTargetReacherEnv(MujocoEnv):
                 else:
                     a = rng.uniform(-np.pi, np.pi)
                 p = np.array([r * np.cos(a), r * np.sin(a)])
+                if self.styles != "direct" and abs((a + np.pi) % (2 * np.pi) - np.pi) < 1.6:
+                    continue  # both styles need room to differ: no target within 1.6 rad of the start arm
                 if j == 0 or np.min(np.linalg.norm(out[:j] - p, axis=1)) >= self.min_separation:
                     break
             out[j] = p
@@ -171,6 +190,7 @@ class MultiTargetReacherEnv(MujocoEnv):
         for j, sid in enumerate(self._target_sites):
             self.model.site_pos[sid, :2] = self._targets[j]
         self.set_state(qpos, qvel)
+        self._min_radius = float(np.linalg.norm(self.fingertip))
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
@@ -186,20 +206,36 @@ class MultiTargetReacherEnv(MujocoEnv):
         obs = self._get_obs()
         dist = np.linalg.norm(self.fingertip - self._targets, axis=1)
         rewards = -dist - 0.1 * float(np.sum(a**2))
-        info = {"skill_rewards": rewards, "skill_success": dist < self.success_radius, "effector": self.fingertip}
+        success = dist < self.success_radius
+        if self.styles != "direct":
+            self._min_radius = min(self._min_radius, float(np.linalg.norm(self.fingertip)))
+            tucked = self._min_radius < self.tuck_radius
+            rewards = np.repeat(rewards, 2)
+            success = np.repeat(success, 2) & np.tile([not tucked, tucked], self.num_targets)
+        info = {"skill_rewards": rewards, "skill_success": success, "effector": self.fingertip}
         if self.render_mode == "human":
             self.render()
         return obs, 0.0, False, False, info
 
     # -- experts -----------------------------------------------------------------------------------------
     def make_expert(
-        self, skill: int, rng: np.random.Generator, noise: float = 0.03, kp: float = 0.3, kd: float = 0.075
+        self, skill: int, rng: np.random.Generator, noise: float = 0.03, kp: float | None = None,
+        kd: float | None = None, fold: float = 2.6,
     ) -> Expert:
         """IK + joint-space PD towards target ``skill``; gains keep most torques inside [-1, 1].
 
         With the env's ``expert_elbow="random"`` each expert (one per demo) keeps one elbow solution, drawn
-        from ``rng``: the demos then reach each target along two different paths (paper Fig. 4 right)."""
-        j = check_skill(skill, self.skill_names)
+        from ``rng``. A ``tucked`` skill (``styles="direct+tucked"``) drives the elbow to ``fold`` rad while
+        the fingertip is more than 0.6 rad (seen from the base) from the target, holding the shoulder until
+        the elbow is folded and then turning it, and blends back to the IK solution below 0.6 rad (a
+        function of the state: the expert stays Markov). Gains: 0.3 / 0.075 by default, 0.6 / 0.1 for both
+        styles with ``styles="direct+tucked"`` (the tucked path is longer and must end inside the 50 steps)."""
+        k = check_skill(skill, self.skill_names)
+        if kp is None:
+            kp = 0.3 if self.styles == "direct" else 0.6
+        if kd is None:
+            kd = 0.075 if self.styles == "direct" else 0.1
+        j, tucked = (k, False) if self.styles == "direct" else (k // 2, bool(k % 2))
         elbow = int(rng.choice([-1, 1])) if self.expert_elbow == "random" else 0
 
         def expert(obs: np.ndarray) -> np.ndarray:
@@ -207,6 +243,18 @@ class MultiTargetReacherEnv(MujocoEnv):
             dq = obs[4:6]
             target = obs[8 + 2 * j : 10 + 2 * j]
             q_star = inverse_kinematics(target, q, elbow)
+            if tucked:  # by the angle from the base between the fingertip and the target
+                tip = obs[6:8]
+                gap = (np.arctan2(target[1], target[0]) - np.arctan2(tip[1], tip[0]) + np.pi) % (2 * np.pi) - np.pi
+                w = float(np.clip((abs(gap) - 0.3) / 0.3, 0.0, 1.0))
+                side = 1.0 if q_star[1] >= 0 else -1.0
+                # with the forearm folded, the shoulder angle that points the fingertip at the target
+                q0_fold = q_star[0] + np.arctan2(LINK2 * np.sin(q_star[1]), LINK1 + LINK2 * np.cos(q_star[1])) \
+                    - np.arctan2(LINK2 * np.sin(side * fold), LINK1 + LINK2 * np.cos(side * fold))
+                q0_ref = (1 - w) * q_star[0] + w * q0_fold
+                if w == 1.0 and side * q[1] < fold - 0.5:
+                    q0_ref = q[0]  # fold first, then turn
+                q_star = np.array([q0_ref, (1 - w) * q_star[1] + w * side * fold])
             a = kp * (q_star - q) - kd * dq + noise * rng.standard_normal(2)
             return np.clip(a, -1.0, 1.0).astype(np.float32)
 

@@ -200,6 +200,9 @@ class IntentionGAN:
         self.bc_curve: list[float] = []
         self.segment_stats: dict[str, float] = {}
         self._bc_sum, self._bc_count = 0.0, 0
+        self._bc_pending: list[torch.Tensor] = []
+        self._codes_cache: tuple[tuple[int, int], torch.Tensor] | None = None
+        self._posterior_version = 0  # bumped whenever the posterior changes outside update_networks
         # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
         self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
         self._bc_mode = config.bc_codes or ("posterior" if self.space.categorical else "policy")
@@ -245,6 +248,7 @@ class IntentionGAN:
             self.post_opt.zero_grad()
             loss.backward()
             self.post_opt.step()
+        self._posterior_version += 1
         if (self.demos.labels >= 0).all():
             from sklearn.metrics import normalized_mutual_info_score
 
@@ -258,35 +262,53 @@ class IntentionGAN:
         end = c.bc_coef if c.bc_coef_end is None else c.bc_coef_end
         return c.bc_coef + frac * (end - c.bc_coef)
 
-    def bc_nll(self) -> torch.Tensor:
-        """Behaviour-cloning loss on an expert minibatch (with gradients), intentions guessed by the posterior.
+    def bc_batch(self) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """An expert minibatch for the behaviour-cloning term: policy inputs (state + code), actions in the
+        learner's units, and m, the codes per pair (rows come in groups of m per pair).
 
         lambda_I > 0: each expert pair trains the intention the posterior assigns it (argmax p(i|s,a), or the
-        posterior mean for continuous codes) -- the posterior is trained on the policy's own pairs, so this
-        sharpens what each intention already does, with no labels (``bc_codes="policy"``: the intention whose
-        policy explains the pair best, hard EM). lambda_I = 0 (GAIL): every intention
-        clones every pair, so the baseline gets the same term without the latent structure.
-        PPO: a Gaussian NLL of the mean with the policy's std held fixed (BC must not shrink exploration);
-        SAC: the squashed Gaussian's log-likelihood.
+        posterior mean for continuous codes; m = 1) -- the posterior is trained on the policy's own pairs,
+        so this sharpens what each intention already does, with no labels. ``bc_codes="policy"``: every
+        code of the grid is tried and the one whose policy explains the pair best trains (hard EM).
+        lambda_I = 0 (GAIL): every code of the grid clones every pair, so the baseline gets the same term
+        without the latent structure.
         """
         c = self.config
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
-        s, a_env = self.expert_obs[ei], self.expert_act[ei]
-        a = self._policy_actions(a_env)
-        if c.lambda_i > 0 and self._bc_mode == "policy":  # continuous: the best of the grid's codes
-            from hirl.options.warmstart import mixture_log_probs
+        s, a = self.expert_obs[ei], self._policy_actions(self.expert_act[ei])
+        if c.lambda_i > 0 and self._bc_mode == "posterior":
+            return torch.cat([s, self._posterior_codes()[ei]], 1), a, 1
+        m = len(self._bc_grid)
+        return (torch.cat([s.repeat_interleave(m, 0), self._bc_grid.repeat(len(s), 1)], 1),
+                a.repeat_interleave(m, 0), m)
 
-            nll = -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._bc_grid)  # (N, K)
-            best = nll.detach().argmin(1)
-            return nll.gather(1, best[:, None]).mean()
-        if c.lambda_i > 0:
-            guess = self.posterior.predict(s, a_env)
+    def bc_reduce(self, nll_rows: torch.Tensor, m: int) -> torch.Tensor:
+        """The BC loss from the per-row NLLs of :meth:`bc_batch` (hard EM: the best code per pair)."""
+        if m == 1:
+            return nll_rows.mean()
+        nll = nll_rows.reshape(-1, m)
+        if self.config.lambda_i > 0:  # bc_codes="policy"
+            return nll.gather(1, nll.detach().argmin(1, keepdim=True)).mean()
+        return nll.mean()
+
+    def bc_nll(self) -> torch.Tensor:
+        """Behaviour-cloning loss on an expert minibatch (with gradients; see :meth:`bc_batch`).
+        PPO: a Gaussian NLL of the mean with the policy's std held fixed (BC must not shrink exploration);
+        SAC: the squashed Gaussian's log-likelihood."""
+        obs, act, m = self.bc_batch()
+        return self.bc_reduce(self._nll(obs, act), m)
+
+    def _posterior_codes(self) -> torch.Tensor:
+        """The posterior's code for every expert pair (one-hot argmax, or the mean for continuous codes),
+        computed once per posterior update (D and p(i|s,a) change only between the learner's updates)."""
+        key = (self.updates, self._posterior_version)
+        if self._codes_cache is None or self._codes_cache[0] != key:
+            with torch.no_grad():
+                guess = self.posterior.predict(self.expert_obs, self.expert_act)
             codes = (torch.nn.functional.one_hot(guess, self.space.num_intentions).float()
-                     if self.space.categorical else guess.reshape(len(s), -1))
-            return self._nll(torch.cat([s, codes], 1), a).mean()
-        from hirl.options.warmstart import mixture_log_probs
-
-        return -mixture_log_probs(lambda o, x: -self._nll(o, x), s, a, self._bc_grid).mean()
+                     if self.space.categorical else guess.reshape(len(guess), -1).float())
+            self._codes_cache = (key, codes)
+        return self._codes_cache[1]
 
     def _nll(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         if isinstance(self.learner, SAC):
@@ -301,45 +323,98 @@ class IntentionGAN:
         return 0.5 * z.pow(2).sum(-1)
 
     def _install_bc(self) -> None:
-        """Add the BC gradient to every gradient step of the generator's actor (one loss: RL + bc_coef * BC).
+        """Add the BC term to every gradient step of the generator's actor (one loss: RL + bc_coef * BC).
 
-        A pre-step hook on the learner's optimizer (PPO: the policy's, SAC: the actor's): SB3 has computed
-        and clipped the RL gradient; the hook adds bc_weight * grad(BC), clips the sum to the same norm and
-        lets the step go on. (Interleaving separate BC steps between updates was measured to fail: the
-        rollouts then come from a policy the RL update keeps pulling away from, and the final policy --
-        the one without the last BC nudge -- was far worse than the training curves.)
+        PPO: folded into PPO's own minibatch pass -- during ``train()`` the policy's ``evaluate_actions``
+        runs the actor once on the rollout minibatch and the expert rows together, and the BC loss joins
+        the PPO loss through the value output (an identity whose backward also sends gradient 1 into the
+        BC loss), so SB3's single backward, gradient clip and optimizer step cover both. An extra
+        forward/backward per minibatch cost 16 % of the loop's throughput; folded, the term costs the
+        extra rows. SAC: a pre-step hook on the actor's optimizer adds bc_weight * grad(BC) after SB3's
+        backward and clips the sum to SB3's norm. (Interleaving separate BC steps between updates was
+        measured to fail: the rollouts then come from a policy the RL update keeps pulling away from,
+        and the final policy -- the one without the last BC nudge -- was far worse than the training
+        curves.)
         """
         learner = self.learner  # (DiscoverConfig refuses the BC term with trpo)
-        if isinstance(learner, SAC):
-            opt, params = learner.actor.optimizer, list(learner.actor.parameters())
-        else:
-            opt, params = learner.policy.optimizer, list(learner.policy.parameters())
-        max_norm = getattr(self.learner, "max_grad_norm", None)
         every = self.config.bc_every
         calls = [0]
 
-        def hook(optimizer: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
+        def weight_now() -> float:
             calls[0] += 1
-            if calls[0] % every:
-                return
-            weight = every * self.bc_weight(self.learner.num_timesteps)
-            if weight <= 0:
-                return
-            with torch.enable_grad():
-                nll = self.bc_nll()
-                if not torch.isfinite(nll):
-                    raise NonFiniteError(f"behaviour-cloning loss is {float(nll)} at env step "
-                                         f"{self.learner.num_timesteps}")
-                (weight * nll).backward()
-            if max_norm is not None:
-                torch.nn.utils.clip_grad_norm_(params, max_norm)
+            return 0.0 if calls[0] % every else every * self.bc_weight(self.learner.num_timesteps)
+
+        def checked(nll: torch.Tensor) -> torch.Tensor:
+            if not torch.isfinite(nll):
+                raise NonFiniteError(f"behaviour-cloning loss is {float(nll)} at env step "
+                                     f"{self.learner.num_timesteps}")
             self._bc_sum += float(nll.detach())
             self._bc_count += 1
+            return nll
 
-        opt.register_step_pre_hook(hook)
+        if isinstance(learner, SAC):
+            opt, params = learner.actor.optimizer, list(learner.actor.parameters())
+            max_norm = getattr(learner, "max_grad_norm", None)
+
+            def hook(optimizer: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
+                weight = weight_now()
+                if weight <= 0:
+                    return
+                with torch.enable_grad():
+                    (weight * checked(self.bc_nll())).backward()
+                if max_norm is not None:
+                    torch.nn.utils.clip_grad_norm_(params, max_norm)
+
+            opt.register_step_pre_hook(hook)
+            return
+        policy = learner.policy
+        assert isinstance(policy, ActorCriticPolicy) and not policy.use_sde and policy.share_features_extractor
+
+        def evaluate_actions(obs: torch.Tensor, actions: torch.Tensor):
+            weight = weight_now()
+            if weight <= 0:
+                return ActorCriticPolicy.evaluate_actions(policy, obs, actions)
+            e_obs, e_act, m = self.bc_batch()
+            n = len(obs)
+            # SB3's evaluate_actions on the rollout rows and the expert rows at once (one pass of each net)
+            features = policy.extract_features(torch.cat([obs, e_obs]))
+            assert isinstance(features, torch.Tensor)  # (a shared features extractor)
+            latent_pi = policy.mlp_extractor.forward_actor(features)
+            latent_vf = policy.mlp_extractor.forward_critic(features[:n])  # the critic on the rollout rows only
+            dist = policy._get_action_dist_from_latent(latent_pi)
+            normal = dist.distribution
+            assert isinstance(normal, torch.distributions.Normal)
+            log_prob = dist.log_prob(torch.cat([actions, e_act]))[:n]
+            entropy = dist.entropy()
+            z = (e_act - normal.mean[n:]) / normal.stddev[n:].detach()
+            nll = self.bc_reduce(0.5 * z.pow(2).sum(-1), m)
+            self._bc_pending.append(nll.detach())
+            values = _JoinLoss.apply(policy.value_net(latent_vf), weight * nll)
+            return values, log_prob, None if entropy is None else entropy[:n]
+
+        self._folded_evaluate_actions = evaluate_actions  # (tests compare it with the loss written out)
+        assert isinstance(learner, OnPolicyAlgorithm)
+        train = learner.train
+
+        def train_with_bc() -> None:
+            policy.evaluate_actions = evaluate_actions  # type: ignore[method-assign,assignment]
+            try:
+                train()
+            finally:
+                del policy.evaluate_actions  # back to the class's method
+
+        learner.train = train_with_bc  # type: ignore[method-assign]
 
     def bc_stats(self) -> dict[str, float]:
         """Mean BC loss since the last call, and the current weight (empty when BC is off)."""
+        if self._bc_pending:  # PPO's folded term: checked once per update, not at every minibatch
+            pending = torch.stack(self._bc_pending)
+            self._bc_pending.clear()
+            if not torch.isfinite(pending).all():
+                raise NonFiniteError(f"behaviour-cloning loss is {float(pending[~torch.isfinite(pending)][0])} "
+                                     f"in the update before env step {self.learner.num_timesteps}")
+            self._bc_sum += float(pending.sum())
+            self._bc_count += len(pending)
         if not self._bc_count:
             return {}
         out = {"bc/nll": self._bc_sum / self._bc_count, "bc/weight": self.bc_weight(self.learner.num_timesteps)}
@@ -496,6 +571,7 @@ class IntentionGAN:
             self.learner.set_parameters(ck["learner"], exact_match=True)
             self.discriminator.load_state_dict(ck["discriminator"])
             self.posterior.load_state_dict(ck["posterior"])
+            self._posterior_version += 1
         except (RuntimeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
         self.disc_opt.load_state_dict(ck["disc_opt"])
@@ -531,6 +607,19 @@ class IntentionGAN:
         from hirl.options.library import OptionLibrary
 
         return OptionLibrary.from_trainer(self)
+
+
+class _JoinLoss(torch.autograd.Function):
+    """``y = x`` in the forward pass; in the backward pass ``x`` gets ``y``'s gradient and the scalar
+    ``extra`` gets 1: as if ``extra`` were added to whatever loss ``y`` enters."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return grad, torch.ones((), dtype=grad.dtype)
 
 
 class _GANCallback(BaseCallback):
