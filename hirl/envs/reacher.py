@@ -57,6 +57,16 @@ def fingertip_position(q: np.ndarray) -> np.ndarray:
     )
 
 
+def wrap_angle(a):
+    """Angle(s) wrapped into [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def tip_bearing(q1: float) -> float:
+    """The fingertip's angle from the upper arm's direction, seen from the base, at elbow angle ``q1``."""
+    return float(np.arctan2(LINK2 * np.sin(q1), LINK1 + LINK2 * np.cos(q1)))
+
+
 def inverse_kinematics(target: np.ndarray, q_now: np.ndarray, elbow: int = 0) -> np.ndarray:
     """Joint angles that put the fingertip on ``target``: of the two elbow solutions the nearer one
     (``elbow=0``), or the one with the elbow angle's sign ``elbow`` (+1 / -1)."""
@@ -66,9 +76,8 @@ def inverse_kinematics(target: np.ndarray, q_now: np.ndarray, elbow: int = 0) ->
     best, best_d = None, np.inf
     branches = (np.arccos(c), -np.arccos(c)) if elbow == 0 else (elbow * np.arccos(c),)
     for q1 in branches:
-        q0 = np.arctan2(y, x) - np.arctan2(LINK2 * np.sin(q1), LINK1 + LINK2 * np.cos(q1))
-        # joint0 is unlimited: take the turn nearest the current angle
-        q0 = q_now[0] + (q0 - q_now[0] + np.pi) % (2 * np.pi) - np.pi
+        q0 = np.arctan2(y, x) - tip_bearing(q1)
+        q0 = q_now[0] + wrap_angle(q0 - q_now[0])  # joint0 is unlimited: the turn nearest the current angle
         d = abs(q0 - q_now[0]) + abs(q1 - q_now[1])
         if d < best_d:
             best, best_d = np.array([q0, q1]), d
@@ -175,7 +184,7 @@ class MultiTargetReacherEnv(MujocoEnv):
                 else:
                     a = rng.uniform(-np.pi, np.pi)
                 p = np.array([r * np.cos(a), r * np.sin(a)])
-                if self.styles != "direct" and abs((a + np.pi) % (2 * np.pi) - np.pi) < 1.6:
+                if self.styles != "direct" and abs(wrap_angle(a)) < 1.6:
                     continue  # both styles need room to differ: no target within 1.6 rad of the start arm
                 if j == 0 or np.min(np.linalg.norm(out[:j] - p, axis=1)) >= self.min_separation:
                     break
@@ -248,12 +257,11 @@ class MultiTargetReacherEnv(MujocoEnv):
             q_star = inverse_kinematics(target, q, elbow)
             if tucked:  # by the angle from the base between the fingertip and the target
                 tip = obs[6:8]
-                gap = (np.arctan2(target[1], target[0]) - np.arctan2(tip[1], tip[0]) + np.pi) % (2 * np.pi) - np.pi
+                gap = wrap_angle(np.arctan2(target[1], target[0]) - np.arctan2(tip[1], tip[0]))
                 w = float(np.clip((abs(gap) - 0.3) / 0.3, 0.0, 1.0))
                 side = 1.0 if q_star[1] >= 0 else -1.0
                 # with the forearm folded, the shoulder angle that points the fingertip at the target
-                q0_fold = q_star[0] + np.arctan2(LINK2 * np.sin(q_star[1]), LINK1 + LINK2 * np.cos(q_star[1])) \
-                    - np.arctan2(LINK2 * np.sin(side * fold), LINK1 + LINK2 * np.cos(side * fold))
+                q0_fold = q_star[0] + tip_bearing(q_star[1]) - tip_bearing(side * fold)
                 q0_ref = (1 - w) * q_star[0] + w * q0_fold
                 if w == 1.0 and side * q[1] < fold - 0.5:
                     q0_ref = q[0]  # fold first, then turn

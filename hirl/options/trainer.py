@@ -199,10 +199,9 @@ class IntentionGAN:
         self._learn_t0: float | None = None
         self.bc_curve: list[float] = []
         self.segment_stats: dict[str, float] = {}
-        self._bc_sum, self._bc_count = 0.0, 0
-        self._bc_pending: list[torch.Tensor] = []
-        self._codes_cache: tuple[tuple[int, int], torch.Tensor] | None = None
-        self._posterior_version = 0  # bumped whenever the posterior changes outside update_networks
+        self._bc_pending: list[torch.Tensor] = []  # BC losses since the last bc_stats (checked there)
+        self._codes_cache: tuple[int, torch.Tensor] | None = None
+        self._posterior_version = 0  # bumped whenever the posterior's weights change
         # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
         self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
         self._bc_mode = config.bc_codes or ("posterior" if self.space.categorical else "policy")
@@ -301,7 +300,7 @@ class IntentionGAN:
     def _posterior_codes(self) -> torch.Tensor:
         """The posterior's code for every expert pair (one-hot argmax, or the mean for continuous codes),
         computed once per posterior update (D and p(i|s,a) change only between the learner's updates)."""
-        key = (self.updates, self._posterior_version)
+        key = self._posterior_version
         if self._codes_cache is None or self._codes_cache[0] != key:
             with torch.no_grad():
                 guess = self.posterior.predict(self.expert_obs, self.expert_act)
@@ -344,14 +343,6 @@ class IntentionGAN:
             calls[0] += 1
             return 0.0 if calls[0] % every else every * self.bc_weight(self.learner.num_timesteps)
 
-        def checked(nll: torch.Tensor) -> torch.Tensor:
-            if not torch.isfinite(nll):
-                raise NonFiniteError(f"behaviour-cloning loss is {float(nll)} at env step "
-                                     f"{self.learner.num_timesteps}")
-            self._bc_sum += float(nll.detach())
-            self._bc_count += 1
-            return nll
-
         if isinstance(learner, SAC):
             opt, params = learner.actor.optimizer, list(learner.actor.parameters())
             max_norm = getattr(learner, "max_grad_norm", None)
@@ -361,7 +352,9 @@ class IntentionGAN:
                 if weight <= 0:
                     return
                 with torch.enable_grad():
-                    (weight * checked(self.bc_nll())).backward()
+                    nll = self.bc_nll()
+                    (weight * nll).backward()
+                self._bc_pending.append(nll.detach())
                 if max_norm is not None:
                     torch.nn.utils.clip_grad_norm_(params, max_norm)
 
@@ -406,20 +399,16 @@ class IntentionGAN:
         learner.train = train_with_bc  # type: ignore[method-assign]
 
     def bc_stats(self) -> dict[str, float]:
-        """Mean BC loss since the last call, and the current weight (empty when BC is off)."""
-        if self._bc_pending:  # PPO's folded term: checked once per update, not at every minibatch
-            pending = torch.stack(self._bc_pending)
-            self._bc_pending.clear()
-            if not torch.isfinite(pending).all():
-                raise NonFiniteError(f"behaviour-cloning loss is {float(pending[~torch.isfinite(pending)][0])} "
-                                     f"in the update before env step {self.learner.num_timesteps}")
-            self._bc_sum += float(pending.sum())
-            self._bc_count += len(pending)
-        if not self._bc_count:
+        """Mean BC loss since the last call, and the current weight (empty when BC is off); the losses are
+        checked for NaN/inf here, once per update, not at every gradient step."""
+        if not self._bc_pending:
             return {}
-        out = {"bc/nll": self._bc_sum / self._bc_count, "bc/weight": self.bc_weight(self.learner.num_timesteps)}
-        self._bc_sum, self._bc_count = 0.0, 0
-        return out
+        pending = torch.stack(self._bc_pending)
+        self._bc_pending.clear()
+        if not torch.isfinite(pending).all():
+            raise NonFiniteError(f"behaviour-cloning loss is {float(pending[~torch.isfinite(pending)][0])} "
+                                 f"in the update before env step {self.learner.num_timesteps}")
+        return {"bc/nll": float(pending.mean()), "bc/weight": self.bc_weight(self.learner.num_timesteps)}
 
     # -- seeding ---------------------------------------------------------------------------------------------
     @staticmethod
@@ -469,6 +458,7 @@ class IntentionGAN:
             loss.backward()
             self.post_opt.step()
             add(st)
+        self._posterior_version += 1
         out = {k: float(np.mean(v)) for k, v in stats.items()}
         out["disc/noise_std"] = noise
         self.updates += 1
