@@ -117,6 +117,8 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
     writable_dir(cfg.out, "--out")
     names = skill_info(gym.make(cfg.env, **kw)).skill_names
     skills = list(cfg.skills) or list(range(len(names)))
+    if cfg.init_from is not None and len(skills) != 1:
+        raise HirlError(f"--init-from {cfg.init_from}: a checkpoint is one skill's; pass one --skills")
     for k in skills:
         if not 0 <= k < len(names):
             raise HirlError(f"--skills: {k} out of range; {cfg.env} has skills {list(names)}")
@@ -126,7 +128,12 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
             raise HirlError(f"{run.expert_path} exists; pass --force to retrain it or --resume to continue")
         if run.checkpoint_path.exists() and not (cfg.resume or cfg.force):
             raise HirlError(f"{run.checkpoint_path} exists; pass --resume to continue it or --force to start over")
-        path = run.learn(resume=cfg.resume and run.checkpoint_path.exists(), progress=cfg.progress)
+        resume = cfg.resume and run.checkpoint_path.exists()
+        if cfg.init_from is not None and not resume:
+            if cfg.init_from.resolve() == run.checkpoint_path.resolve():
+                raise HirlError(f"--init-from {cfg.init_from} is the checkpoint this run writes; copy it elsewhere")
+            run.warm_start(cfg.init_from)
+        path = run.learn(resume=resume, progress=cfg.progress)
         _say(f"expert {names[k]}: {path} ({run.learner.num_timesteps} env steps, {run.wall_time:.0f} s)")
     if cfg.eval_episodes:
         have = [n for n in names if (cfg.out / f"{n}.pt").exists()]

@@ -326,6 +326,9 @@ class ExpertsConfig:
     """Continue from the checkpoints in --out."""
     force: bool = False
     """Overwrite existing experts."""
+    init_from: Path | None = None
+    """Start a new run from the networks of another run's checkpoint (<skill>.ckpt) of the same env and
+    skill, e.g. after changing the skill's reward (fresh replay buffer and step count; one skill only)."""
 
     def __post_init__(self) -> None:
         if self.steps <= 0 or self.checkpoint_every < 1 or self.learning_starts < 0 or self.eval_episodes < 0:

@@ -101,6 +101,7 @@ class ExpertRun:
         self.wall_time = 0.0
         self.last_ckpt = 0
         self._t0: float | None = None
+        self.init_from: str | None = None
 
     @property
     def checkpoint_path(self) -> Path:
@@ -128,7 +129,8 @@ class ExpertRun:
             "returns": json.dumps([self.returns, self.return_steps]),
             "replay": {k: torch.from_numpy(getattr(rb, k)[:size].copy())
                        for k in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")},
-            "replay_pos": int(rb.pos), "replay_full": bool(rb.full), "rng": global_rng_state()}, kind=CHECKPOINT_KIND)
+            "replay_pos": int(rb.pos), "replay_full": bool(rb.full), "rng": global_rng_state(),
+            "init_from": self.init_from or ""}, kind=CHECKPOINT_KIND)
         self.last_ckpt = int(m.num_timesteps)
 
     def load_checkpoint(self) -> None:
@@ -147,6 +149,7 @@ class ExpertRun:
         m.num_timesteps, m._n_updates = int(ck["num_timesteps"]), int(ck["n_updates"])
         self.wall_time = float(ck["wall_time"])
         self.returns, self.return_steps = json.loads(ck["returns"])
+        self.init_from = ck.get("init_from") or None
         rb = m.replay_buffer
         assert rb is not None
         for k, v in ck["replay"].items():
@@ -156,6 +159,21 @@ class ExpertRun:
         m.env.seed(self.seed + m.num_timesteps)  # type: ignore[union-attr]
         m._last_obs = m.env.reset()  # type: ignore[union-attr,assignment]
         self.last_ckpt = m.num_timesteps
+
+    def warm_start(self, path: str | Path) -> None:
+        """Start from the networks and entropy coefficient of another run's checkpoint of the same env and
+        skill (e.g. after the skill's reward was changed); the replay buffer and the step count start afresh."""
+        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+        if ck["env_id"] != self.env_id or int(ck["skill"]) != self.skill:
+            raise CheckpointError(f"{path}: a checkpoint of {ck['env_id']} skill {ck['skill']}, not {self.env_id} "
+                                  f"skill {self.skill}; --init-from needs one of the same env and skill")
+        try:
+            self.learner.set_parameters(ck["params"], exact_match=True)
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
+        with torch.no_grad():
+            self._log_ent_coef().copy_(ck["log_ent_coef"])
+        self.init_from = str(path)
 
     def learn(self, *, resume: bool = False, progress: bool = True) -> Path:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -180,7 +198,7 @@ class ExpertRun:
         meta = {"env_id": self.env_id, "skill": self.skill, "skill_name": self.skill_name, "algo": "sac",
                 "net_arch": self.net_arch, "observation_space": describe_space(self.env.observation_space),
                 "action_space": describe_space(self.env.action_space), "env_steps": int(self.learner.num_timesteps),
-                "wall_time": self.wall_time, "seed": self.seed,
+                "wall_time": self.wall_time, "seed": self.seed, "init_from": self.init_from,
                 "last_returns": self.returns[-10:]}
         save_checkpoint(self.expert_path, {"meta": json.dumps(meta), "actor": self.learner.actor.state_dict()},
                         kind=EXPERT_KIND)

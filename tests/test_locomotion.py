@@ -5,6 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from hirl.demos import collect_demos
 from hirl.errors import CheckpointError
@@ -69,3 +70,43 @@ def test_cli_experts_refuses_to_overwrite(tmp_path, capsys):
     assert main(args) == 2 and "--force" in capsys.readouterr().err
     assert main([*args[:4], "7", *args[5:]]) == 2
     assert "out of range" in capsys.readouterr().err
+
+
+def test_jump_pays_for_air_not_for_standing_tall():
+    env = gym.make("hirl/MultiWalker-v0")
+    base = env.unwrapped
+    env.reset(seed=0)
+    jump = base.skill_names.index("jump")
+    qpos, qvel = base.data.qpos.copy(), base.data.qvel.copy()
+    rewards = {}
+    for name, dz, vz in (("stand", 0.0, 0.0), ("tiptoe", 0.12, 0.0), ("air", 0.35, 0.0), ("rise", 0.0, 1.0)):
+        q, v = qpos.copy(), qvel.copy()
+        q[1], v[1] = base.z_stand + dz, vz
+        base.set_state(q, v)
+        base._reset_stats()
+        rewards[name] = env.step(np.zeros(env.action_space.shape, np.float32))[4]["skill_rewards"][jump]
+    assert rewards["tiptoe"] == pytest.approx(rewards["stand"], abs=0.05)  # no pay for standing on the toes
+    assert rewards["air"] > rewards["stand"] + 1.0
+    assert rewards["rise"] > rewards["stand"] + 0.5
+
+
+def test_expert_warm_start_from_another_run(tmp_path, capsys):
+    from hirl.cli import main
+
+    base = ["experts", "--skills", "1", "--steps", "150", "--learning-starts", "100", "--eval-episodes", "0",
+            "--no-progress"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 0
+    src = tmp_path / "a" / "backward.ckpt"
+    assert main([*base, "--out", str(tmp_path / "b"), "--init-from", str(src)]) == 0
+    run = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=1, out=tmp_path / "c", steps=10)
+    run.warm_start(src)
+    ref = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=1, out=tmp_path / "a", steps=150)
+    ref.load_checkpoint()
+    for p, q in zip(run.learner.actor.parameters(), ref.learner.actor.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert run.learner.num_timesteps == 0 and run.init_from == str(src)
+    other = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=2, out=tmp_path / "d", steps=10)
+    with pytest.raises(CheckpointError, match="same env and skill"):
+        other.warm_start(src)
+    assert main([*base[:2], "0", "1", *base[3:], "--out", str(tmp_path / "e"), "--init-from", str(src)]) == 2
+    assert "one --skills" in capsys.readouterr().err

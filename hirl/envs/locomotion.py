@@ -10,10 +10,14 @@ skill        reward per step (healthy bonus h, control cost c)  success (whole e
 ===========  =============================================  ===================================================
 forward      h + x velocity - c                             mean x velocity >= ``speed`` (1 m/s)
 backward     h - x velocity - c                             mean x velocity <= -``speed``
-jump         h + 10 max(z - z_stand, 0) - 0.5 |x vel| - c   (walker) >= 20 % of the steps with the torso
-                                                            ``jump_height`` above standing, |mean x vel| < 0.5
+jump         h + 10 max(z - z_hop, 0) + max(z vel, 0)       (walker) >= 20 % of the steps with the torso
+             - 0.5 |x vel| - c, z_hop = z_stand + jump_height  above z_hop, |mean x vel| < 0.5
 balance      h - |x vel| - |y vel| - c                      (humanoid) alive, |mean velocity| < 0.2 m/s
 ===========  =============================================  ===================================================
+
+The jump reward pays height only above ``z_hop`` (15 cm over the standing torso) and upward speed: an
+earlier version paid ``10 max(z - z_stand, 0)`` and its SAC expert learned to stand still on its toes
+(torso ~11 cm up, never in the air), which fails the jump test.
 
 Experts are trained by hirl itself (``hirl experts``: SB3 SAC per behaviour on the labelled task) and
 loaded from the ``experts`` directory the env is given (``--env-kwargs '{"experts": "DIR"}'``).
@@ -49,12 +53,13 @@ class _MultiTask:
     def _reset_stats(self) -> None:
         self._t, self._vx_sum, self._vy_sum, self._high = 0, 0.0, 0.0, 0
 
-    def _skill_terms(self, vx: float, vy: float, z: float, healthy: float,
+    def _skill_terms(self, vx: float, vy: float, z: float, vz: float, healthy: float,
                      ctrl: float) -> tuple[np.ndarray, np.ndarray]:
         self._t += 1
         self._vx_sum += vx
         self._vy_sum += vy
-        self._high += int(z - self.z_stand > self.jump_height)
+        z_hop = self.z_stand + self.jump_height
+        self._high += int(z > z_hop)
         mean_vx, mean_vy = self._vx_sum / self._t, self._vy_sum / self._t
         lived = self._t >= self.min_steps  # a fall early in the episode is no behaviour
         rewards, success = [], []
@@ -66,19 +71,19 @@ class _MultiTask:
                 rewards.append(healthy - vx - ctrl)
                 success.append(lived and mean_vx <= -self.speed)
             elif name == "jump":
-                rewards.append(healthy + 10.0 * max(z - self.z_stand, 0.0) - 0.5 * abs(vx) - ctrl)
+                rewards.append(healthy + 10.0 * max(z - z_hop, 0.0) + max(vz, 0.0) - 0.5 * abs(vx) - ctrl)
                 success.append(lived and self._high >= 0.2 * self._t and abs(mean_vx) < 0.5)
             elif name == "balance":
                 rewards.append(healthy - abs(vx) - abs(vy) - ctrl)
                 success.append(lived and bool(healthy > 0) and float(np.hypot(mean_vx, mean_vy)) < 0.2)
         return np.asarray(rewards, np.float64), np.asarray(success, bool)
 
-    def _ground_truth(self, info: dict[str, Any], action: np.ndarray, vy: float, z: float,
+    def _ground_truth(self, info: dict[str, Any], action: np.ndarray, vy: float, z: float, vz: float,
                       effector: np.ndarray) -> None:
         """Add each behaviour's reward and success for this step to ``info``."""
         ctrl = float(self._ctrl_cost_weight * np.sum(np.square(action)))  # type: ignore[attr-defined]
         healthy = float(self.healthy_reward)  # type: ignore[attr-defined]
-        rewards, success = self._skill_terms(float(info["x_velocity"]), vy, z, healthy, ctrl)
+        rewards, success = self._skill_terms(float(info["x_velocity"]), vy, z, vz, healthy, ctrl)
         info.update(skill_rewards=rewards, skill_success=success, effector=effector)
 
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
@@ -124,7 +129,7 @@ class MultiTaskWalkerEnv(_MultiTask, Walker2dEnv):
     def step(self, action):
         obs, _, terminated, truncated, info = Walker2dEnv.step(self, action)
         z = float(self.data.qpos[1])
-        self._ground_truth(info, action, 0.0, z, np.array([self.data.qpos[0], z]))
+        self._ground_truth(info, action, 0.0, z, float(self.data.qvel[1]), np.array([self.data.qpos[0], z]))
         return obs, 0.0, terminated, truncated, info
 
 
@@ -146,5 +151,5 @@ class MultiTaskHumanoidEnv(_MultiTask, HumanoidEnv):
     def step(self, action):
         obs, _, terminated, truncated, info = HumanoidEnv.step(self, action)
         self._ground_truth(info, action, float(info["y_velocity"]), float(self.data.qpos[2]),
-                           np.asarray(mass_center(self.model, self.data), float))
+                           float(self.data.qvel[2]), np.asarray(mass_center(self.model, self.data), float))
         return obs, 0.0, terminated, truncated, info
