@@ -110,3 +110,25 @@ def test_expert_warm_start_from_another_run(tmp_path, capsys):
         other.warm_start(src)
     assert main([*base[:2], "0", "1", *base[3:], "--out", str(tmp_path / "e"), "--init-from", str(src)]) == 2
     assert "one --skills" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("skill", [0, 1, 2])
+def test_shipped_walker_experts_do_their_behaviour(skill):
+    """The experts in experts/walker (made by `hirl experts`, see the README) load and pass their own test."""
+    from pathlib import Path
+
+    d = Path(__file__).resolve().parents[1] / "experts" / "walker"
+    env = gym.make("hirl/MultiWalker-v0", experts=str(d))
+    base = env.unwrapped
+    done_ok = 0
+    for e in range(3):
+        obs, _ = env.reset(seed=70_000 + e)
+        expert = base.make_expert(skill, np.random.default_rng(e))
+        done = False
+        while not done:
+            obs, _, term, trunc, info = env.step(expert(obs))
+            done = term or trunc
+        others = [k for k in range(3) if k != skill]
+        assert not info["skill_success"][others].any()  # never another behaviour
+        done_ok += bool(info["skill_success"][skill])
+    assert done_ok >= 2
