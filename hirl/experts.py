@@ -136,16 +136,8 @@ class ExpertRun:
     def load_checkpoint(self) -> None:
         p = self.checkpoint_path
         ck = load_checkpoint(p, kind=CHECKPOINT_KIND)
-        if ck["env_id"] != self.env_id or int(ck["skill"]) != self.skill:
-            raise CheckpointError(f"{p}: a checkpoint of {ck['env_id']} skill {ck['skill']}, not {self.env_id} "
-                                  f"skill {self.skill}; use another --out")
+        self._load_networks(p, ck, "use another --out")
         m = self.learner
-        try:
-            m.set_parameters(ck["params"], exact_match=True)
-        except (RuntimeError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"{p}: weights do not fit this configuration: {exc}") from None
-        with torch.no_grad():
-            self._log_ent_coef().copy_(ck["log_ent_coef"])
         m.num_timesteps, m._n_updates = int(ck["num_timesteps"]), int(ck["n_updates"])
         self.wall_time = float(ck["wall_time"])
         self.returns, self.return_steps = json.loads(ck["returns"])
@@ -160,19 +152,23 @@ class ExpertRun:
         m._last_obs = m.env.reset()  # type: ignore[union-attr,assignment]
         self.last_ckpt = m.num_timesteps
 
-    def warm_start(self, path: str | Path) -> None:
-        """Start from the networks and entropy coefficient of another run's checkpoint of the same env and
-        skill (e.g. after the skill's reward was changed); the replay buffer and the step count start afresh."""
-        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+    def _load_networks(self, path: str | Path, ck: dict[str, Any], fix: str) -> None:
+        """Set the SAC networks and entropy coefficient from checkpoint ``ck`` (read from ``path``)."""
         if ck["env_id"] != self.env_id or int(ck["skill"]) != self.skill:
             raise CheckpointError(f"{path}: a checkpoint of {ck['env_id']} skill {ck['skill']}, not {self.env_id} "
-                                  f"skill {self.skill}; --init-from needs one of the same env and skill")
+                                  f"skill {self.skill}; {fix}")
         try:
             self.learner.set_parameters(ck["params"], exact_match=True)
         except (RuntimeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
         with torch.no_grad():
             self._log_ent_coef().copy_(ck["log_ent_coef"])
+
+    def warm_start(self, path: str | Path) -> None:
+        """Start from the networks and entropy coefficient of another run's checkpoint of the same env and
+        skill (e.g. after the skill's reward was changed); the replay buffer and the step count start afresh."""
+        self._load_networks(path, load_checkpoint(path, kind=CHECKPOINT_KIND),
+                            "--init-from needs one of the same env and skill")
         self.init_from = str(path)
 
     def learn(self, *, resume: bool = False, progress: bool = True) -> Path:
