@@ -108,6 +108,11 @@ def test_expert_warm_start_from_another_run(tmp_path, capsys):
     other = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=2, out=tmp_path / "d", steps=10)
     with pytest.raises(CheckpointError, match="same env and skill"):
         other.warm_start(src)
+    (tmp_path / "f").mkdir()
+    (tmp_path / "f" / "jump.ckpt").write_bytes(src.read_bytes())  # another skill's checkpoint under jump's name
+    renamed = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=2, out=tmp_path / "f", steps=10)
+    with pytest.raises(CheckpointError, match="use another --out"):
+        renamed.load_checkpoint()
     assert main([*base[:2], "0", "1", *base[3:], "--out", str(tmp_path / "e"), "--init-from", str(src)]) == 2
     assert "one --skills" in capsys.readouterr().err
 
