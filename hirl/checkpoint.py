@@ -27,6 +27,15 @@ from hirl.errors import CheckpointError
 FORMAT_VERSION = 1
 
 
+def set_learner_parameters(learner: Any, params: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """``learner.set_parameters(params, exact_match=True)`` for an SB3 learner; weights that do not fit
+    its networks raise :class:`CheckpointError` naming ``path``."""
+    try:
+        learner.set_parameters(params, exact_match=True)
+    except (RuntimeError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
+
+
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (see :func:`atomic_target`)."""
     with atomic_target(path) as tmp, open(tmp, "wb") as fh:

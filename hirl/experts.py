@@ -23,7 +23,13 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.sac.policies import SACPolicy
 from tqdm.auto import tqdm
 
-from hirl.checkpoint import global_rng_state, load_checkpoint, save_checkpoint, set_global_rng_state
+from hirl.checkpoint import (
+    global_rng_state,
+    load_checkpoint,
+    save_checkpoint,
+    set_global_rng_state,
+    set_learner_parameters,
+)
 from hirl.envs.base import SkillTaskWrapper, skill_info
 from hirl.errors import CheckpointError
 from hirl.spaces import describe_space, space_str, spaces_match
@@ -157,10 +163,7 @@ class ExpertRun:
         if ck["env_id"] != self.env_id or int(ck["skill"]) != self.skill:
             raise CheckpointError(f"{path}: a checkpoint of {ck['env_id']} skill {ck['skill']}, not {self.env_id} "
                                   f"skill {self.skill}; {fix}")
-        try:
-            self.learner.set_parameters(ck["params"], exact_match=True)
-        except (RuntimeError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
+        set_learner_parameters(self.learner, ck["params"], path)
         with torch.no_grad():
             self._log_ent_coef().copy_(ck["log_ent_coef"])
 

@@ -42,6 +42,7 @@ from hirl.checkpoint import (
     read_json_meta,
     save_checkpoint,
     set_global_rng_state,
+    set_learner_parameters,
 )
 from hirl.config import ComposeConfig, parse_env_kwargs
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
@@ -403,10 +404,7 @@ class _Run:
             if saved.get(key) != self.cfg.to_dict()[key]:
                 raise CheckpointError(f"{p}: checkpoint has {key}={saved.get(key)!r}, this run "
                                       f"{self.cfg.to_dict()[key]!r}; resume with the same settings or a fresh --out")
-        try:
-            self.learner.set_parameters(ck["learner"], exact_match=True)
-        except (RuntimeError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"{p}: weights do not fit this configuration: {exc}") from None
+        set_learner_parameters(self.learner, ck["learner"], p)
         self.learner.num_timesteps = int(ck["num_timesteps"])
         self.learner._n_updates = int(ck["n_updates"])
         self.env_steps, self.wall_time = int(ck["env_steps"]), float(ck["wall_time"])
