@@ -137,3 +137,12 @@ def test_shipped_walker_experts_do_their_behaviour(skill):
         assert not info["skill_success"][others].any()  # never another behaviour
         done_ok += bool(info["skill_success"][skill])
     assert done_ok >= 2
+
+
+def test_expert_checkpoint_of_other_networks_is_refused(tmp_path):
+    small = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=tmp_path, steps=120,
+                      learning_starts=100, net_arch=(32, 32))
+    small.learn(progress=False)
+    big = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=tmp_path, steps=10)
+    with pytest.raises(CheckpointError, match=r"forward\.ckpt: weights do not fit"):
+        big.load_checkpoint()
