@@ -34,7 +34,14 @@ COLORS = list(plt.get_cmap("tab10").colors)  # type: ignore[attr-defined]
 
 
 def _label(lib: OptionLibrary) -> str:
-    return f"λ_I={lib.config.get('lambda_i')} ({lib.generator})"
+    c = lib.config
+    parts = [f"λ_I={c.get('lambda_i')} ({lib.generator})"]
+    if c.get("bc_steps"):
+        seg = c.get("segment", "none")
+        parts.append(f"warm start {c['bc_steps']}" + (f" ({seg})" if seg != "none" else ""))
+    if c.get("bc_codes"):
+        parts.append(f"BC codes: {c['bc_codes']}")
+    return ", ".join(parts)
 
 
 def _codes(lib: OptionLibrary) -> list[np.ndarray]:

@@ -24,11 +24,32 @@ def test_behaviour_rewards_and_early_falls(env_id):
         steps += 1
         assert r == 0.0  # the mixture has no task of its own
         fwd, back = info["skill_rewards"][:2]
-        assert fwd - back == pytest.approx(2 * info["x_velocity"])
+        assert fwd - back == pytest.approx(2 * base._forward_reward_weight * info["x_velocity"])
         if term or trunc:
             break
     if steps < base.min_steps:  # fell early: no behaviour succeeded
         assert not info["skill_success"].any()
+
+
+@pytest.mark.parametrize("env_id", ["hirl/MultiWalker-v0", "hirl/MultiHumanoid-v0"])
+def test_a_fall_fails_every_behaviour(env_id):
+    """300 steps at 2 m/s pass the forward test, unless the episode ends in a fall."""
+    env = gym.make(env_id)
+    base = env.unwrapped
+    env.reset(seed=0)
+    zi = 1 if env_id == "hirl/MultiWalker-v0" else 2
+    qpos, qvel = base.data.qpos.copy(), base.data.qvel.copy()
+    outcome = {}
+    for name, z in (("upright", float(qpos[zi])), ("fallen", 0.3)):
+        q = qpos.copy()
+        q[zi] = z
+        base.set_state(q, qvel)
+        base._reset_stats()
+        base._t, base._vx_sum = 300, 600.0  # an episode so far of 300 steps at 2 m/s
+        _, _, term, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        outcome[name] = (term, bool(info["skill_success"][0]))
+    assert outcome["upright"] == (False, True)
+    assert outcome["fallen"] == (True, False)
 
 
 def test_no_experts_is_a_clear_error():

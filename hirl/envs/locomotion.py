@@ -6,18 +6,20 @@ replaced by 0 and the ground truth of each behaviour in ``info`` (for training e
 only, never for discovery):
 
 ===========  =============================================  ===================================================
-skill        reward per step (healthy bonus h, control cost c)  success (whole episode so far, >= 200 steps)
+skill        reward per step (healthy bonus h, control cost c)  success (episode so far: >= 200 steps, no fall)
 ===========  =============================================  ===================================================
-forward      h + x velocity - c                             mean x velocity >= ``speed`` (1 m/s)
-backward     h - x velocity - c                             mean x velocity <= -``speed``
+forward      h + w x velocity - c                           mean x velocity >= ``speed`` (1 m/s)
+backward     h - w x velocity - c                           mean x velocity <= -``speed``
 jump         h + 10 max(z - z_hop, 0) + max(z vel, 0)       (walker) >= 20 % of the steps with the torso
              - 0.5 |x vel| - c, z_hop = z_stand + jump_height  above z_hop, |mean x vel| < 0.5
 balance      h - |x vel| - |y vel| - c                      (humanoid) alive, |mean velocity| < 0.2 m/s
 ===========  =============================================  ===================================================
 
-The jump reward pays height only above ``z_hop`` (15 cm over the standing torso) and upward speed: an
-earlier version paid ``10 max(z - z_stand, 0)`` and its SAC expert learned to stand still on its toes
-(torso ~11 cm up, never in the air), which fails the jump test.
+h, c and the velocity weight w are the base env's own (walker h = 1, w = 1; humanoid h = 5, w = 1.25), so
+forward is the base env's own reward (the humanoid's without its tiny contact cost). The jump reward pays
+height only above ``z_hop`` (15 cm over the standing torso) and upward speed: an earlier version paid
+``10 max(z - z_stand, 0)`` and its SAC expert learned to stand still on its toes (torso ~11 cm up, never in
+the air), which fails the jump test.
 
 Experts are trained by hirl itself (``hirl experts``: SB3 SAC per behaviour on the labelled task) and
 loaded from the ``experts`` directory the env is given (``--env-kwargs '{"experts": "DIR"}'``).
@@ -42,7 +44,7 @@ class _MultiTask:
     z_stand: float
 
     min_steps = 200
-    """Episodes shorter than this (the body fell) succeed at nothing."""
+    """Episodes shorter than this succeed at nothing; nor does an episode that ends in a fall."""
 
     def _init_multitask(self, experts: str | None, speed: float, jump_height: float) -> None:
         self.experts_dir = None if experts is None else str(experts)
@@ -54,21 +56,22 @@ class _MultiTask:
         self._t, self._vx_sum, self._vy_sum, self._high = 0, 0.0, 0.0, 0
 
     def _skill_terms(self, vx: float, vy: float, z: float, vz: float, healthy: float,
-                     ctrl: float) -> tuple[np.ndarray, np.ndarray]:
+                     ctrl: float, fell: bool = False) -> tuple[np.ndarray, np.ndarray]:
         self._t += 1
         self._vx_sum += vx
         self._vy_sum += vy
         z_hop = self.z_stand + self.jump_height
         self._high += int(z > z_hop)
         mean_vx, mean_vy = self._vx_sum / self._t, self._vy_sum / self._t
-        lived = self._t >= self.min_steps  # a fall early in the episode is no behaviour
+        lived = self._t >= self.min_steps and not fell  # a fall ends every behaviour
+        w = float(self._forward_reward_weight)  # type: ignore[attr-defined]
         rewards, success = [], []
         for name in self.skill_names:
             if name == "forward":
-                rewards.append(healthy + vx - ctrl)
+                rewards.append(healthy + w * vx - ctrl)
                 success.append(lived and mean_vx >= self.speed)
             elif name == "backward":
-                rewards.append(healthy - vx - ctrl)
+                rewards.append(healthy - w * vx - ctrl)
                 success.append(lived and mean_vx <= -self.speed)
             elif name == "jump":
                 rewards.append(healthy + 10.0 * max(z - z_hop, 0.0) + max(vz, 0.0) - 0.5 * abs(vx) - ctrl)
@@ -79,11 +82,12 @@ class _MultiTask:
         return np.asarray(rewards, np.float64), np.asarray(success, bool)
 
     def _ground_truth(self, info: dict[str, Any], action: np.ndarray, vy: float, z: float, vz: float,
-                      effector: np.ndarray) -> None:
-        """Add each behaviour's reward and success for this step to ``info``."""
+                      effector: np.ndarray, fell: bool) -> None:
+        """Add each behaviour's reward and success for this step to ``info`` (``fell``: the step ended the
+        episode because the body is no longer healthy)."""
         ctrl = float(self._ctrl_cost_weight * np.sum(np.square(action)))  # type: ignore[attr-defined]
         healthy = float(self.healthy_reward)  # type: ignore[attr-defined]
-        rewards, success = self._skill_terms(float(info["x_velocity"]), vy, z, vz, healthy, ctrl)
+        rewards, success = self._skill_terms(float(info["x_velocity"]), vy, z, vz, healthy, ctrl, fell)
         info.update(skill_rewards=rewards, skill_success=success, effector=effector)
 
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
@@ -129,7 +133,8 @@ class MultiTaskWalkerEnv(_MultiTask, Walker2dEnv):
     def step(self, action):
         obs, _, terminated, truncated, info = Walker2dEnv.step(self, action)
         z = float(self.data.qpos[1])
-        self._ground_truth(info, action, 0.0, z, float(self.data.qvel[1]), np.array([self.data.qpos[0], z]))
+        self._ground_truth(info, action, 0.0, z, float(self.data.qvel[1]), np.array([self.data.qpos[0], z]),
+                           bool(terminated))
         return obs, 0.0, terminated, truncated, info
 
 
@@ -151,5 +156,6 @@ class MultiTaskHumanoidEnv(_MultiTask, HumanoidEnv):
     def step(self, action):
         obs, _, terminated, truncated, info = HumanoidEnv.step(self, action)
         self._ground_truth(info, action, float(info["y_velocity"]), float(self.data.qpos[2]),
-                           float(self.data.qvel[2]), np.asarray(mass_center(self.model, self.data), float))
+                           float(self.data.qvel[2]), np.asarray(mass_center(self.model, self.data), float),
+                           bool(terminated))
         return obs, 0.0, terminated, truncated, info
