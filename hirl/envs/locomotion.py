@@ -56,7 +56,7 @@ class _MultiTask:
         self._t, self._vx_sum, self._vy_sum, self._high = 0, 0.0, 0.0, 0
 
     def _skill_terms(self, vx: float, vy: float, z: float, vz: float, healthy: float,
-                     ctrl: float, fell: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                     ctrl: float, fell: bool) -> tuple[np.ndarray, np.ndarray]:
         self._t += 1
         self._vx_sum += vx
         self._vy_sum += vy
