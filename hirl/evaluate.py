@@ -4,7 +4,7 @@
   same seeded episodes (each skill scored on its own start where skills start differently, e.g. the
   gripper-pusher's grasp from the table and push from the block in hand); classify each rollout by
   which skill's success test holds at its end; build the intention x skill success matrix; match
-  intentions to skills (Hungarian, maximising success).
+  intentions to skills (Hungarian, maximising success; ties broken by normalised return).
   **coverage** = skills whose matched intention succeeds in at least half its episodes / skills;
   **per-skill success** = success rate of the matched intention; **normalized return** =
   (R - R_random) / (R_expert - R_random) of the matched intention, and its **minimum** over skills;
@@ -206,6 +206,28 @@ def segmentation_scores(library: OptionLibrary, obs: np.ndarray, actions: np.nda
             "segmentation_accuracy": matched_accuracy(pred, labels)}
 
 
+def normalized_returns(returns: np.ndarray, expert: list[float], random: list[float]) -> np.ndarray:
+    """``(R - R_random) / (R_expert - R_random)`` per (intention, skill); 0 where expert and random tie."""
+    ex, rnd = np.asarray(expert, dtype=float), np.asarray(random, dtype=float)
+    denom = ex - rnd
+    ok = np.abs(denom) > 1e-9
+    return np.where(ok, (returns - rnd) / np.where(ok, denom, 1.0), 0.0)
+
+
+def match_intentions(success: np.ndarray, norm_return: np.ndarray, *, episodes: int) -> dict[int, int]:
+    """Skill -> intention, one to one (Hungarian): the most successful episodes in all; among matchings
+    with equally many, the highest normalised return (clipped to [0, 1]).
+
+    The tie-break weight is below what one episode of success is worth over the whole matching, so it
+    never overrides success; it decides where success cannot (e.g. every intention fails every test).
+    """
+    P, K = success.shape
+    eps = 1.0 / (episodes * (min(P, K) + 1))
+    gain = success + eps * np.clip(norm_return, 0.0, 1.0)
+    rows, cols = linear_sum_assignment(-gain)
+    return {int(k): int(p) for p, k in zip(rows, cols, strict=True)}
+
+
 def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
           demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False) -> dict[str, Any]:
     """All the metrics of the module docstring, as one JSON-able dict (``progress``: bars over the episodes)."""
@@ -214,16 +236,14 @@ def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, det
     P, E, K = r.success.shape
     S = r.success.mean(1)  # (P, K)
     R = r.returns.mean(1)
-    rows, cols = linear_sum_assignment(-S)
-    matched = {int(k): int(p) for p, k in zip(rows, cols, strict=True)}
     ref = reference_returns(library.env_id, library.env_kwargs, episodes=min(episodes, 20), seed=seed, progress=label)
+    NR = normalized_returns(R, ref["expert"], ref["random"])
+    matched = match_intentions(S, NR, episodes=E)
     per_skill_success, norm_ret = [], []
     for k in range(K):
         p = matched.get(k)
         per_skill_success.append(float(S[p, k]) if p is not None else 0.0)
-        denom = ref["expert"][k] - ref["random"][k]
-        nr = (R[p, k] - ref["random"][k]) / denom if p is not None and abs(denom) > 1e-9 else 0.0
-        norm_ret.append(float(nr))
+        norm_ret.append(float(NR[p, k]) if p is not None else 0.0)
     coverage = int(sum(s >= COVERAGE_THRESHOLD for s in per_skill_success))
     outcomes = outcome_labels(r)
     intent = np.repeat(np.arange(P), E)

@@ -28,3 +28,19 @@ def test_rollout_waves_equal_one_batch():
 def test_skill_starts_only_where_skills_start_differently():
     assert skill_starts(gym.make("hirl/PointMass-v0")) is None
     assert skill_starts(gym.make("hirl/GripperPusher-v0")) == [{"start": "table"}, {"start": "in_hand"}]
+
+
+def test_matching_is_by_success_then_by_normalised_return():
+    from hirl.evaluate import match_intentions, normalized_returns
+
+    # every intention fails every test: normalised return decides (intention 2 does skill 0 best, ...)
+    fail = np.zeros((3, 3))
+    nr = np.array([[0.1, 0.2, 0.9], [0.0, 0.6, 0.1], [0.8, 0.3, 0.0]])
+    assert match_intentions(fail, nr, episodes=50) == {0: 2, 1: 1, 2: 0}
+    # one episode of success outweighs any return: intention 0 succeeded once at skill 0
+    once = fail.copy()
+    once[0, 0] = 1 / 50
+    assert match_intentions(once, nr, episodes=50)[0] == 0
+    # a return beyond the expert's counts as the expert's: 0.9 + 0.95 beats min(3, 1) + 0
+    assert match_intentions(np.zeros((2, 2)), np.array([[3.0, 0.9], [0.95, 0.0]]), episodes=10) == {0: 1, 1: 0}
+    np.testing.assert_allclose(normalized_returns(np.array([[5.0, 0.0]]), [10.0, 3.0], [0.0, 3.0]), [[0.5, 0.0]])
