@@ -8,7 +8,8 @@
   **coverage** = skills whose matched intention succeeds in at least half its episodes / skills;
   **per-skill success** = success rate of the matched intention; **normalized return** =
   (R - R_random) / (R_expert - R_random) of the matched intention, and its **minimum** over skills;
-  **generation NMI** between intention and outcome over all rollouts.
+  **generation NMI** between intention and outcome over all rollouts; **behaviour NMI** the same with
+  each rollout labelled by the skill it scores the highest normalised return on, pass or fail.
 - Segmentation: argmax p(i|s,a) on the demonstration pairs vs their hidden labels: NMI and
   Hungarian-matched accuracy (continuous intentions: k-means of the posterior mean into as many groups
   as skills).
@@ -182,6 +183,12 @@ def outcome_labels(r: Rollouts) -> np.ndarray:
     return np.where(r.success.any(-1), lab, -1)
 
 
+def behaviour_labels(r: Rollouts, ref: dict[str, list[float]]) -> np.ndarray:
+    """Per rollout, the skill whose normalised return it scores highest on, pass or fail (what it most
+    resembles; unlike :func:`outcome_labels` it needs no success test to hold)."""
+    return normalized_returns(r.returns, ref["expert"], ref["random"]).argmax(-1)
+
+
 def matched_accuracy(pred: np.ndarray, truth: np.ndarray) -> float:
     """Accuracy after the best one-to-one relabelling of ``pred`` onto ``truth`` (Hungarian)."""
     pv, tv = np.unique(pred), np.unique(truth)
@@ -255,6 +262,7 @@ def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, det
         "matched_intention": [matched.get(k) for k in range(K)],
         "normalized_return": norm_ret, "min_normalized_return": float(min(norm_ret)),
         "generation_nmi": float(normalized_mutual_info_score(intent, outcomes.reshape(-1))),
+        "behaviour_nmi": float(normalized_mutual_info_score(intent, behaviour_labels(r, ref).reshape(-1))),
         "success_matrix": S.round(4).tolist(), "return_matrix": R.round(4).tolist(),
         "outcome_counts": [[int(np.sum(outcomes[p] == k)) for k in [*range(K), -1]] for p in range(P)],
         "expert_return": ref["expert"], "expert_success": ref["expert_success"], "random_return": ref["random"],
@@ -285,7 +293,8 @@ def format_table(m: dict[str, Any]) -> str:
                      + f"{m['normalized_return'][k]:10.2f}")
     lines.append("")
     lines.append(f"coverage {m['coverage']}/{m['num_skills']}   min normalized return "
-                 f"{m['min_normalized_return']:.2f}   generation NMI {m['generation_nmi']:.2f}")
+                 f"{m['min_normalized_return']:.2f}   generation NMI {m['generation_nmi']:.2f}"
+                 f"   behaviour NMI {m.get('behaviour_nmi', float('nan')):.2f}")
     if "segmentation_nmi" in m:
         lines.append(f"segmentation of the demos by p(i|s,a): NMI {m['segmentation_nmi']:.2f}, "
                      f"matched accuracy {m['segmentation_accuracy']:.2f}")

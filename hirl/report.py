@@ -215,7 +215,7 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
             lines += ["```", format_table(lib.metrics), "```", ""]
             summary.append({"library": lib.path, **{k: lib.metrics.get(k) for k in (
                 "lambda_i", "coverage", "num_skills", "per_skill_success", "min_normalized_return",
-                "generation_nmi", "segmentation_nmi", "train_env_steps", "train_wall_time_s")}})
+                "generation_nmi", "behaviour_nmi", "segmentation_nmi", "train_env_steps", "train_wall_time_s")}})
         else:
             lines += ["(no metrics stored; run `hirl evaluate`)", ""]
     for title, p in figs:
