@@ -33,7 +33,7 @@ import hirl  # noqa: F401
 from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
 from hirl.options.intention import IntentionSpace, IntentionWrapper
-from hirl.options.trainer import IntentionGAN, _GANCallback, policy_kwargs_of, sb3_policy_kwargs
+from hirl.options.trainer import IntentionGAN, policy_kwargs_of, sb3_policy_kwargs
 
 IMITATION_GAIL_STEPS_PER_S = 1000.0  # GUIDE §6: imitation's GAIL, Reacher, 1 env, this machine
 
@@ -81,14 +81,14 @@ def main() -> None:
     gans = {key: IntentionGAN(config=DiscoverConfig(**{**cfg.to_dict(), "out": f"{tmp}/{key}", "demos": demos_path,
                                                        "steps": rounds * chunk, "bc_coef": bc}), demos=demos)
             for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0))}
-    callbacks = {key: _GANCallback(gan, progress=False) for key, gan in gans.items()}
-    learners: dict[str, Any] = {"ppo": ppo, **{k: g.learner for k, g in gans.items()}}
+    learners: dict[str, Any] = {
+        "ppo": lambda r: ppo.learn(chunk, reset_num_timesteps=r == 0),
+        **{k: (lambda r, g=g: g.learn(steps=chunk, progress=False, checkpoint=False)) for k, g in gans.items()}}
     secs: dict[str, list[float]] = {k: [] for k in learners}
     for r in range(rounds):
-        for key, learner in learners.items():
+        for key, learn in learners.items():
             t = time.process_time()
-            learner.learn(chunk, callback=callbacks.get(key), reset_num_timesteps=r == 0,
-                          **({"tb_log_name": "discover"} if key != "ppo" else {}))
+            learn(r)
             if r:
                 secs[key].append(time.process_time() - t)
     rate = {k: (rounds - 1) * chunk / sum(v) for k, v in secs.items()}

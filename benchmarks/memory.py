@@ -61,20 +61,25 @@ def main() -> None:
         t = Path(tmp)
         write_demos(t / "d.hdf5", collect_demos(args.env, env_kwargs=kw, episodes=40, seed=0, progress=False),
                     env_id=args.env, env_kwargs=kw)
-        from hirl.options.trainer import IntentionGAN, _GANCallback
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        from hirl.options.trainer import IntentionGAN
 
         dsamples: list[tuple[int, float]] = []
+
+        class Probe(BaseCallback):
+            """RSS after each rollout, once hirl's callback has updated D and the posterior."""
+
+            def _on_step(self) -> bool:
+                return True
+
+            def _on_rollout_end(self) -> None:
+                dsamples.append((int(self.model.num_timesteps), rss_mb()))
+
         cfg = DiscoverConfig(demos=t / "d.hdf5", out=t / "run", steps=args.steps, progress=False, eval_episodes=0,
                              checkpoint_every=100_000)
         gan = IntentionGAN(config=cfg, demos=load_demos(t / "d.hdf5"))
-        orig = _GANCallback._on_rollout_end
-
-        def with_probe(self: _GANCallback) -> None:
-            orig(self)
-            dsamples.append((int(self.model.num_timesteps), rss_mb()))
-
-        _GANCallback._on_rollout_end = with_probe  # type: ignore[method-assign]
-        gan.learn()
+        gan.learn(callback=Probe())
         out["discover"] = summarise(f"discover {args.env}", dsamples, args.steps)
 
         from hirl.hierarchy import _ComposeCallback, compose

@@ -108,6 +108,29 @@ def test_checkpoint_resume_continues(tmp_path, pm_demos):
     assert gan2.history.steps[0] == gan.history.steps[0]  # history carried over
 
 
+def test_chunked_learn_is_the_same_training(tmp_path, pm_demos):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    seen: list[int] = []
+
+    class Probe(BaseCallback):
+        def _on_step(self) -> bool:
+            return True
+
+        def _on_rollout_end(self) -> None:
+            seen.append(int(self.model.num_timesteps))
+
+    demos = load_demos(pm_demos)
+    whole = IntentionGAN(config=_cfg(tmp_path / "a", pm_demos, steps=2048), demos=demos).learn().history
+    gan = IntentionGAN(config=_cfg(tmp_path / "b", pm_demos, steps=2048), demos=demos)
+    for _ in range(3):
+        gan.learn(steps=768, callback=Probe(), checkpoint=False)  # the last call stops at config.steps
+    assert gan.learner.num_timesteps == 2048 and seen == [512, 1024, 1536, 2048]
+    h = gan.history
+    assert h.disc_accuracy == whole.disc_accuracy and h.posterior_loss == whole.posterior_loss
+    assert h.episode_returns == whole.episode_returns and h.episode_steps == whole.episode_steps
+
+
 def test_checkpoint_from_another_env_is_refused(tmp_path, pm_demos, reacher_demos):
     gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
     other = IntentionGAN(config=_cfg(tmp_path / "b", reacher_demos, steps=512), demos=load_demos(reacher_demos))

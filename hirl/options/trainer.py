@@ -197,6 +197,7 @@ class IntentionGAN:
         self.updates = 0
         self.wall_time = 0.0
         self._learn_t0: float | None = None
+        self._callback: _GANCallback | None = None
         self.bc_curve: list[float] = []
         self.segment_stats: dict[str, float] = {}
         self._bc_pending: list[torch.Tensor] = []  # BC losses since the last bc_stats (checked there)
@@ -480,8 +481,15 @@ class IntentionGAN:
     def checkpoint_path(self) -> Path:
         return self.out / "checkpoint.pt"
 
-    def learn(self, *, resume: bool = False, progress: bool | None = None) -> IntentionGAN:
-        """Train for ``config.steps`` env steps (continuing a checkpoint with ``resume``)."""
+    def learn(self, *, resume: bool = False, progress: bool | None = None, steps: int | None = None,
+              callback: BaseCallback | None = None, checkpoint: bool = True) -> IntentionGAN:
+        """Train up to ``config.steps`` env steps in all (continuing a checkpoint with ``resume``).
+
+        ``steps``: at most this many more in this call, so training can go in chunks (a benchmark timing
+        each chunk, a notebook looking in between); later calls continue the same episodes and counters.
+        ``callback``: an extra SB3 callback, run after hirl's own (e.g. a probe in ``_on_rollout_end``).
+        ``checkpoint``: write the checkpoint at the end of the call (periodic ones are written anyway).
+        """
         c = self.config
         if resume:
             if not self.checkpoint_path.exists():
@@ -490,18 +498,21 @@ class IntentionGAN:
         done = self.learner.num_timesteps
         if not resume and done == 0 and c.bc_steps > 0:
             self.warm_start()
-        remaining = c.steps - done
+        remaining = c.steps - done if steps is None else min(int(steps), c.steps - done)
         if remaining > 0:
-            cb = _GANCallback(self, progress=c.progress if progress is None else progress)
+            if self._callback is None:  # one per trainer: chunks share its per-episode sums
+                self._callback = _GANCallback(self, progress=c.progress if progress is None else progress)
+            cb = self._callback
             self._learn_t0 = time.time()
             try:
-                self.learner.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=not resume and done == 0,
-                                   tb_log_name="discover")
+                self.learner.learn(total_timesteps=remaining, callback=cb if callback is None else [cb, callback],
+                                   reset_num_timesteps=not resume and done == 0, tb_log_name="discover")
             finally:
                 self.wall_time += time.time() - self._learn_t0
                 self._learn_t0 = None
                 cb.close_bar()
-            self.save_checkpoint()
+            if checkpoint:
+                self.save_checkpoint()
         return self
 
     # -- checkpoints ---------------------------------------------------------------------------------------
