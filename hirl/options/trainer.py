@@ -501,8 +501,9 @@ class IntentionGAN:
         remaining = c.steps - done if steps is None else min(int(steps), c.steps - done)
         if remaining > 0:
             if self._callback is None:  # one per trainer: chunks share its per-episode sums
-                self._callback = _GANCallback(self, progress=c.progress if progress is None else progress)
+                self._callback = _GANCallback(self, progress=False)
             cb = self._callback
+            cb.progress = c.progress if progress is None else progress
             self._learn_t0 = time.time()
             try:
                 self.learner.learn(total_timesteps=remaining, callback=cb if callback is None else [cb, callback],
