@@ -33,7 +33,7 @@ def _run(demos, tmp_path, lam):
     return score(gan.to_library(), episodes=20, demos=load_demos(demos)), gan
 
 
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(1800)  # a hang guard only: over 10 min on a slow 2-core machine beside two trainings
 def test_intention_cost_separates_and_gail_collapses(demos, tmp_path):
     m_info, gan_info = _run(demos, tmp_path, 0.2)
     m_gail, gan_gail = _run(demos, tmp_path, 0.0)
