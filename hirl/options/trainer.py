@@ -591,6 +591,7 @@ class IntentionGAN:
         # fresh episodes, deterministically seeded from the checkpoint's step
         self.venv.seed(self.config.seed + int(ck["num_timesteps"]))
         self.learner._last_obs = self.venv.reset()  # type: ignore[assignment]
+        self._callback = None  # the episodes restart, so do the callback's per-episode sums
         for i, st in enumerate(json.loads(rng["intention_wrappers"])):
             self.venv.env_method("set_rng_state", st, indices=[i])
         rb = getattr(self.learner, "replay_buffer", None)
