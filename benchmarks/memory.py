@@ -82,22 +82,30 @@ def main() -> None:
         gan.learn(callback=Probe())
         out["discover"] = summarise(f"discover {args.env}", dsamples, args.steps)
 
-        from hirl.hierarchy import _ComposeCallback, compose
+        from hirl.hierarchy import compose
 
         write_demos(t / "pm.hdf5", collect_demos("hirl/PointMass-v0", episodes=40, seed=0, progress=False),
                     env_id="hirl/PointMass-v0")
         pm = DiscoverConfig(demos=t / "pm.hdf5", out=t / "pm", steps=10_000, progress=False, eval_episodes=0)
         IntentionGAN(config=pm, demos=load_demos(t / "pm.hdf5")).learn().to_library().save(t / "pm" / "library")
         samples: list[tuple[int, float]] = []
-        corig = _ComposeCallback._on_rollout_start
 
-        def cprobe(self: _ComposeCallback) -> None:
-            corig(self)
-            samples.append((self.run.env_steps, rss_mb()))
+        class ComposeProbe(BaseCallback):
+            """RSS after each high-level rollout, at the env steps the options ran so far."""
 
-        _ComposeCallback._on_rollout_start = cprobe  # type: ignore[method-assign]
+            def __init__(self) -> None:
+                super().__init__()
+                self.env_steps = 0
+
+            def _on_step(self) -> bool:
+                self.env_steps += sum(int(i.get("option_steps", 1)) for i in self.locals["infos"])
+                return True
+
+            def _on_rollout_end(self) -> None:
+                samples.append((self.env_steps, rss_mb()))
+
         compose(ComposeConfig(library=t / "pm" / "library", out=t / "c", steps=args.compose_steps, progress=False,
-                              eval_episodes=0, checkpoint_every=50_000))
+                              eval_episodes=0, checkpoint_every=50_000), callback=ComposeProbe())
         out["compose"] = summarise("compose hirl/PointMass-v0", samples, args.compose_steps)
     print(json.dumps(out))
 

@@ -414,7 +414,7 @@ class _Run:
         self.learner._last_obs = self.venv.reset()  # type: ignore[assignment]
         self.learner._last_episode_starts = np.ones(self.cfg.n_envs, dtype=bool)
 
-    def learn(self, *, resume: bool) -> Agent:
+    def learn(self, *, resume: bool, callback: BaseCallback | None = None) -> Agent:
         if resume:
             if not self.checkpoint_path.exists():
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
@@ -424,7 +424,8 @@ class _Run:
             self._t0 = time.time()
             try:
                 # SB3 counts decisions; the callback stops at the env-step budget first
-                self.learner.learn(total_timesteps=self.budget, callback=cb, tb_log_name=self.kind,
+                self.learner.learn(total_timesteps=self.budget, callback=cb if callback is None else [cb, callback],
+                                   tb_log_name=self.kind,
                                    reset_num_timesteps=not resume)
             finally:
                 self.wall_time += time.time() - self._t0
@@ -458,10 +459,14 @@ def load_library_for(cfg: ComposeConfig) -> tuple[OptionLibrary, str, dict[str, 
     return lib, env_id, kw
 
 
-def compose(cfg: ComposeConfig) -> dict[str, Agent]:
+def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict[str, Agent]:
     """Train the hierarchical agent (and with ``flat_baseline`` the flat one), save them under ``cfg.out``
     (``agent/``, ``flat/``), score them and the manual switch on the same seeded episodes, and write
-    ``summary.json``. Returns the agents by kind."""
+    ``summary.json``. Returns the agents by kind.
+
+    ``callback``: an extra SB3 callback, run after hirl's own in each training (hierarchical, then flat;
+    SB3 re-initialises it for each). SB3's ``num_timesteps`` counts high-level decisions; the env steps an
+    option ran are each step's ``infos[i]["option_steps"]``."""
     torch.set_num_threads(cfg.torch_threads)
     lib, env_id, kw = load_library_for(cfg)
     out = cfg.out
@@ -482,7 +487,7 @@ def compose(cfg: ComposeConfig) -> dict[str, Agent]:
         resume = cfg.resume and (out / f"checkpoint_{kind}.pt").exists()
         run = _Run(kind=kind, cfg=cfg, env_id=env_id, env_kwargs=kw, library=lib if kind == "hierarchical" else None,
                    out=out / ("agent" if kind == "hierarchical" else "flat"))
-        agent = run.learn(resume=resume)
+        agent = run.learn(resume=resume, callback=callback)
         agent.save(out / ("agent" if kind == "hierarchical" else "flat"))
         if cfg.eval_episodes:
             agent.save_metrics(evaluate_agent(agent, episodes=cfg.eval_episodes, progress=cfg.progress))

@@ -129,6 +129,30 @@ def test_agent_refuses_tampered_options(pm_library, tmp_path):
         Agent.load(tmp_path)
 
 
+def test_compose_runs_an_extra_callback_in_each_training(pm_library, tmp_path):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Counter(BaseCallback):
+        """Counts the env steps the options ran, per training it was given to."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.env_steps: list[int] = []
+
+        def _on_training_start(self) -> None:
+            self.env_steps.append(0)
+
+        def _on_step(self) -> bool:
+            self.env_steps[-1] += sum(int(i.get("option_steps", 1)) for i in self.locals["infos"])
+            return True
+
+    cb = Counter()
+    agents = compose(ComposeConfig(library=pm_library, out=tmp_path / "c", steps=500, option_steps=5,
+                                   flat_baseline=True, eval_episodes=0, progress=False), callback=cb)
+    # it saw every step of both trainings, hierarchical first, in env steps
+    assert cb.env_steps == [agents["hierarchical"].training["env_steps"], agents["flat"].training["env_steps"]]
+
+
 def test_compose_resumes_from_its_checkpoint(pm_library, tmp_path):
     out = tmp_path / "c"
     base = {"library": pm_library, "out": out, "option_steps": 5, "n_steps": 32, "checkpoint_every": 500,

@@ -247,6 +247,29 @@ def test_gmm_warm_start_clones_each_segment_into_its_intention(tmp_path, pm_demo
     assert own > other + 1.0, (own, other)
 
 
+def test_demo_assignments_name_the_intention_bc_trains(tmp_path, pm_demos):
+    """After a GMM warm start clones each segment into its intention, hard EM ("policy") gives each expert
+    pair back to its segment's intention; "posterior" is the posterior's argmax; an untrained policy
+    does not recover the segments."""
+    from hirl.errors import HirlError
+    from hirl.options.warmstart import gmm_segments
+
+    demos = load_demos(pm_demos)
+    labels = gmm_segments(demos.obs, demos.actions, 2, seed=0)
+    fresh = IntentionGAN(config=_cfg(tmp_path / "a", pm_demos, steps=256, lambda_i=0.5), demos=demos)
+    untrained = (fresh.demo_assignments("policy") == labels).mean()
+    gan = IntentionGAN(config=_cfg(tmp_path / "b", pm_demos, bc_steps=600, steps=256, segment="gmm",
+                                   lambda_i=0.5), demos=demos)
+    gan.warm_start()
+    got = gan.demo_assignments("policy")
+    assert got.shape == labels.shape and (got == labels).mean() > 0.9 > max(untrained, 1 - untrained)
+    np.testing.assert_array_equal(gan.demo_assignments("posterior"),
+                                  gan.posterior.predict(gan.expert_obs, gan.expert_act).numpy())
+    np.testing.assert_array_equal(gan.demo_assignments(), gan.demo_assignments("posterior"))  # the default
+    with pytest.raises(HirlError, match="unknown codes"):
+        gan.demo_assignments("labels")
+
+
 def test_gmm_segment_needs_categories():
     with pytest.raises(ConfigError, match="segment"):
         DiscoverConfig(segment="gmm", continuous=True)

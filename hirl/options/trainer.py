@@ -298,6 +298,30 @@ class IntentionGAN:
         obs, act, m = self.bc_batch()
         return self.bc_reduce(self._nll(obs, act), m)
 
+    def demo_assignments(self, codes: str | None = None) -> np.ndarray:
+        """The intention each expert pair's BC term trains now (categorical spaces), under ``codes``
+        (default: this run's ``bc_codes``): ``"posterior"`` argmax p(i|s,a); ``"policy"`` the intention whose
+        policy gives the pair's action the lowest NLL (the hard-EM choice of :meth:`bc_reduce`). A diagnostic:
+        compare it with the demos' hidden labels to see whether BC pulls the intentions apart."""
+        if not self.space.categorical:
+            raise HirlError("demo_assignments: only for categorical intentions")
+        mode = codes or self._bc_mode
+        if mode == "posterior":
+            with torch.no_grad():
+                return self.posterior.predict(self.expert_obs, self.expert_act).numpy()
+        if mode != "policy":
+            raise HirlError(f"demo_assignments: unknown codes {mode!r}; use 'posterior' or 'policy'")
+        k = self.space.num_intentions
+        act = self._policy_actions(self.expert_act)
+        best = np.empty(len(act), dtype=np.int64)
+        with torch.no_grad():
+            for lo in range(0, len(act), 8192):
+                s, a = self.expert_obs[lo:lo + 8192], act[lo:lo + 8192]
+                nll = torch.stack([self._nll(torch.cat([s, self._bc_grid[c].expand(len(s), -1)], 1), a)
+                                   for c in range(k)], 1)
+                best[lo:lo + len(s)] = nll.argmin(1).numpy()
+        return best
+
     def _posterior_codes(self) -> torch.Tensor:
         """The posterior's code for every expert pair (one-hot argmax, or the mean for continuous codes),
         computed once per posterior update (D and p(i|s,a) change only between the learner's updates)."""
