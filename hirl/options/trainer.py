@@ -306,9 +306,8 @@ class IntentionGAN:
         if not self.space.categorical:
             raise HirlError("demo_assignments: only for categorical intentions")
         mode = codes or self._bc_mode
-        if mode == "posterior":
-            with torch.no_grad():
-                return self.posterior.predict(self.expert_obs, self.expert_act).numpy()
+        if mode == "posterior":  # the codes the BC term uses, cached per posterior update
+            return self._posterior_codes().argmax(1).numpy()
         if mode != "policy":
             raise HirlError(f"demo_assignments: unknown codes {mode!r}; use 'posterior' or 'policy'")
         k = self.space.num_intentions
