@@ -117,6 +117,11 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
     writable_dir(cfg.out, "--out")
     names = skill_info(gym.make(cfg.env, **kw)).skill_names
     skills = list(cfg.skills) or list(range(len(names)))
+    if cfg.ship is not None:
+        if cfg.ship.resolve() == cfg.out.resolve():
+            raise HirlError(f"--ship {cfg.ship} is --out: its copies would replace the checkpoints with their "
+                            f"replay buffers; ship to another directory")
+        writable_dir(cfg.ship, "--ship")
     if cfg.init_from is not None and len(skills) != 1:
         raise HirlError(f"--init-from {cfg.init_from}: a checkpoint is one skill's; pass one --skills")
     for k in skills:
@@ -134,7 +139,12 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
                 raise HirlError(f"--init-from {cfg.init_from} is the checkpoint this run writes; copy it elsewhere")
             run.warm_start(cfg.init_from)
         path = run.learn(resume=resume, progress=cfg.progress)
-        _say(f"expert {names[k]}: {path} ({run.learner.num_timesteps} env steps, {run.wall_time:.0f} s)")
+        tot = run.totals()
+        _say(f"expert {names[k]}: {path} ({run.learner.num_timesteps} env steps, {run.wall_time:.0f} s; "
+             f"in all {tot['env_steps']} env steps, {tot['wall_time']:.0f} s)")
+        if cfg.ship is not None:
+            ckpt, _ = run.ship(cfg.ship)
+            _say(f"  shipped to {cfg.ship}; continue with --init-from {ckpt}")
     if cfg.eval_episodes:
         have = [n for n in names if (cfg.out / f"{n}.pt").exists()]
         if len(have) == len(names):

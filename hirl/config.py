@@ -328,7 +328,11 @@ class ExpertsConfig:
     """Overwrite existing experts."""
     init_from: Path | None = None
     """Start a new run from the networks of another run's checkpoint (<skill>.ckpt) of the same env and
-    skill, e.g. after changing the skill's reward (fresh replay buffer and step count; one skill only)."""
+    skill, e.g. after changing the skill's reward or from a --ship copy (fresh replay buffer and step count;
+    the source's steps and wall time are carried into the expert's totals; one skill only)."""
+    ship: Path | None = None
+    """After training, also write <skill>.pt and <skill>.ckpt without its replay buffer (small enough for
+    git) to this directory; a later run continues from it with --init-from."""
 
     def __post_init__(self) -> None:
         if self.steps <= 0 or self.checkpoint_every < 1 or self.learning_starts < 0 or self.eval_episodes < 0:

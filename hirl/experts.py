@@ -24,6 +24,7 @@ from stable_baselines3.sac.policies import SACPolicy
 from tqdm.auto import tqdm
 
 from hirl.checkpoint import (
+    atomic_write_bytes,
     global_rng_state,
     load_checkpoint,
     save_checkpoint,
@@ -108,6 +109,8 @@ class ExpertRun:
         self.last_ckpt = 0
         self._t0: float | None = None
         self.init_from: str | None = None
+        self.before: dict[str, Any] = {"env_steps": 0, "wall_time": 0.0}
+        """Env steps and wall seconds of the runs this one was warm-started from (see :meth:`totals`)."""
 
     @property
     def checkpoint_path(self) -> Path:
@@ -122,32 +125,50 @@ class ExpertRun:
     def expert_path(self) -> Path:
         return self.out / f"{self.skill_name}.pt"
 
-    def save_checkpoint(self) -> None:
+    def save_checkpoint(self, path: Path | None = None, *, replay: bool = True) -> None:
+        """Checkpoint to ``path`` (default :attr:`checkpoint_path`). ``replay=False`` leaves the replay buffer
+        out (a few MB, small enough to ship): such a copy continues only through :meth:`warm_start`."""
         m = self.learner
         rb = m.replay_buffer
         assert rb is not None
-        size = rb.buffer_size if rb.full else rb.pos
-        wall = self.wall_time + (time.time() - self._t0 if self._t0 is not None else 0.0)
-        save_checkpoint(self.checkpoint_path, {
+        size = (rb.buffer_size if rb.full else rb.pos) if replay else 0
+        save_checkpoint(self.checkpoint_path if path is None else path, {
             "env_id": self.env_id, "skill": self.skill, "params": m.get_parameters(),
             "log_ent_coef": self._log_ent_coef().detach().clone(), "num_timesteps": int(m.num_timesteps),
-            "n_updates": int(m._n_updates), "wall_time": wall,
-            "returns": json.dumps([self.returns, self.return_steps]),
+            "n_updates": int(m._n_updates), "wall_time": self.elapsed,
+            "returns": json.dumps([self.returns, self.return_steps]), "has_replay": bool(replay),
             "replay": {k: torch.from_numpy(getattr(rb, k)[:size].copy())
                        for k in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")},
-            "replay_pos": int(rb.pos), "replay_full": bool(rb.full), "rng": global_rng_state(),
-            "init_from": self.init_from or ""}, kind=CHECKPOINT_KIND)
-        self.last_ckpt = int(m.num_timesteps)
+            "replay_pos": int(rb.pos) if replay else 0, "replay_full": bool(rb.full) and replay,
+            "rng": global_rng_state(), "init_from": self.init_from or "",
+            "before": json.dumps(self.before)}, kind=CHECKPOINT_KIND)
+        if path is None:
+            self.last_ckpt = int(m.num_timesteps)
+
+    @property
+    def elapsed(self) -> float:
+        """Wall seconds of training in this run (without the runs it was warm-started from)."""
+        return self.wall_time + (time.time() - self._t0 if self._t0 is not None else 0.0)
+
+    def totals(self) -> dict[str, float]:
+        """Env steps and wall seconds of SAC in all: this run's plus those of the runs it was warm-started
+        from (each ``--init-from`` adds its source's totals)."""
+        return {"env_steps": self.before["env_steps"] + int(self.learner.num_timesteps),
+                "wall_time": self.before["wall_time"] + self.elapsed}
 
     def load_checkpoint(self) -> None:
         p = self.checkpoint_path
         ck = load_checkpoint(p, kind=CHECKPOINT_KIND)
         self._load_networks(p, ck, "use another --out")
+        if not ck.get("has_replay", True):
+            raise CheckpointError(f"{p}: has no replay buffer (a --ship copy), so it cannot be resumed; start a "
+                                  f"run from it with --init-from {p} and another --out")
         m = self.learner
         m.num_timesteps, m._n_updates = int(ck["num_timesteps"]), int(ck["n_updates"])
         self.wall_time = float(ck["wall_time"])
         self.returns, self.return_steps = json.loads(ck["returns"])
         self.init_from = ck.get("init_from") or None
+        self.before = json.loads(ck.get("before", json.dumps(self.before)))
         rb = m.replay_buffer
         assert rb is not None
         for k, v in ck["replay"].items():
@@ -170,9 +191,12 @@ class ExpertRun:
     def warm_start(self, path: str | Path) -> None:
         """Start from the networks and entropy coefficient of another run's checkpoint of the same env and
         skill (e.g. after the skill's reward was changed); the replay buffer and the step count start afresh."""
-        self._load_networks(path, load_checkpoint(path, kind=CHECKPOINT_KIND),
-                            "--init-from needs one of the same env and skill")
+        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+        self._load_networks(path, ck, "--init-from needs one of the same env and skill")
         self.init_from = str(path)
+        before = json.loads(ck.get("before", '{"env_steps": 0, "wall_time": 0.0}'))
+        self.before = {"env_steps": int(before["env_steps"]) + int(ck["num_timesteps"]),
+                       "wall_time": float(before["wall_time"]) + float(ck["wall_time"])}
 
     def learn(self, *, resume: bool = False, progress: bool = True) -> Path:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -198,10 +222,20 @@ class ExpertRun:
                 "net_arch": self.net_arch, "observation_space": describe_space(self.env.observation_space),
                 "action_space": describe_space(self.env.action_space), "env_steps": int(self.learner.num_timesteps),
                 "wall_time": self.wall_time, "seed": self.seed, "init_from": self.init_from,
+                "total_env_steps": self.totals()["env_steps"], "total_wall_time": self.totals()["wall_time"],
                 "last_returns": self.returns[-10:]}
         save_checkpoint(self.expert_path, {"meta": json.dumps(meta), "actor": self.learner.actor.state_dict()},
                         kind=EXPERT_KIND)
         return self.expert_path
+
+    def ship(self, directory: str | Path) -> tuple[Path, Path]:
+        """Copies small enough for git: ``directory/<skill>.pt`` (the expert) and ``directory/<skill>.ckpt``
+        (the checkpoint without its replay buffer), which a later run continues with ``--init-from``."""
+        directory = Path(directory)
+        ckpt, expert = directory / f"{self.skill_name}.ckpt", directory / f"{self.skill_name}.pt"
+        self.save_checkpoint(ckpt, replay=False)
+        atomic_write_bytes(expert, self.save_expert().read_bytes())
+        return ckpt, expert
 
 
 def expert_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int = 10, seed: int = 50_000

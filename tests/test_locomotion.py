@@ -167,3 +167,42 @@ def test_expert_checkpoint_of_other_networks_is_refused(tmp_path):
     big = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=tmp_path, steps=10)
     with pytest.raises(CheckpointError, match=r"forward\.ckpt: weights do not fit"):
         big.load_checkpoint()
+
+
+def test_humanoid_observes_its_state_by_default():
+    env = gym.make("hirl/MultiHumanoid-v0")
+    obs, _ = env.reset(seed=0)
+    data = env.unwrapped.data
+    assert obs.shape == (45,)
+    np.testing.assert_allclose(obs, np.concatenate([data.qpos[2:], data.qvel]), rtol=1e-6)
+    full = gym.make("hirl/MultiHumanoid-v0", **{k: True for k in env.unwrapped.STATE_ONLY})
+    assert full.observation_space.shape == (348,)
+
+
+def test_ship_writes_a_small_checkpoint_that_continues_with_init_from(tmp_path, capsys):
+    from hirl.checkpoint import load_checkpoint
+    from hirl.cli import main
+    from hirl.experts import load_expert
+
+    base = ["experts", "--skills", "0", "--learning-starts", "100", "--eval-episodes", "0", "--no-progress"]
+    ship = tmp_path / "ship"
+    assert main([*base, "--steps", "300", "--out", str(tmp_path / "a"), "--ship", str(ship)]) == 0
+    small = ship / "forward.ckpt"
+    full_ck = load_checkpoint(tmp_path / "a" / "forward.ckpt", kind="hirl-expert-checkpoint")
+    small_ck = load_checkpoint(small, kind="hirl-expert-checkpoint")
+    assert len(full_ck["replay"]["observations"]) == 300 and len(small_ck["replay"]["observations"]) == 0
+    for name, t in full_ck["params"]["policy"].items():
+        assert torch.equal(t, small_ck["params"]["policy"][name])
+    env = gym.make("hirl/MultiWalker-v0")
+    load_expert(ship / "forward.pt", env.observation_space, env.action_space)
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "forward.ckpt").write_bytes(small.read_bytes())
+    assert main([*base, "--steps", "400", "--out", str(tmp_path / "b"), "--resume"]) == 2
+    assert "--init-from" in capsys.readouterr().err  # a shipped copy is not resumed with an empty buffer
+    assert main([*base, "--steps", "200", "--out", str(tmp_path / "c"), "--init-from", str(small)]) == 0
+    assert "in all 500 env steps" in capsys.readouterr().err
+    run = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=tmp_path / "c", steps=200)
+    run.load_checkpoint()
+    assert run.totals()["env_steps"] == 500 and run.learner.num_timesteps == 200
+    assert main([*base, "--steps", "300", "--out", str(ship), "--ship", str(ship)]) == 2
+    assert "another directory" in capsys.readouterr().err

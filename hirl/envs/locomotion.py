@@ -1,9 +1,10 @@
 """The paper's multi-task locomotion (Sec. 6.3): Walker-2D and Humanoid with one reward per behaviour.
 
 ``hirl/MultiWalker-v0`` is gymnasium's Walker2d-v5 and ``hirl/MultiHumanoid-v0`` its Humanoid-v5 (same
-model, observation, action, termination when unhealthy, 1,000-step limit), with the env's own reward
-replaced by 0 and the ground truth of each behaviour in ``info`` (for training experts and for scoring
-only, never for discovery):
+model, observation (the humanoid's: its state only by default, see ``MultiTaskHumanoidEnv.STATE_ONLY``),
+action, termination when unhealthy, 1,000-step limit), with the env's own reward replaced by 0 and the
+ground truth of each behaviour in ``info`` (for training experts and for scoring only, never for
+discovery):
 
 ===========  =============================================  ===================================================
 skill        reward per step (healthy bonus h, control cost c)  success (episode so far: >= 200 steps, no fall)
@@ -28,7 +29,7 @@ loaded from the ``experts`` directory the env is given (``--env-kwargs '{"expert
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium.envs.mujoco.humanoid_v5 import HumanoidEnv, mass_center
@@ -145,8 +146,16 @@ class MultiTaskHumanoidEnv(_MultiTask, HumanoidEnv):
     skill_names = ("forward", "backward", "balance")
     z_stand = 1.4
 
+    STATE_ONLY: ClassVar[dict[str, bool]] = {
+        "include_cinert_in_observation": False, "include_cvel_in_observation": False,
+        "include_qfrc_actuator_in_observation": False, "include_cfrc_ext_in_observation": False}
+    """The default observation: the state only (qpos without x, y and qvel; 45 numbers). Humanoid-v5's other
+    303 numbers (body inertias and velocities, actuator and contact forces) are functions of that state, and
+    dropping them makes SAC's gradient step ~1.4x faster on this project's 2-core machine; pass these four
+    kwargs as true for gymnasium's 348-number observation."""
+
     def __init__(self, *, experts: str | None = None, speed: float = 1.0, **kwargs: Any):
-        HumanoidEnv.__init__(self, **kwargs)
+        HumanoidEnv.__init__(self, **{**self.STATE_ONLY, **kwargs})
         self._init_multitask(experts, speed, 0.3)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
