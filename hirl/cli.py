@@ -1,6 +1,7 @@
 """The ``hirl`` command line: thin. It parses a typed config, calls the library, says where results went.
 
     hirl experts   --env ID --out DIR [--skills K ...] [--steps N] [--resume]   (SAC experts per behaviour)
+                   [--init-from CKPT] [--ship DIR]
     hirl demos     --env ID [--env-kwargs JSON] --episodes N --out FILE
     hirl discover  --demos FILE [--env ID] --intentions K [--continuous] [--lambda-i X] [--steps N]
                    [--seed S] --out DIR [--config FILE] [--resume]
