@@ -24,7 +24,6 @@ from stable_baselines3.sac.policies import SACPolicy
 from tqdm.auto import tqdm
 
 from hirl.checkpoint import (
-    atomic_write_bytes,
     global_rng_state,
     load_checkpoint,
     save_checkpoint,
@@ -37,6 +36,11 @@ from hirl.spaces import describe_space, space_str, spaces_match
 
 EXPERT_KIND = "hirl-expert"
 CHECKPOINT_KIND = "hirl-expert-checkpoint"
+
+
+def _before_of(ck: dict[str, Any]) -> dict[str, Any]:
+    """The env steps and wall seconds a checkpoint's run was warm-started with (none if it predates them)."""
+    return json.loads(ck["before"]) if "before" in ck else {"env_steps": 0, "wall_time": 0.0}
 
 
 def load_expert(path: str | Path, observation_space: gym.Space, action_space: gym.Space) -> SACPolicy:
@@ -109,7 +113,7 @@ class ExpertRun:
         self.last_ckpt = 0
         self._t0: float | None = None
         self.init_from: str | None = None
-        self.before: dict[str, Any] = {"env_steps": 0, "wall_time": 0.0}
+        self.before: dict[str, Any] = _before_of({})
         """Env steps and wall seconds of the runs this one was warm-started from (see :meth:`totals`)."""
 
     @property
@@ -168,7 +172,7 @@ class ExpertRun:
         self.wall_time = float(ck["wall_time"])
         self.returns, self.return_steps = json.loads(ck["returns"])
         self.init_from = ck.get("init_from") or None
-        self.before = json.loads(ck.get("before", json.dumps(self.before)))
+        self.before = _before_of(ck)
         rb = m.replay_buffer
         assert rb is not None
         for k, v in ck["replay"].items():
@@ -194,7 +198,7 @@ class ExpertRun:
         ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
         self._load_networks(path, ck, "--init-from needs one of the same env and skill")
         self.init_from = str(path)
-        before = json.loads(ck.get("before", '{"env_steps": 0, "wall_time": 0.0}'))
+        before = _before_of(ck)
         self.before = {"env_steps": int(before["env_steps"]) + int(ck["num_timesteps"]),
                        "wall_time": float(before["wall_time"]) + float(ck["wall_time"])}
 
@@ -217,16 +221,18 @@ class ExpertRun:
             self.save_checkpoint()
         return self.save_expert()
 
-    def save_expert(self) -> Path:
+    def save_expert(self, path: Path | None = None) -> Path:
+        """Write the expert (actor and meta) to ``path`` (default :attr:`expert_path`)."""
+        totals = self.totals()
         meta = {"env_id": self.env_id, "skill": self.skill, "skill_name": self.skill_name, "algo": "sac",
                 "net_arch": self.net_arch, "observation_space": describe_space(self.env.observation_space),
                 "action_space": describe_space(self.env.action_space), "env_steps": int(self.learner.num_timesteps),
                 "wall_time": self.wall_time, "seed": self.seed, "init_from": self.init_from,
-                "total_env_steps": self.totals()["env_steps"], "total_wall_time": self.totals()["wall_time"],
+                "total_env_steps": totals["env_steps"], "total_wall_time": totals["wall_time"],
                 "last_returns": self.returns[-10:]}
-        save_checkpoint(self.expert_path, {"meta": json.dumps(meta), "actor": self.learner.actor.state_dict()},
-                        kind=EXPERT_KIND)
-        return self.expert_path
+        path = self.expert_path if path is None else path
+        save_checkpoint(path, {"meta": json.dumps(meta), "actor": self.learner.actor.state_dict()}, kind=EXPERT_KIND)
+        return path
 
     def ship(self, directory: str | Path) -> tuple[Path, Path]:
         """Copies small enough for git: ``directory/<skill>.pt`` (the expert) and ``directory/<skill>.ckpt``
@@ -234,7 +240,7 @@ class ExpertRun:
         directory = Path(directory)
         ckpt, expert = directory / f"{self.skill_name}.ckpt", directory / f"{self.skill_name}.pt"
         self.save_checkpoint(ckpt, replay=False)
-        atomic_write_bytes(expert, self.save_expert().read_bytes())
+        self.save_expert(expert)
         return ckpt, expert
 
 
