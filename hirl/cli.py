@@ -38,7 +38,7 @@ from hirl.config import (
     config_from_dict,
     read_config_file,
 )
-from hirl.errors import HirlError
+from hirl.errors import HirlError, Interrupted
 
 COMMANDS: dict[str, type] = {
     "experts": ExpertsConfig,
@@ -146,6 +146,9 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
         if cfg.ship is not None:
             ckpt, _ = run.ship(cfg.ship)
             _say(f"  shipped to {cfg.ship}; continue with --init-from {ckpt}")
+        if run.stopped:
+            raise Interrupted(f"expert {names[k]}: stopped by a signal at {run.learner.num_timesteps} of {cfg.steps} "
+                              f"env steps, checkpoint {run.checkpoint_path} written; continue with --resume")
     if cfg.eval_episodes:
         have = [n for n in names if (cfg.out / f"{n}.pt").exists()]
         if len(have) == len(names):
@@ -358,6 +361,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                                     "evaluate": cmd_evaluate,
                                     "report": cmd_report, "run": cmd_run}
         handlers[name](cfg)
+    except Interrupted as exc:
+        _err(str(exc))
+        return 130
     except (HirlError, FileExistsError) as exc:
         _err(str(exc))
         return 2
@@ -365,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _err(f"{exc.filename or ''}: {exc.strerror or exc}" if exc.filename else str(exc))
         return 2
     except KeyboardInterrupt:
-        _err("interrupted; a discover run continues with --resume from its last checkpoint")
+        _err("interrupted; --resume continues from the last checkpoint")
         return 130
     return 0
 

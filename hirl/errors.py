@@ -34,3 +34,7 @@ class ConfigError(HirlError):
 
 class NonFiniteError(HirlError):
     """A NaN or inf in an observation, reward or loss; names the component and the step."""
+
+
+class Interrupted(HirlError):
+    """A run stopped by SIGINT / SIGTERM after writing its checkpoint; the message says how to continue."""

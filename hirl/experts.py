@@ -5,13 +5,19 @@ For envs without scripted experts (Walker-2D, Humanoid) each behaviour's expert 
 observation). Training shows progress, logs to tensorboard, checkpoints atomically (weights, optimizers,
 entropy coefficient, replay buffer, RNG states) and resumes with ``resume=True``. The result is
 ``DIR/<skill>.pt``: the actor's tensors only (a few hundred kB, weights-only loading) with the spaces
-and the measured return, which the env's ``make_expert`` loads.
+and the measured return, which the env's ``make_expert`` loads. SIGINT or SIGTERM during training stops
+the run at the next env step with a checkpoint and the expert written (a second signal stops at once), so
+a long run can be stopped at any time without losing the steps since its last periodic checkpoint.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -87,7 +93,7 @@ class _ExpertCallback(BaseCallback):
             self.bar.update(self.model.num_timesteps - self.bar.n)
             if self.run.returns:
                 self.bar.set_postfix({"return": f"{np.mean(self.run.returns[-10:]):.0f}"}, refresh=False)
-        return True
+        return not self.run.stop_requested
 
     def close(self) -> None:
         if self.bar is not None:
@@ -115,6 +121,8 @@ class ExpertRun:
         self.init_from: str | None = None
         self.before: dict[str, Any] = _before_of({})
         """Env steps and wall seconds of the runs this one was warm-started from (see :meth:`totals`)."""
+        self.stop_requested = False
+        """Set by SIGINT / SIGTERM during :meth:`learn` (or by the caller): stop at the next env step."""
 
     @property
     def checkpoint_path(self) -> Path:
@@ -202,7 +210,14 @@ class ExpertRun:
         self.before = {"env_steps": int(before["env_steps"]) + int(ck["num_timesteps"]),
                        "wall_time": float(before["wall_time"]) + float(ck["wall_time"])}
 
+    @property
+    def stopped(self) -> bool:
+        """Whether :meth:`learn` ended before ``steps`` because a stop was requested (see :attr:`stop_requested`)."""
+        return self.stop_requested and self.learner.num_timesteps < self.steps
+
     def learn(self, *, resume: bool = False, progress: bool = True) -> Path:
+        """Train up to ``steps`` env steps (from the checkpoint with ``resume``); write the checkpoint and the
+        expert, also when a signal stopped it early (:attr:`stopped`)."""
         self.out.mkdir(parents=True, exist_ok=True)
         if resume:
             if not self.checkpoint_path.exists():
@@ -212,8 +227,9 @@ class ExpertRun:
             cb = _ExpertCallback(self, progress)
             self._t0 = time.time()
             try:
-                self.learner.learn(total_timesteps=self.steps - self.learner.num_timesteps, callback=cb,
-                                   reset_num_timesteps=not resume, tb_log_name=self.skill_name)
+                with _stop_on_signal(self):
+                    self.learner.learn(total_timesteps=self.steps - self.learner.num_timesteps, callback=cb,
+                                       reset_num_timesteps=not resume, tb_log_name=self.skill_name)
             finally:
                 self.wall_time += time.time() - self._t0
                 self._t0 = None
@@ -242,6 +258,28 @@ class ExpertRun:
         self.save_checkpoint(ckpt, replay=False)
         self.save_expert(expert)
         return ckpt, expert
+
+
+@contextlib.contextmanager
+def _stop_on_signal(run: ExpertRun) -> Iterator[None]:
+    """While training: the first SIGINT / SIGTERM sets ``run.stop_requested`` (the callback then ends SB3's
+    loop at the next env step, and :meth:`ExpertRun.learn` writes the checkpoint); a second one raises
+    KeyboardInterrupt at once. Outside the main thread (no signals there) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if run.stop_requested:
+            raise KeyboardInterrupt
+        run.stop_requested = True
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def expert_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int = 10, seed: int = 50_000

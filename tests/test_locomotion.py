@@ -206,3 +206,38 @@ def test_ship_writes_a_small_checkpoint_that_continues_with_init_from(tmp_path, 
     assert run.totals()["env_steps"] == 500 and run.learner.num_timesteps == 200
     assert main([*base, "--steps", "300", "--out", str(ship), "--ship", str(ship)]) == 2
     assert "another directory" in capsys.readouterr().err
+
+
+def test_sigterm_stops_expert_training_with_a_checkpoint_that_resumes(tmp_path):
+    """A long `hirl experts` run stopped by SIGTERM writes its checkpoint at the step it reached (not the last
+    periodic one), ships it when asked, exits 130 naming --resume, and --resume continues from that step."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from hirl.checkpoint import load_checkpoint
+
+    out, ship = tmp_path / "e", tmp_path / "ship"
+    cmd = [sys.executable, "-m", "hirl.cli", "experts", "--skills", "0", "--steps", "1000000", "--learning-starts",
+           "100", "--checkpoint-every", "1000000", "--eval-episodes", "0", "--no-progress", "--out", str(out),
+           "--ship", str(ship)]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    deadline = time.time() + 120
+    while not (out / "tb" / "forward_1").exists():  # SB3's logger starts inside learn(): the handler is set
+        assert p.poll() is None and time.time() < deadline, p.communicate()
+        time.sleep(0.2)
+    time.sleep(3.0)  # some hundred steps, past learning_starts
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert "stopped by a signal at" in err and "--resume" in err
+    ck = load_checkpoint(out / "forward.ckpt", kind="hirl-expert-checkpoint")
+    n = int(ck["num_timesteps"])
+    assert 100 < n < 1_000_000 and len(ck["replay"]["observations"]) == n - 1  # the stopping step is not stored
+    assert (out / "forward.pt").exists() and (ship / "forward.ckpt").exists()
+    run = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=out, steps=n + 50)
+    run.learn(resume=True, progress=False)
+    assert run.learner.num_timesteps == n + 50 and not run.stopped
