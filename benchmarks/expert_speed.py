@@ -1,6 +1,6 @@
 """Speed of `hirl experts`' SAC loop on the humanoid, its state-only observation vs Humanoid-v5's own.
 
-    python benchmarks/expert_speed.py [--env hirl/MultiHumanoid-v0] [--steps 1500] [--rounds 3]
+    python benchmarks/expert_speed.py [--env hirl/MultiHumanoid-v0] [--steps 1500] [--rounds 3] [--crossq]
 
 Two SB3 SAC learners with hirl's expert settings (256 x 256, batch 256, one gradient step per env step,
 one torch thread) on the same behaviour's labelled task (forward), one observing the state only (the
@@ -9,13 +9,16 @@ run in lockstep (``--steps`` / ``--rounds`` env steps each in turn, after the sa
 by this process's CPU time, so drift in the machine's speed does not favour either. Printed: each one's
 env steps/s, the raw simulator's steps/s (random actions), the ratio of each to the raw simulator and
 full ÷ state. What it means for budgets: a run of N SAC steps takes about N / (steps/s) seconds of one
-core.
+core. ``--crossq`` adds sb3-contrib's CrossQ (batch-renormalised critics, no target networks, actor
+updated every 3rd step) with the same 256 x 256 networks on the state observation, a candidate for a
+more sample-efficient learner: its cost per env step against SAC's is what it would have to win back.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -48,13 +51,19 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=1500, help="env steps per learner, all rounds together")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=300, help="env steps each before timing (200 of them random)")
+    ap.add_argument("--crossq", action="store_true", help="also time sb3-contrib's CrossQ, 256 x 256, state obs")
     args = ap.parse_args()
     torch.set_num_threads(1)
     learners, cpu = {}, {}
-    for name, full in (("state", False), ("full", True)):
+    runs: list[tuple[str, bool, Any]] = [("state", False, SAC), ("full", True, SAC)]
+    if args.crossq:
+        from sb3_contrib import CrossQ
+
+        runs.append(("crossq", False, CrossQ))
+    for name, full, algo in runs:
         env = make(args.env, full)
-        m = SAC("MlpPolicy", env, seed=0, device="cpu", verbose=0, learning_starts=200,
-                policy_kwargs={"net_arch": [256, 256]})
+        m = algo("MlpPolicy", env, seed=0, device="cpu", verbose=0, learning_starts=200,
+                 policy_kwargs={"net_arch": [256, 256]})
         m.learn(args.warmup)
         learners[name], cpu[name] = m, 0.0
         print(f"{name}: observation {env.observation_space.shape}", flush=True)
@@ -68,8 +77,11 @@ def main() -> None:
     rates = {name: per * args.rounds / cpu[name] for name in learners}
     print(f"raw simulator (state obs, random actions): {raw:,.0f} steps/s")
     for name, r in rates.items():
-        print(f"SAC, {name:5s} observation: {r:6.1f} env steps/s   ÷ raw {r / raw:.4f}   "
+        label = "CrossQ, state" if name == "crossq" else f"SAC, {name:5s}"
+        print(f"{label} observation: {r:6.1f} env steps/s   ÷ raw {r / raw:.4f}   "
               f"(1M steps = {1e6 / r / 3600:.1f} h of one core)")
+    if "crossq" in rates:
+        print(f"SAC ÷ CrossQ (state): {rates['state'] / rates['crossq']:.2f}x")
     print(f"state ÷ full: {rates['state'] / rates['full']:.2f}x   ({per * args.rounds} timed steps each, lockstep, "
           f"CPU time; numpy {np.__version__}, torch {torch.__version__})")
 
