@@ -17,6 +17,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -111,13 +112,38 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
 
     from hirl.config import parse_env_kwargs
     from hirl.envs.base import skill_info
-    from hirl.experts import ExpertRun, expert_returns
 
     torch.set_num_threads(1)
     kw = parse_env_kwargs(cfg.env_kwargs)
-    writable_dir(cfg.out, "--out")
     names = skill_info(gym.make(cfg.env, **kw)).skill_names
-    skills = list(cfg.skills) or list(range(len(names)))
+    for k in cfg.skills:
+        if not 0 <= k < len(names):
+            raise HirlError(f"--skills: {k} out of range; {cfg.env} has skills {list(names)}")
+    if cfg.eval_only:
+        skills = list(cfg.skills) or [k for k, n in enumerate(names) if (cfg.out / f"{n}.pt").exists()]
+        missing = [names[k] for k in skills if not (cfg.out / f"{names[k]}.pt").exists()]
+        if not skills or missing:
+            raise HirlError(f"--eval-only: no expert {', '.join(missing or names)} in {cfg.out}; train them with "
+                            f"`hirl experts --env {cfg.env} --out {cfg.out}`")
+    else:
+        skills = list(cfg.skills) or list(range(len(names)))
+        _train_experts(cfg, kw, names, skills)
+    if cfg.eval_episodes:
+        from hirl.experts import expert_returns
+
+        for name, r in expert_returns(cfg.env, {**kw, "experts": str(cfg.out)}, skills=skills,
+                                      episodes=cfg.eval_episodes).items():
+            vx = "" if math.isnan(r["x_velocity"]) else f", mean x velocity {r['x_velocity']:.2f} m/s"
+            _say(f"  {name}: return {r['return']:.1f}, success {r['success']:.2f}, length {r['length']:.0f} steps "
+                 f"(max {r['max_length']:.0f}), falls {r['falls']:.2f}{vx} ({cfg.eval_episodes} episodes)")
+    _say(f"use them with --env-kwargs '{{\"experts\": \"{cfg.out}\"}}'")
+    return cfg.out
+
+
+def _train_experts(cfg: ExpertsConfig, kw: dict[str, Any], names: tuple[str, ...], skills: list[int]) -> None:
+    from hirl.experts import ExpertRun
+
+    writable_dir(cfg.out, "--out")
     if cfg.ship is not None:
         if cfg.ship.resolve() == cfg.out.resolve():
             raise HirlError(f"--ship {cfg.ship} is --out: its copies would replace the checkpoints with their "
@@ -126,8 +152,6 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
     if cfg.init_from is not None and len(skills) != 1:
         raise HirlError(f"--init-from {cfg.init_from}: a checkpoint is one skill's; pass one --skills")
     for k in skills:
-        if not 0 <= k < len(names):
-            raise HirlError(f"--skills: {k} out of range; {cfg.env} has skills {list(names)}")
         run = ExpertRun(env_id=cfg.env, env_kwargs=kw, skill=k, out=cfg.out, steps=cfg.steps, seed=cfg.seed,
                         checkpoint_every=cfg.checkpoint_every, learning_starts=cfg.learning_starts)
         if run.expert_path.exists() and not (cfg.force or cfg.resume):
@@ -149,14 +173,6 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
         if run.stopped:
             raise Interrupted(f"expert {names[k]}: stopped by a signal at {run.learner.num_timesteps} of {cfg.steps} "
                               f"env steps, checkpoint {run.checkpoint_path} written; continue with --resume")
-    if cfg.eval_episodes:
-        have = [n for n in names if (cfg.out / f"{n}.pt").exists()]
-        if len(have) == len(names):
-            for name, r in expert_returns(cfg.env, {**kw, "experts": str(cfg.out)},
-                                          episodes=cfg.eval_episodes).items():
-                _say(f"  {name}: return {r['return']:.1f}, success {r['success']:.2f} ({cfg.eval_episodes} episodes)")
-    _say(f"use them with --env-kwargs '{{\"experts\": \"{cfg.out}\"}}'")
-    return cfg.out
 
 
 def cmd_demos(cfg: DemosConfig) -> None:

@@ -319,7 +319,10 @@ class ExpertsConfig:
     checkpoint_every: int = 20_000
     """Env steps between checkpoints (atomic; --resume continues)."""
     eval_episodes: int = 10
-    """Episodes to measure each expert's return and success after training (0 = skip)."""
+    """Episodes to measure each expert after training (0 = skip): return, success, length, falls (the
+    expert as demos use it: its mean action plus noise 0.05; seeds 50000, ...)."""
+    eval_only: bool = False
+    """Train nothing: only measure the experts already in --out (those of --skills, default all present)."""
     progress: bool = True
     """Show a progress bar."""
     resume: bool = False
@@ -338,6 +341,10 @@ class ExpertsConfig:
         if self.steps <= 0 or self.checkpoint_every < 1 or self.learning_starts < 0 or self.eval_episodes < 0:
             raise ConfigError("steps > 0, checkpoint_every >= 1, learning_starts >= 0 and eval_episodes >= 0 "
                               "are required")
+        if self.eval_only and (self.eval_episodes < 1 or self.init_from is not None or self.ship is not None
+                               or self.resume or self.force):
+            raise ConfigError("--eval-only measures the experts in --out: it needs --eval-episodes >= 1 and takes "
+                              "none of --init-from, --ship, --resume, --force")
         parse_env_kwargs(self.env_kwargs)
 
 

@@ -282,35 +282,46 @@ def _stop_on_signal(run: ExpertRun) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def expert_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int = 10, seed: int = 50_000
-                   ) -> dict[str, dict[str, float]]:
-    """Each skill's expert (from ``env_kwargs["experts"]``): mean return and success of that skill."""
+def expert_returns(env_id: str, env_kwargs: dict[str, Any], *, skills: list[int] | None = None, episodes: int = 10,
+                   seed: int = 50_000) -> dict[str, dict[str, float]]:
+    """Each skill's expert (from ``env_kwargs["experts"]``; ``skills``: which, default all) on its own skill,
+    as demos use it (the env's ``make_expert``): mean return, success, episode length, the fraction of
+    episodes that ended in a fall (terminated before the time limit) and, where the env reports it, the
+    mean x velocity."""
     env = gym.make(env_id, **env_kwargs)
     base = skill_info(env)
     out: dict[str, dict[str, float]] = {}
-    for k, name in enumerate(base.skill_names):
-        rets, succ = [], []
+    for k in range(len(base.skill_names)) if skills is None else skills:
+        rets, succ, lengths, falls, vx = [], [], [], [], []
         for e in range(episodes):
             rng = np.random.default_rng(seed + e)
-            ret = [0.0]
+            ep = {"return": 0.0, "steps": 0, "vx": 0.0}
 
-            def on(info: dict[str, Any], k: int = k, ret: list[float] = ret) -> None:
-                ret[0] += float(info["skill_rewards"][k])
+            def on(info: dict[str, Any], k: int = k, ep: dict[str, float] = ep) -> None:
+                ep["return"] += float(info["skill_rewards"][k])
+                ep["steps"] += 1
+                ep["vx"] += float(info.get("x_velocity", np.nan))
 
-            info = _run_with(env, k, rng, seed + e, on)
-            rets.append(ret[0])
+            info, terminated = _run_with(env, k, rng, seed + e, on)
+            rets.append(ep["return"])
             succ.append(bool(info["skill_success"][k]))
-        out[name] = {"return": float(np.mean(rets)), "success": float(np.mean(succ))}
+            lengths.append(ep["steps"])
+            falls.append(terminated)
+            vx.append(ep["vx"] / max(ep["steps"], 1))
+        out[base.skill_names[k]] = {"return": float(np.mean(rets)), "success": float(np.mean(succ)),
+                                    "length": float(np.mean(lengths)), "max_length": float(max(lengths)),
+                                    "falls": float(np.mean(falls)), "x_velocity": float(np.mean(vx))}
     env.close()
     return out
 
 
-def _run_with(env: gym.Env, skill: int, rng: np.random.Generator, seed: int, on_step: Any) -> dict[str, Any]:
+def _run_with(env: gym.Env, skill: int, rng: np.random.Generator, seed: int, on_step: Any
+              ) -> tuple[dict[str, Any], bool]:
+    """One episode of ``skill``'s expert: the last info, and whether it ended by termination (a fall)."""
     obs, info = env.reset(seed=seed)
     expert = skill_info(env).make_expert(skill, rng)
-    done = False
-    while not done:
+    term = trunc = False
+    while not (term or trunc):
         obs, _, term, trunc, info = env.step(expert(obs))
         on_step(info)
-        done = term or trunc
-    return info
+    return info, bool(term)

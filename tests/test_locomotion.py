@@ -91,6 +91,15 @@ def test_cli_experts_refuses_to_overwrite(tmp_path, capsys):
     assert main(args) == 2 and "--force" in capsys.readouterr().err
     assert main([*args[:4], "7", *args[5:]]) == 2
     assert "out of range" in capsys.readouterr().err
+    # --eval-only measures what is there and trains nothing
+    before = (tmp_path / "jump.pt").stat().st_mtime_ns
+    ev = ["experts", "--out", str(tmp_path), "--eval-only", "--eval-episodes", "2"]
+    assert main(ev) == 0
+    err = capsys.readouterr().err
+    assert "jump: return" in err and "falls" in err and "x velocity" in err and "forward:" not in err
+    assert (tmp_path / "jump.pt").stat().st_mtime_ns == before
+    assert main([*ev, "--skills", "0"]) == 2 and "no expert forward" in capsys.readouterr().err
+    assert main([*ev, "--resume"]) == 2 and "--eval-only" in capsys.readouterr().err
 
 
 def test_jump_pays_for_air_not_for_standing_tall():
