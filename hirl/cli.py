@@ -185,10 +185,12 @@ def cmd_demos(cfg: DemosConfig) -> None:
     writable_dir(cfg.out.parent, "--out: the folder of")
     demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
                           skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
-                          progress=cfg.progress)
+                          only_successful=not cfg.keep_failed, progress=cfg.progress)
     write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     d = load_demos(cfg.out)
-    _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}) to {cfg.out}")
+    passed = sum(bool(x["success"]) for x in demos)
+    _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}; {passed} passed "
+         f"their skill's test) to {cfg.out}")
 
 
 def cmd_discover(cfg: DiscoverConfig) -> Path:

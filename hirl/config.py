@@ -263,6 +263,9 @@ class DemosConfig:
     """Skills to include (default: all)."""
     end_on_success: tuple[int, ...] = ()
     """Skills whose demos stop once their success test holds (e.g. the gripper-pusher's grasp: 0)."""
+    keep_failed: bool = False
+    """Keep expert episodes that fail their skill's test (each demo records its success); by default they
+    are replaced by new episodes. For experts still in training, e.g. the humanoid's."""
     force: bool = False
     """Overwrite an existing file."""
     progress: bool = True

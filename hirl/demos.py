@@ -3,7 +3,8 @@
 Layout (compatible with robomimic's HDF5 convention)::
 
     /                     attrs: hirl_format (int), skill_names (JSON), observation_space (JSON),
-                                 action_space (JSON)
+                                 action_space (JSON), demo_skills (JSON: the skills demonstrated,
+                                 all by default, a subset with ``hirl demos --skills``)
     /data                 attrs: env_args (JSON: {"env_name", "env_kwargs", "type"}), total (int)
     /data/demo_0/obs      (T, obs_dim) float  -- or a robomimic group of per-key datasets, see below
     /data/demo_0/next_obs (T, obs_dim)
@@ -37,7 +38,7 @@ from tqdm.auto import tqdm
 from hirl.checkpoint import atomic_target
 from hirl.envs import robosuite_alias
 from hirl.envs.base import check_skill, skill_info
-from hirl.errors import DemoFileError
+from hirl.errors import DemoFileError, HirlError
 from hirl.spaces import describe_space, space_str, spaces_match
 
 FORMAT_VERSION = 1
@@ -118,7 +119,8 @@ def collect_demos(
     """Roll out the env's experts, skills in turn, and return the demos (dicts of arrays and labels).
 
     Episode ``e`` resets with seed ``seed + e`` and its expert draws noise from ``seed``'s stream, so the
-    same arguments give the same demos. With ``only_successful`` a failed expert episode is replaced.
+    same arguments give the same demos. With ``only_successful`` a failed expert episode is replaced (and
+    experts that keep failing are an error); without it every episode is kept, its ``success`` recorded.
     Demos of the skills in ``end_on_success`` stop at the first step where the skill's success test holds
     (a chained skill such as the gripper-pusher's grasp is over once done; what follows is the next skill's).
     """
@@ -134,10 +136,17 @@ def collect_demos(
     demos: list[dict[str, Any]] = []
     attempt = 0
     bar = tqdm(total=episodes, desc=f"demos {env_id}", disable=not progress, unit="ep")
+    tries = dict.fromkeys(skills, 0)
     while len(demos) < episodes:
         if attempt > 10 * episodes + 100:
-            raise RuntimeError(f"experts of {env_id} keep failing: {len(demos)} good demos in {attempt} tries")
+            passed = {k: sum(d["skill"] == k for d in demos) for k in skills}
+            counts = ", ".join(f"{names[k]} {passed[k]} of {tries[k]}" for k in skills)
+            raise HirlError(
+                f"{env_id}: the experts keep failing their own skill's test ({counts} episodes passed): "
+                f"{len(demos)} of {episodes} demos after {attempt} episodes. Train the experts further (`hirl "
+                f"experts --resume`), or keep failed episodes too with --keep-failed")
         skill = skills[len(demos) % len(skills)]
+        tries[skill] += 1
         ep_seed = seed + attempt
         attempt += 1
         expert = base.make_expert(skill, rng)
@@ -191,6 +200,7 @@ def write_demos(
         f.attrs["skill_names"] = json.dumps(list(names))
         f.attrs["observation_space"] = json.dumps(describe_space(env.observation_space))
         f.attrs["action_space"] = json.dumps(describe_space(env.action_space))
+        f.attrs["demo_skills"] = json.dumps(sorted({int(d["skill"]) for d in demos}))
         data = f.create_group("data")
         data.attrs["env_args"] = json.dumps(
             {"env_name": env_id, "env_kwargs": env_kwargs or {}, "type": "hirl"})
@@ -311,10 +321,12 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
         labels = np.concatenate(lab_l)
         if names and np.all(labels >= 0):
             counts = np.bincount(labels, minlength=len(names))
-            empty = [names[k] for k in range(len(names)) if counts[k] == 0]
+            shown = json.loads(f.attrs["demo_skills"]) if "demo_skills" in f.attrs else list(range(len(names)))
+            empty = [names[k] for k in shown if 0 <= k < len(names) and counts[k] == 0]
             if empty:
-                raise DemoFileError(p, f"declares skills {list(names)} but holds no demos of {empty}",
-                                    key="skill_names", fix="collect demos of every skill, or drop it from skill_names")
+                key = "demo_skills" if "demo_skills" in f.attrs else "skill_names"
+                raise DemoFileError(p, f"declares demos of skills {[names[k] for k in shown]} but holds none of "
+                                    f"{empty}", key=key, fix=f"collect demos of every skill, or drop it from {key}")
         for key in ("observation_space", "action_space"):
             if env is not None and key in f.attrs:
                 desc = json.loads(f.attrs[key])

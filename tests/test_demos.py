@@ -102,7 +102,7 @@ def _corrupt(src, dst, fn):
         "obs", data=np.zeros((30, 5)))), r"demo_4.*differs from the first demo"),
     (lambda f: [f["data"].__delitem__(k) for k in list(f["data"].keys())], r"holds no demos"),
     (lambda f: [f[f"data/{k}"].attrs.__setitem__("skill", 0) for k in f["data"].keys()],
-     r"no demos of \['goal1'\]"),
+     r"none of \['goal1'\]"),
     (lambda f: f["data/demo_0/actions"].__setitem__((0, 0), 5.0), r"demo_0.*outside the action space"),
 ])
 def test_bad_files_are_refused_by_name(tmp_path, pm_demos, mutate, match):
@@ -129,3 +129,20 @@ def test_env_mismatch_names_both(reacher_demos):
     with pytest.raises(DemoFileError, match=r"observation.*MultiReacher-v0") as info:
         load_demos(reacher_demos, env=gym.make("hirl/MultiReacher-v0", num_targets=4))
     assert "num_targets" in str(info.value)
+
+
+def test_demos_of_some_skills_load_and_say_which(tmp_path):
+    """`hirl demos --skills 1` writes a file of one skill's demos that loads (the env's skill names are kept,
+    the demonstrated ones recorded); a file whose demonstrated skill then loses its demos is refused."""
+    from hirl.cli import main
+
+    p = tmp_path / "goal1.hdf5"
+    assert main(["demos", "--env", "hirl/PointMass-v0", "--skills", "1", "--episodes", "4", "--out", str(p),
+                 "--no-progress"]) == 0
+    d = load_demos(p)
+    assert d.skill_names == ("goal0", "goal1") and set(d.labels.tolist()) == {1}
+    with h5py.File(p) as f:
+        assert json.loads(f.attrs["demo_skills"]) == [1]
+    bad = _corrupt(p, tmp_path / "bad.hdf5", lambda f: f.attrs.__setitem__("demo_skills", json.dumps([0, 1])))
+    with pytest.raises(DemoFileError, match=r"'demo_skills'.*none of \['goal0'\]"):
+        load_demos(bad)

@@ -100,6 +100,17 @@ def test_cli_experts_refuses_to_overwrite(tmp_path, capsys):
     assert (tmp_path / "jump.pt").stat().st_mtime_ns == before
     assert main([*ev, "--skills", "0"]) == 2 and "no expert forward" in capsys.readouterr().err
     assert main([*ev, "--resume"]) == 2 and "--eval-only" in capsys.readouterr().err
+    # a 150-step expert falls: demos of passing episodes only is a clear error, --keep-failed keeps them
+    demos = ["demos", "--env", "hirl/MultiWalker-v0", "--env-kwargs", f'{{"experts": "{tmp_path}"}}', "--skills", "2",
+             "--episodes", "1", "--out", str(tmp_path / "d.hdf5"), "--no-progress"]
+    assert main(demos) == 2
+    err = capsys.readouterr().err
+    assert "jump 0 of 111 episodes passed" in err and "--keep-failed" in err and "Traceback" not in err
+    assert not (tmp_path / "d.hdf5").exists()
+    assert main([*demos, "--keep-failed"]) == 0
+    assert "1 demos" in (err := capsys.readouterr().err) and "0 passed" in err
+    from hirl.demos import load_demos
+    assert load_demos(tmp_path / "d.hdf5").num_episodes == 1
 
 
 def test_jump_pays_for_air_not_for_standing_tall():
