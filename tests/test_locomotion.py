@@ -52,9 +52,14 @@ def test_a_fall_fails_every_behaviour(env_id):
     assert outcome["fallen"] == (True, False)
 
 
-def test_no_experts_is_a_clear_error():
-    with pytest.raises(ValueError, match="hirl experts --env hirl/MultiWalker-v0"):
+def test_no_experts_is_a_clear_error(tmp_path):
+    from hirl.errors import HirlError
+
+    with pytest.raises(HirlError, match="hirl experts --env hirl/MultiWalker-v0"):
         gym.make("hirl/MultiWalker-v0").unwrapped.make_expert(0, np.random.default_rng(0))
+    env = gym.make("hirl/MultiHumanoid-v0", experts=str(tmp_path))  # a folder without the backward expert
+    with pytest.raises(HirlError, match=r"backward.pt: no backward expert.*--skills 1"):
+        env.unwrapped.make_expert(1, np.random.default_rng(0))
 
 
 def test_expert_training_resumes_and_feeds_demos(tmp_path):

@@ -36,6 +36,7 @@ from gymnasium.envs.mujoco.humanoid_v5 import HumanoidEnv, mass_center
 from gymnasium.envs.mujoco.walker2d_v5 import Walker2dEnv
 
 from hirl.envs.base import Expert, check_skill
+from hirl.errors import CheckpointError, ConfigError
 
 
 class _MultiTask:
@@ -94,16 +95,20 @@ class _MultiTask:
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
         """The SAC expert ``hirl experts`` trained for ``skill`` (deterministic action plus a little noise)."""
         k = check_skill(skill, self.skill_names)
+        env_id = type(self).ENV_ID  # type: ignore[attr-defined]
         if self.experts_dir is None:
-            env_id = type(self).ENV_ID  # type: ignore[attr-defined]
-            raise ValueError(
+            raise ConfigError(
                 f"{env_id} has no scripted experts: train them with `hirl experts --env {env_id} --out DIR` "
                 f"and pass --env-kwargs '{{\"experts\": \"DIR\"}}'")
         if k not in self._loaded:
             from hirl.experts import load_expert
 
-            self._loaded[k] = load_expert(Path(self.experts_dir) / f"{self.skill_names[k]}.pt",
-                                          self.observation_space, self.action_space)  # type: ignore[attr-defined]
+            path = Path(self.experts_dir) / f"{self.skill_names[k]}.pt"
+            if not path.exists():
+                raise CheckpointError(
+                    f"{path}: no {self.skill_names[k]} expert in {self.experts_dir} (demos and scoring need one per "
+                    f"skill); train it with `hirl experts --env {env_id} --out {self.experts_dir} --skills {k}`")
+            self._loaded[k] = load_expert(path, self.observation_space, self.action_space)  # type: ignore[attr-defined]
         policy = self._loaded[k]
         low, high = self.action_space.low, self.action_space.high  # type: ignore[attr-defined]
 
