@@ -13,7 +13,9 @@ import json
 import os
 import pickle
 import random
+import signal
 import tempfile
+import threading
 import zipfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -128,3 +130,26 @@ def read_json_meta(path: str | os.PathLike[str], *, kind: str, version: int, wha
     if int(meta.get("format", 0)) > version:
         raise CheckpointError(f"{p}: format {meta['format']} is newer than this hirl reads ({version}); upgrade hirl")
     return meta
+
+
+@contextlib.contextmanager
+def stop_on_signal(run: Any) -> Iterator[None]:
+    """While a long run trains: the first SIGINT / SIGTERM sets ``run.stop_requested``, which the run's SB3
+    callback turns into a clean stop (``hirl experts``: at the next env step; ``hirl discover``: at the next
+    rollout boundary) with its checkpoint written; a second signal raises KeyboardInterrupt at once.
+    Outside the main thread (where Python delivers no signals) it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if run.stop_requested:
+            raise KeyboardInterrupt
+        run.stop_requested = True
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -217,6 +217,9 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)
     gan.learn(resume=cfg.resume)
+    if gan.stopped:
+        raise Interrupted(f"discover {cfg.out}: stopped by a signal, checkpoint {gan.checkpoint_path} written at env "
+                          f"step {gan.stopped_at} of {cfg.steps}; continue with --resume")
     if gan.segment_stats:  # a fresh run with --segment gmm: how the segmentation behind the warm start did
         (cfg.out / "segment.json").write_text(json.dumps(gan.segment_stats, indent=1))
         nmi = gan.segment_stats.get("segment_nmi")

@@ -12,12 +12,8 @@ a long run can be stopped at any time without losing the steps since its last pe
 
 from __future__ import annotations
 
-import contextlib
 import json
-import signal
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +31,7 @@ from hirl.checkpoint import (
     save_checkpoint,
     set_global_rng_state,
     set_learner_parameters,
+    stop_on_signal,
 )
 from hirl.envs.base import SkillTaskWrapper, skill_info
 from hirl.errors import CheckpointError
@@ -122,7 +119,8 @@ class ExpertRun:
         self.before: dict[str, Any] = _before_of({})
         """Env steps and wall seconds of the runs this one was warm-started from (see :meth:`totals`)."""
         self.stop_requested = False
-        """Set by SIGINT / SIGTERM during :meth:`learn` (or by the caller): stop at the next env step."""
+        """Set by SIGINT / SIGTERM during :meth:`learn` (:func:`~hirl.checkpoint.stop_on_signal`) or by the
+        caller: stop at the next env step."""
 
     @property
     def checkpoint_path(self) -> Path:
@@ -227,7 +225,7 @@ class ExpertRun:
             cb = _ExpertCallback(self, progress)
             self._t0 = time.time()
             try:
-                with _stop_on_signal(self):
+                with stop_on_signal(self):
                     self.learner.learn(total_timesteps=self.steps - self.learner.num_timesteps, callback=cb,
                                        reset_num_timesteps=not resume, tb_log_name=self.skill_name)
             finally:
@@ -258,28 +256,6 @@ class ExpertRun:
         self.save_checkpoint(ckpt, replay=False)
         self.save_expert(expert)
         return ckpt, expert
-
-
-@contextlib.contextmanager
-def _stop_on_signal(run: ExpertRun) -> Iterator[None]:
-    """While training: the first SIGINT / SIGTERM sets ``run.stop_requested`` (the callback then ends SB3's
-    loop at the next env step, and :meth:`ExpertRun.learn` writes the checkpoint); a second one raises
-    KeyboardInterrupt at once. Outside the main thread (no signals there) it does nothing."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        if run.stop_requested:
-            raise KeyboardInterrupt
-        run.stop_requested = True
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 def expert_returns(env_id: str, env_kwargs: dict[str, Any], *, skills: list[int] | None = None, episodes: int = 10,

@@ -35,7 +35,13 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from tqdm.auto import tqdm
 
-from hirl.checkpoint import global_rng_state, load_checkpoint, save_checkpoint, set_global_rng_state
+from hirl.checkpoint import (
+    global_rng_state,
+    load_checkpoint,
+    save_checkpoint,
+    set_global_rng_state,
+    stop_on_signal,
+)
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
@@ -198,6 +204,11 @@ class IntentionGAN:
         self.wall_time = 0.0
         self._learn_t0: float | None = None
         self._callback: _GANCallback | None = None
+        self.stop_requested = False
+        """Set by SIGINT / SIGTERM during :meth:`learn` (or by the caller): stop at the next rollout boundary
+        with the checkpoint written there (see :attr:`stopped`)."""
+        self.stopped_at: int | None = None
+        """The env step of that checkpoint, once a stop happened."""
         self.bc_curve: list[float] = []
         self.segment_stats: dict[str, float] = {}
         self._bc_pending: list[torch.Tensor] = []  # BC losses since the last bc_stats (checked there)
@@ -527,17 +538,26 @@ class IntentionGAN:
                 self._callback = _GANCallback(self, progress=False)
             cb = self._callback
             cb.progress = c.progress if progress is None else progress
+            self.stop_requested = cb.halted = False  # a call after a stopped one trains on
             self._learn_t0 = time.time()
             try:
-                self.learner.learn(total_timesteps=remaining, callback=cb if callback is None else [cb, callback],
-                                   reset_num_timesteps=not resume and done == 0, tb_log_name="discover")
+                with stop_on_signal(self):
+                    self.learner.learn(total_timesteps=remaining,
+                                       callback=cb if callback is None else [cb, callback],
+                                       reset_num_timesteps=not resume and done == 0, tb_log_name="discover")
             finally:
                 self.wall_time += time.time() - self._learn_t0
                 self._learn_t0 = None
                 cb.close_bar()
-            if checkpoint:
+            if checkpoint and not self.stopped:  # a stopped run wrote its checkpoint at the rollout boundary
                 self.save_checkpoint()
         return self
+
+    @property
+    def stopped(self) -> bool:
+        """Whether :meth:`learn` ended early on a stop request: the checkpoint holds the state at the last
+        rollout boundary (the steps of the rollout it broke off are not counted there), --resume continues."""
+        return self._callback is not None and self._callback.halted
 
     # -- checkpoints ---------------------------------------------------------------------------------------
     def save_checkpoint(self, path: Path | None = None) -> Path:
@@ -660,6 +680,8 @@ class _GANCallback(BaseCallback):
         self.last_disc = 0
         self.ep_returns: np.ndarray | None = None
         self._on_policy = False
+        self.halted = False
+        """A stop was requested: the checkpoint was written at a rollout start and SB3's loop ends."""
 
     def _on_training_start(self) -> None:
         c = self.gan.config
@@ -716,12 +738,15 @@ class _GANCallback(BaseCallback):
                 self._log(stats)
         if self.bar is not None:
             self.bar.update(min(self.model.num_timesteps, self.bar.total) - self.bar.n)
-        return True
+        return not self.halted
 
     def _on_rollout_start(self) -> None:
         gan = self.gan
         self._check_generator()
-        if self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
+        if gan.stop_requested and self.model.num_timesteps < gan.config.steps:
+            self.halted = True  # _on_step ends the loop before this rollout's first transition is kept
+            gan.stopped_at = int(self.model.num_timesteps)
+        if self.halted or self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
             self.last_ckpt = self.model.num_timesteps
             gan.save_checkpoint()
 
