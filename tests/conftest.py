@@ -34,6 +34,31 @@ def _kill_after_checkpoint(args, checkpoint, counter: str, *, settle: float = 1.
     return int(torch.load(checkpoint, weights_only=True)[counter])
 
 
+def _sigterm_once_learning(args, started, *, settle: float = 3.0, timeout: float = 120.0):
+    """Start ``args`` as a real process, SIGTERM it ``settle`` s after ``started`` (a path SB3's logger makes
+    inside learn(), once the signal handler is set) appears; return (exit code, stderr)."""
+    import signal
+    import subprocess
+    import time
+
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    deadline = time.time() + timeout
+    while not started.exists():
+        assert proc.poll() is None and time.time() < deadline, proc.communicate()
+        time.sleep(0.2)
+    time.sleep(settle)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=timeout)
+    return proc.returncode, err
+
+
+@pytest.fixture
+def sigterm_once_learning():
+    """``stop(args, started, settle=3.0)``: run a real process, SIGTERM it once it is learning -> (rc, stderr)."""
+    return _sigterm_once_learning
+
+
 @pytest.fixture
 def kill_after_checkpoint():
     """``kill(args, checkpoint, counter, settle=1.0)``: run a real process, SIGKILL it once it checkpointed."""

@@ -118,14 +118,10 @@ def test_sigkill_then_resume(tmp_path, kill_after_checkpoint):
     assert (out / "library" / "library.json").exists()
 
 
-def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path):
+def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path, sigterm_once_learning):
     """SIGTERM stops a discover run at the next rollout boundary with its checkpoint written there (not the
     last periodic one, which never came: --checkpoint-every is beyond the run), exits 130 naming --resume,
     and --resume finishes the run."""
-    import os
-    import signal
-    import time
-
     import torch
 
     demos = tmp_path / "d.hdf5"
@@ -135,16 +131,8 @@ def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path):
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
             "10000000", "--n-steps", "256", "--checkpoint-every", "100000000", "--eval-episodes", "0",
             "--no-progress"]
-    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    deadline = time.time() + 120
-    while not (out / "tb" / "discover_1").exists():  # SB3's logger starts inside learn(): the handler is set
-        assert p.poll() is None and time.time() < deadline, p.communicate()
-        time.sleep(0.2)
-    time.sleep(3.0)
-    p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 130, err
+    rc, err = sigterm_once_learning(args, out / "tb" / "discover_1")
+    assert rc == 130, err
     assert "stopped by a signal" in err and "--resume" in err
     ck = torch.load(out / "checkpoint.pt", weights_only=True)
     n = int(ck["num_timesteps"])

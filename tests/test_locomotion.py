@@ -233,14 +233,10 @@ def test_ship_writes_a_small_checkpoint_that_continues_with_init_from(tmp_path, 
     assert "another directory" in capsys.readouterr().err
 
 
-def test_sigterm_stops_expert_training_with_a_checkpoint_that_resumes(tmp_path):
+def test_sigterm_stops_expert_training_with_a_checkpoint_that_resumes(tmp_path, sigterm_once_learning):
     """A long `hirl experts` run stopped by SIGTERM writes its checkpoint at the step it reached (not the last
     periodic one), ships it when asked, exits 130 naming --resume, and --resume continues from that step."""
-    import os
-    import signal
-    import subprocess
     import sys
-    import time
 
     from hirl.checkpoint import load_checkpoint
 
@@ -248,16 +244,8 @@ def test_sigterm_stops_expert_training_with_a_checkpoint_that_resumes(tmp_path):
     cmd = [sys.executable, "-m", "hirl.cli", "experts", "--skills", "0", "--steps", "1000000", "--learning-starts",
            "100", "--checkpoint-every", "1000000", "--eval-episodes", "0", "--no-progress", "--out", str(out),
            "--ship", str(ship)]
-    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    deadline = time.time() + 120
-    while not (out / "tb" / "forward_1").exists():  # SB3's logger starts inside learn(): the handler is set
-        assert p.poll() is None and time.time() < deadline, p.communicate()
-        time.sleep(0.2)
-    time.sleep(3.0)  # some hundred steps, past learning_starts
-    p.send_signal(signal.SIGTERM)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 130, err
+    rc, err = sigterm_once_learning(cmd, out / "tb" / "forward_1")  # 3 s: some hundred steps, past learning_starts
+    assert rc == 130, err
     assert "stopped by a signal at" in err and "--resume" in err
     ck = load_checkpoint(out / "forward.ckpt", kind="hirl-expert-checkpoint")
     n = int(ck["num_timesteps"])
