@@ -321,8 +321,9 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
         labels = np.concatenate(lab_l)
         if names and np.all(labels >= 0):
             counts = np.bincount(labels, minlength=len(names))
-            key = "demo_skills" if "demo_skills" in f.attrs else "skill_names"  # files before demo_skills: all
-            shown = json.loads(f.attrs[key]) if key == "demo_skills" else list(range(len(names)))
+            declared = "demo_skills" in f.attrs  # files before demo_skills hold demos of every skill
+            key = "demo_skills" if declared else "skill_names"
+            shown = json.loads(f.attrs["demo_skills"]) if declared else list(range(len(names)))
             empty = [names[k] for k in shown if 0 <= k < len(names) and counts[k] == 0]
             if empty:
                 raise DemoFileError(p, f"declares demos of skills {[names[k] for k in shown]} but holds none of "
