@@ -185,7 +185,7 @@ def cmd_demos(cfg: DemosConfig) -> None:
     writable_dir(cfg.out.parent, "--out: the folder of")
     demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
                           skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
-                          only_successful=not cfg.keep_failed, progress=cfg.progress)
+                          only_successful=not cfg.keep_failed, chain=cfg.chain, progress=cfg.progress)
     write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     d = load_demos(cfg.out)
     passed = sum(bool(x["success"]) for x in demos)
@@ -220,12 +220,14 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     if gan.stopped:
         raise Interrupted(f"discover {cfg.out}: stopped by a signal, checkpoint {gan.checkpoint_path} written at env "
                           f"step {gan.stopped_at} of {cfg.steps}; continue with --resume")
-    if gan.segment_stats:  # a fresh run with --segment gmm: how the segmentation behind the warm start did
-        (cfg.out / "segment.json").write_text(json.dumps(gan.segment_stats, indent=1))
-        nmi = gan.segment_stats.get("segment_nmi")
-        _say(f"warm-start segmentation ({cfg.segment}): posterior accuracy on it "
-             f"{gan.segment_stats.get('posterior/accuracy', float('nan')):.2f}"
-             + (f", NMI vs the demos' hidden labels {nmi:.2f}" if nmi is not None else ""))
+    if gan.segment_stats:  # how the labelling of the demos (--segment) and g(i|s) came out
+        st = gan.segment_stats
+        (cfg.out / "segment.json").write_text(json.dumps(st, indent=1))
+        nmi = st.get("segment_nmi")
+        _say(f"labels of the demos ({cfg.segment_mode})"
+             + (f": NMI vs their hidden labels {nmi:.2f} (scoring only)" if nmi is not None else "")
+             + (f"; g(i|s) held-out accuracy {st['prior/heldout_accuracy']:.2f}, entropy at the demos' starts "
+                f"{st['prior/start_entropy']:.2f} (log K = {st['prior/log_k']:.2f})" if "prior/log_k" in st else ""))
     lib = gan.to_library()
     lib.save(lib_dir)
     if cfg.eval_episodes:
@@ -252,6 +254,11 @@ def cmd_compose(cfg: ComposeConfig) -> Path:
     sw = summary.get("manual_switch", {})
     if "manual_switch_success" in sw:
         _say(f"manual switch on the same episodes: success {sw['manual_switch_success']:.2f}")
+    ls = summary.get("learned_switch", {})
+    if "learned_switch_success" in ls:
+        _say(f"learned switch (argmax g(i|s), switching where the option ends) on the same episodes: success "
+             f"{ls['learned_switch_success']:.2f}, both options in {ls['both_options_in_successes'] or 0:.2f} "
+             "of its successes")
     _say(f"agent: {cfg.out / 'agent'}   summary: {cfg.out / 'summary.json'}   "
          f"tensorboard: tensorboard --logdir {cfg.out / 'tb'}")
     return cfg.out / "agent"
@@ -325,12 +332,13 @@ def cmd_run(cfg: RunConfig) -> Path:
     base = read_config_file(cfg.config) if cfg.config else {}
     libs = []
     todo: list[dict[str, Any]] = []
-    runs = [("intention", cfg.lambda_i)] + ([("gail", 0.0)] if cfg.baseline else [])
-    for pos, (tag, lam) in enumerate(runs):
+    runs = [(cfg.prior, cfg.lambda_i, cfg.prior)] + {"paper": [("paper", cfg.lambda_i, "uniform")],
+                                                      "gail": [("gail", 0.0, "uniform")], "none": []}[cfg.baseline]
+    for pos, (tag, lam, prior) in enumerate(runs):
         run_dir = out / f"discover_{tag}"
         resume = cfg.resume and (run_dir / "checkpoint.pt").exists()
         values = {**base, "demos": str(demos), "out": str(run_dir), "env": cfg.env, "env_kwargs": json.dumps(kw),
-                  "intentions": cfg.intentions, "lambda_i": lam, "steps": cfg.steps, "seed": cfg.seed,
+                  "intentions": cfg.intentions, "lambda_i": lam, "prior": prior, "steps": cfg.steps, "seed": cfg.seed,
                   "generator": cfg.generator, "eval_episodes": cfg.eval_episodes, "resume": resume,
                   "bc_steps": cfg.bc_steps,
                   "force": True if not resume else cfg.force, "progress_position": pos}

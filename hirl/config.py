@@ -21,8 +21,10 @@ Generator = Literal["ppo", "trpo", "sac"]
 RewardForm = Literal["gail", "logd", "logit"]
 TaskReward = Literal["sparse", "shaped"]
 VecEnvKind = Literal["dummy", "subproc"]
-BCCodes = Literal["posterior", "policy"]
-Segment = Literal["none", "gmm"]
+BCCodes = Literal["posterior", "policy", "segment"]
+Segment = Literal["episodes", "switches", "none", "gmm"]
+Prior = Literal["state", "uniform"]
+OptionNets = Literal["separate", "shared"]
 
 
 @dataclass
@@ -107,12 +109,31 @@ class DiscoverConfig:
     bc_steps: int = 0
     """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off). With lambda_I > 0
     it fits a mixture over the intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart)."""
-    segment: Segment = "none"
-    """Unsupervised segmentation behind the warm start (categorical intentions, lambda_I > 0): none = the
-    warm start fits a mixture over the intentions (EM); gmm = a K-component Gaussian mixture over the
-    standardised expert (s, a) pairs segments them first, the warm start clones each pair into its
-    component's intention and the posterior is pre-trained on the components (no labels: it groups pairs
-    by where they lie in state-action space). With lambda_I = 0 both are plain BC of the whole mixture."""
+    prior: Prior = "state"
+    """How the intention is drawn in the policy's rollouts (categorical, lambda_I > 0): state = from a learned
+    g(i|s) at each reset and again where the running option ends (g(i|s) < --termination), g fitted to the
+    intentions the E-step infers on the demo episodes (hirl.options.prior); uniform = the paper's: uniform,
+    once per episode, independent of the state, over shuffled pairs. lambda_I = 0 (GAIL) is always uniform."""
+    segment: Segment | None = None
+    """Labels of the demo pairs behind the warm start, the posterior's pre-training, g and the BC term (no
+    hidden labels read; categorical, lambda_I > 0). episodes = hard EM with one intention per demo episode
+    (demos of one skill each); switches = hard EM with Viterbi segments inside each demo (demos that chain
+    skills); gmm = a Gaussian mixture over the standardised (s, a) pairs; none = no labels (the warm start
+    fits a mixture over the intentions). Default: episodes with --prior state, none with --prior uniform."""
+    option_networks: OptionNets | None = None
+    """ppo/trpo, categorical: separate = one actor network per intention (each option fitted on its own pairs
+    only: what it does outside its region owes nothing to the others' data); shared = SB3's one MLP with the
+    code as an input (the paper's). Default: separate with --prior state, shared otherwise."""
+    termination: float = 0.1
+    """--prior state: an option ends where g(its intention | s) drops below this (0 = never ends)."""
+    explore: float = 0.0
+    """--prior state: share of training episodes whose intention is drawn uniformly and kept to the end, so
+    every option also acts outside the region g gives it; there the discriminator's term is off and only the
+    intention cost (a posterior that also learns the demos' labels) rewards it, meant to teach an option not to do
+    another option's skill. 0 = off (the default: on the gripper-pusher 0.2 did not keep the push option from
+    grasping; see docs/results.md)."""
+    switch_cost: float = 20.0
+    """--segment switches: nats a switch of intention costs inside one demo in the Viterbi E-step."""
     bc_coef: float = 0.5
     """Weight of a behaviour-cloning term in the generator's actor loss (0 = off: the paper's method). Every
     gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
@@ -124,12 +145,11 @@ class DiscoverConfig:
     """Add the BC term at every k-th generator gradient step only, with k times the weight (fewer BC calls:
     the term's cost is per call)."""
     bc_codes: BCCodes | None = None
-    """Which intention a BC pair trains (lambda_I > 0; default: posterior for categorical intentions, policy
-    for continuous ones -- Reacher-2, 2M steps: both targets covered on 3 of 3 seeds with policy, 0 of 2
-    with posterior at 1M): posterior = argmax p(i|s,a) (continuous: the posterior mean); policy = the
-    intention whose current policy explains the expert action best, argmax_i pi(a|s,i) (hard EM: where the
-    demos are bimodal at a state, each mode goes to the intention already closer to it; continuous: the
-    best of 5 code values per dimension)."""
+    """Which intention a BC pair trains (lambda_I > 0; default: segment where --segment labels the demos,
+    else posterior for categorical intentions and policy for continuous ones): segment = the pair's label
+    from --segment; posterior = argmax p(i|s,a) (continuous: the posterior mean); policy = the intention whose
+    current policy explains the expert action best, argmax_i pi(a|s,i) (hard EM; continuous: the best of 5
+    code values per dimension)."""
     bc_coef_end: float | None = None
     """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
     checkpoint_every: int = 50_000
@@ -160,11 +180,20 @@ class DiscoverConfig:
         need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
         need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
         need(self.vec_env in ("dummy", "subproc"), "vec_env", f"dummy or subproc, got {self.vec_env!r}")
-        need(self.segment in ("none", "gmm"), "segment", f"none or gmm, got {self.segment!r}")
-        need(self.segment == "none" or not self.continuous, "segment",
-             "gmm segments into K categories; use it without --continuous")
-        need(self.bc_codes in (None, "posterior", "policy"), "bc_codes",
-             f"posterior or policy, got {self.bc_codes!r}")
+        need(self.prior in ("state", "uniform"), "prior", f"state or uniform, got {self.prior!r}")
+        need(self.segment in (None, "episodes", "switches", "none", "gmm"), "segment",
+             f"episodes, switches, none or gmm, got {self.segment!r}")
+        need(self.segment in (None, "none") or not self.continuous, "segment",
+             f"{self.segment} segments into K categories; use it without --continuous (or --segment none)")
+        need(self.bc_codes in (None, "posterior", "policy", "segment"), "bc_codes",
+             f"posterior, policy or segment, got {self.bc_codes!r}")
+        need(self.bc_codes != "segment" or self.segment_mode not in ("none",), "bc_codes",
+             "segment codes need labels of the demos: pass --segment episodes, switches or gmm")
+        need(0 <= self.termination < 1, "termination", f"must be in [0, 1), got {self.termination}")
+        need(0 <= self.explore < 1, "explore", f"must be in [0, 1), got {self.explore}")
+        need(self.option_networks != "separate" or (not self.continuous and self.generator != "sac"),
+             "option_networks", "separate networks need categorical intentions and ppo or trpo")
+        need(self.switch_cost >= 0, "switch_cost", f"must be >= 0, got {self.switch_cost}")
         need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
         need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
              f"{self.reward_form!r}")
@@ -188,6 +217,32 @@ class DiscoverConfig:
 
     def env_kwargs_dict(self) -> dict[str, Any] | None:
         return None if self.env_kwargs is None else parse_env_kwargs(self.env_kwargs)
+
+    @property
+    def latent(self) -> bool:
+        """Whether the run has latent structure beyond GAIL: categorical intentions with lambda_I > 0."""
+        return self.lambda_i > 0 and not self.continuous
+
+    @property
+    def segment_mode(self) -> str:
+        """--segment as it applies: its default resolved, none where the run has no latent structure."""
+        if self.continuous or self.lambda_i <= 0:
+            return "none"
+        if self.segment is None:
+            return "episodes" if self.prior == "state" else "none"
+        return self.segment
+
+    @property
+    def separate_networks(self) -> bool:
+        """Whether the policy has one actor network per intention (--option-networks, default resolved)."""
+        if self.continuous or self.generator == "sac":
+            return False
+        return (self.option_networks or ("separate" if self.state_prior else "shared")) == "separate"
+
+    @property
+    def state_prior(self) -> bool:
+        """Whether rollouts draw the intention from a learned g(i|s) (needs demo labels to fit g on)."""
+        return self.prior == "state" and self.latent and self.segment_mode != "none"
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -263,6 +318,10 @@ class DemosConfig:
     """Skills to include (default: all)."""
     end_on_success: tuple[int, ...] = ()
     """Skills whose demos stop once their success test holds (e.g. the gripper-pusher's grasp: 0)."""
+    chain: bool = False
+    """Full-task demos: every demo chains the skills' experts on the env's full task (each until its success
+    test holds; the gripper-pusher's grasp then push from the table). Where it switched is recorded only in
+    hidden per-step labels, for scoring. Discover them with --segment switches."""
     keep_failed: bool = False
     """Keep expert episodes that fail their skill's test (each demo records its success); by default they
     are replaced by new episodes. For experts still in training, e.g. the humanoid's."""
@@ -387,6 +446,11 @@ class ComposeConfig:
     """PPO entropy coefficient."""
     policy_hidden: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the high-level (and flat) policy and value networks."""
+    prior_init: int = 20
+    """Options with a state-dependent prior g(i|s): episodes of the task run by g's own choice (argmax g at each
+    decision) whose decision states warm-start the high-level policy (behaviour cloning towards argmax g)
+    before PPO, where g's choices solve the task in at least half of them; their env steps count in --steps.
+    0 = off (PPO from scratch)."""
     flat_baseline: bool = False
     """Also train flat PPO from scratch on the same task with the same env-step budget (in --out/flat)."""
     eval_episodes: int = 100
@@ -408,6 +472,7 @@ class ComposeConfig:
                 raise ConfigError(f"{key}: {msg}")
 
         need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
+        need(self.prior_init >= 0, "prior_init", f"must be >= 0, got {self.prior_init}")
         need(self.option_steps >= 1, "option_steps", f"must be >= 1, got {self.option_steps}")
         need(self.reward in ("sparse", "shaped"), "reward", f"sparse or shaped, got {self.reward!r}")
         for key in ("n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "torch_threads"):
@@ -450,7 +515,8 @@ the grasps; measured in the README)."""
 
 @dataclass
 class RunConfig:
-    """The main job: demos -> discover (with the intention cost and the λ_I = 0 baseline) -> compose -> report."""
+    """The main job: demos -> discover (options with state-dependent intentions, beside the paper's
+    configuration) -> compose -> report."""
 
     env: str = "hirl/GripperPusher-v0"
     """Gymnasium env id (the Reacher job: --env hirl/MultiReacher-v0 --env-kwargs '{"num_targets": 2}')."""
@@ -464,7 +530,10 @@ class RunConfig:
     intentions: int = 2
     """Categorical intentions K."""
     lambda_i: float = 0.5
-    """Intention-cost weight of the main run (the baseline uses 0)."""
+    """Intention-cost weight of the main run and of the paper-configuration baseline (GAIL uses 0)."""
+    prior: Prior = "state"
+    """How the main run draws its intentions (see `hirl discover --help`): state (g(i|s) fitted to the E-step's
+    labels of the demo episodes) or uniform (the paper's)."""
     steps: int = 150_000
     """Env steps per discover run."""
     bc_steps: int = 3_000
@@ -476,8 +545,9 @@ class RunConfig:
     """RL learner of the policy."""
     seed: int = 0
     """Random seed."""
-    baseline: bool = True
-    """Also run the λ_I = 0 GAIL baseline."""
+    baseline: Literal["paper", "gail", "none"] = "paper"
+    """The discover run beside the main one, same demos, seed and budget: paper = the paper's configuration
+    (intention uniform once per episode over shuffled pairs, same λ_I); gail = λ_I 0; none."""
     parallel: bool = True
     """Run the two discover runs side by side in two processes (one core each)."""
     eval_episodes: int = 100

@@ -10,6 +10,7 @@ Layout (compatible with robomimic's HDF5 convention)::
     /data/demo_0/next_obs (T, obs_dim)
     /data/demo_0/actions  (T, act_dim) float
     /data/demo_0/rewards  (T,)   /data/demo_0/dones (T,)
+    /data/demo_0/labels   (T,)   optional: the hidden skill of every step (demos that chain skills)
     /data/demo_0          attrs: num_samples, skill (hidden label, scoring only), skill_name, seed
 
 robomimic writes ``obs`` as a group ``obs/<key>``; such files are read by concatenating the keys named
@@ -18,8 +19,9 @@ robosuite env that hirl defines (``GripperPusher``: e.g. teleoperated demos conv
 for its gymnasium id, with the env's own observation keys and its robosuite kwargs translated
 (:func:`hirl.envs.robosuite_alias`).
 
-Training only ever sees :meth:`DemoSet.shuffled_pairs`: state-action pairs with no time order and no
-label. The labels stay in the :class:`DemoSet` for scoring.
+Training sees the state-action pairs and which demo each came from (``episode``: pairs follow each other in
+time within a demo, which the E-step of :mod:`hirl.options.segmentation` uses), never a label: the hidden
+skill labels stay in the :class:`DemoSet` for scoring. The paper's configuration uses the pairs alone.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ class DemoSet:
     labels: np.ndarray
     """(N,) int hidden skill label of each pair (-1 if unknown); for scoring only."""
     episode: np.ndarray
-    """(N,) int index of the demo each pair came from; for scoring only."""
+    """(N,) int index of the demo each pair came from (pairs of one demo are contiguous, in time order)."""
     skill_names: tuple[str, ...]
     env_id: str
     env_kwargs: dict[str, Any] = field(default_factory=dict)
@@ -114,6 +116,7 @@ def collect_demos(
     skills: list[int] | None = None,
     only_successful: bool = True,
     end_on_success: tuple[int, ...] = (),
+    chain: bool = False,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
     """Roll out the env's experts, skills in turn, and return the demos (dicts of arrays and labels).
@@ -123,9 +126,18 @@ def collect_demos(
     experts that keep failing are an error); without it every episode is kept, its ``success`` recorded.
     Demos of the skills in ``end_on_success`` stop at the first step where the skill's success test holds
     (a chained skill such as the gripper-pusher's grasp is over once done; what follows is the next skill's).
+
+    ``chain``: every demo is the env's full task (``FULL_TASK``, e.g. the gripper-pusher's grasp then push
+    from the table, ending when the task succeeds) done by the experts in turn, each until its skill's success
+    test holds; the demo records
+    nothing about where it switched except the hidden per-step ``labels`` (scoring only). A demo is kept when
+    the task succeeds.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if chain:
+        return _collect_chains(env_id, episodes=episodes, env_kwargs=env_kwargs, seed=seed,
+                               only_successful=only_successful, progress=progress)
     env = gym.make(env_id, **(env_kwargs or {}))
     base = skill_info(env)
     names = base.skill_names
@@ -180,6 +192,53 @@ def collect_demos(
     return demos
 
 
+def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | None, seed: int,
+                    only_successful: bool, progress: bool) -> list[dict[str, Any]]:
+    """Full-task demos: the experts of the skills in order, each until its success test holds."""
+    from hirl.envs import full_task_of
+
+    task = full_task_of(env_id)
+    if task is None:
+        raise HirlError(f"{env_id} has no chained full task (FULL_TASK on the env class): --chain needs one")
+    env = gym.make(env_id, **{**(env_kwargs or {}), **task, "terminate_on_success": True})
+    base = skill_info(env)
+    names = base.skill_names
+    rng = np.random.default_rng(seed)
+    demos: list[dict[str, Any]] = []
+    attempt = 0
+    bar = tqdm(total=episodes, desc=f"chained demos {env_id}", disable=not progress, unit="ep")
+    while len(demos) < episodes:
+        if attempt > 10 * episodes + 100:
+            raise HirlError(f"{env_id}: the chained experts keep failing the full task ({len(demos)} of {episodes} "
+                            f"demos after {attempt} episodes); keep failed episodes too with --keep-failed")
+        ep_seed = seed + attempt
+        attempt += 1
+        experts = [base.make_expert(k, rng) for k in range(len(names))]
+        obs, _ = env.reset(seed=ep_seed)
+        rec: dict[str, list[Any]] = {"obs": [], "next_obs": [], "actions": [], "rewards": [], "dones": [], "labels": []}
+        done, phase = False, 0
+        info: dict[str, Any] = {}
+        while not done:
+            action = experts[phase](obs)
+            nxt, reward, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            for key, v in (("obs", obs), ("next_obs", nxt), ("actions", action), ("rewards", float(reward)),
+                           ("dones", bool(terminated)), ("labels", phase)):
+                rec[key].append(v)
+            obs = nxt
+            if phase < len(names) - 1 and bool(info["skill_success"][phase]):
+                phase += 1
+        success = bool(info.get("is_success", False))
+        if only_successful and not success:
+            continue
+        demos.append({**{k: np.asarray(v) for k, v in rec.items()}, "skill": -1, "skill_name": "chain",
+                      "seed": ep_seed, "success": success})
+        bar.update(1)
+    bar.close()
+    env.close()
+    return demos
+
+
 def write_demos(
     path: str | os.PathLike[str],
     demos: list[dict[str, Any]],
@@ -200,15 +259,18 @@ def write_demos(
         f.attrs["skill_names"] = json.dumps(list(names))
         f.attrs["observation_space"] = json.dumps(describe_space(env.observation_space))
         f.attrs["action_space"] = json.dumps(describe_space(env.action_space))
-        f.attrs["demo_skills"] = json.dumps(sorted({int(d["skill"]) for d in demos}))
+        chained = any("labels" in d for d in demos)
+        f.attrs["demo_skills"] = json.dumps(list(range(len(names))) if chained else
+                                            sorted({int(d["skill"]) for d in demos}))
         data = f.create_group("data")
         data.attrs["env_args"] = json.dumps(
             {"env_name": env_id, "env_kwargs": env_kwargs or {}, "type": "hirl"})
         total = 0
         for i, d in enumerate(demos):
             g = data.create_group(f"demo_{i}")
-            for key in ("obs", "next_obs", "actions", "rewards", "dones"):
-                g.create_dataset(key, data=d[key], compression="gzip", compression_opts=4)
+            for key in ("obs", "next_obs", "actions", "rewards", "dones", "labels"):
+                if key in d:
+                    g.create_dataset(key, data=d[key], compression="gzip", compression_opts=4)
             g.attrs["num_samples"] = len(d["actions"])
             g.attrs["skill"] = int(d["skill"])
             g.attrs["skill_name"] = str(d["skill_name"])
@@ -314,9 +376,18 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
             if names and not -1 <= skill < len(names):
                 raise DemoFileError(p, f"skill label {skill} outside 0..{len(names) - 1}", demo=name,
                                     key="attrs['skill']")
+            if "labels" in g:  # a chained demo: its hidden skill per step
+                step_labels = np.asarray(g["labels"][()])
+                if step_labels.shape != (len(act),) or not np.issubdtype(step_labels.dtype, np.integer) or (
+                        names and not ((step_labels >= -1) & (step_labels < len(names))).all()):
+                    raise DemoFileError(p, f"expected {len(act)} integer skill labels in -1..{len(names) - 1}, got "
+                                        f"shape {step_labels.shape} dtype {step_labels.dtype}", demo=name, key="labels",
+                                        fix="store one hidden skill index per step, or drop the labels dataset")
+            else:
+                step_labels = np.full(len(act), skill, dtype=np.int64)
             obs_l.append(obs.astype(np.float32))
             act_l.append(act.astype(np.float32))
-            lab_l.append(np.full(len(act), skill, dtype=np.int64))
+            lab_l.append(step_labels.astype(np.int64))
             ep_l.append(np.full(len(act), i, dtype=np.int64))
         labels = np.concatenate(lab_l)
         if names and np.all(labels >= 0):

@@ -23,11 +23,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from gymnasium.envs.registration import load_env_creator
 from scipy.optimize import linear_sum_assignment
 from sklearn.metrics import normalized_mutual_info_score
 from tqdm.auto import tqdm
 
+from hirl.envs import full_task_of
 from hirl.envs.base import skill_info
 from hirl.options.library import OptionLibrary
 
@@ -201,16 +201,51 @@ def matched_accuracy(pred: np.ndarray, truth: np.ndarray) -> float:
 
 
 def segmentation_scores(library: OptionLibrary, obs: np.ndarray, actions: np.ndarray,
-                        labels: np.ndarray) -> dict[str, float]:
-    with torch.no_grad():
-        pred = library.posterior.predict(torch.as_tensor(obs), torch.as_tensor(actions)).numpy()
+                        labels: np.ndarray, episode: np.ndarray | None = None) -> dict[str, Any]:
+    """NMI and matched accuracy of the library's labelling of the demo pairs against their hidden labels.
+
+    ``segmentation_*``: the labelling the library's method makes -- per pair by argmax p(i|s,a) (the paper's),
+    or, for a library trained on labelled demo episodes (``--segment episodes`` / ``switches``) and given the
+    pairs' ``episode`` ids, one intention per episode / a Viterbi path per episode. ``pair_*``: always argmax
+    p(i|s,a) per pair, for comparison."""
     if not library.intention.categorical:
         from sklearn.cluster import KMeans
 
+        with torch.no_grad():
+            pred = library.posterior.predict(torch.as_tensor(obs), torch.as_tensor(actions)).numpy()
         k = len(np.unique(labels))
         pred = KMeans(n_clusters=k, n_init=4, random_state=0).fit_predict(pred.reshape(len(pred), -1))
-    return {"segmentation_nmi": float(normalized_mutual_info_score(labels, pred)),
-            "segmentation_accuracy": matched_accuracy(pred, labels)}
+        return {"segmentation_nmi": float(normalized_mutual_info_score(labels, pred)),
+                "segmentation_accuracy": matched_accuracy(pred, labels)}
+    pair = library.segment(obs, actions)
+    out: dict[str, Any] = {"pair_nmi": float(normalized_mutual_info_score(labels, pair)),
+                           "pair_accuracy": matched_accuracy(pair, labels)}
+    mode = library.config.get("segment") or "none"
+    if episode is not None and mode in ("episodes", "switches"):
+        cost = float(library.config.get("switch_cost", 20.0)) if mode == "switches" else None
+        pred = library.segment(obs, actions, episode, switch_cost=cost)
+        out.update({"segmentation_nmi": float(normalized_mutual_info_score(labels, pred)),
+                    "segmentation_accuracy": matched_accuracy(pred, labels), "segmentation_by": mode})
+        if mode == "switches":
+            out["median_boundary_error"] = boundary_error(pred, labels, episode)
+    else:
+        out.update({"segmentation_nmi": out["pair_nmi"], "segmentation_accuracy": out["pair_accuracy"],
+                    "segmentation_by": "pairs"})
+    return out
+
+
+def boundary_error(pred: np.ndarray, truth: np.ndarray, episode: np.ndarray) -> float | None:
+    """Median over the demos' true switches of the steps to the nearest predicted switch in the same demo
+    (a demo with no predicted switch counts its length)."""
+    from hirl.options.segmentation import episode_bounds
+
+    errs: list[int] = []
+    for s, e in episode_bounds(np.asarray(episode)):
+        t_true = np.flatnonzero(np.diff(truth[s:e]) != 0) + 1
+        t_pred = np.flatnonzero(np.diff(pred[s:e]) != 0) + 1
+        for t in t_true:
+            errs.append(int(np.abs(t_pred - t).min()) if len(t_pred) else e - s)
+    return float(np.median(errs)) if errs else None
 
 
 def normalized_returns(returns: np.ndarray, expert: list[float], random: list[float]) -> np.ndarray:
@@ -270,7 +305,7 @@ def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, det
         "train_env_steps": library.history.get("env_steps"), "train_wall_time_s": library.history.get("wall_time"),
     }
     if demos is not None:
-        metrics.update(segmentation_scores(library, demos.obs, demos.actions, demos.labels))
+        metrics.update(segmentation_scores(library, demos.obs, demos.actions, demos.labels, demos.episode))
     return metrics
 
 
@@ -296,20 +331,18 @@ def format_table(m: dict[str, Any]) -> str:
                  f"{m['min_normalized_return']:.2f}   generation NMI {m['generation_nmi']:.2f}"
                  f"   behaviour NMI {m.get('behaviour_nmi', float('nan')):.2f}")
     if "segmentation_nmi" in m:
-        lines.append(f"segmentation of the demos by p(i|s,a): NMI {m['segmentation_nmi']:.2f}, "
-                     f"matched accuracy {m['segmentation_accuracy']:.2f}")
+        by = {"episodes": "per demo episode", "switches": "Viterbi per demo"}.get(m.get("segmentation_by", ""),
+                                                                                  "per pair")
+        lines.append(f"segmentation of the demos ({by}): NMI {m['segmentation_nmi']:.2f}, "
+                     f"matched accuracy {m['segmentation_accuracy']:.2f}"
+                     + (f"   per pair by p(i|s,a): NMI {m['pair_nmi']:.2f}" if "pair_nmi" in m else ""))
     return "\n".join(lines)
 
 
 def full_task_kwargs(env: OptionLibrary | str) -> dict[str, Any] | None:
     """The env kwargs of the env's full task (``FULL_TASK`` on the env class: the gripper-pusher's grasp
     then push from the table), or None for envs whose skills are not chained. ``env``: an id or a library."""
-    env_id = env if isinstance(env, str) else env.env_id
-    # read off the env class: building a robosuite env only to look at a class attribute costs ~0.5 s
-    entry = gym.spec(env_id).entry_point
-    cls = load_env_creator(entry) if isinstance(entry, str) else entry
-    task = getattr(cls, "FULL_TASK", None)
-    return None if task is None else dict(task)
+    return full_task_of(env if isinstance(env, str) else env.env_id)
 
 
 def matched_intentions(library: OptionLibrary) -> list[int]:
@@ -320,6 +353,57 @@ def matched_intentions(library: OptionLibrary) -> list[int]:
         raise ValueError(f"option library {library.path}: no intention matched to every skill in its metrics; "
                          "run `hirl evaluate` on it first")
     return [int(g) for g in got]
+
+
+def _chain_on_task(library: OptionLibrary, first: Any, switch: Any, *, episodes: int, seed: int,
+                   deterministic: bool, task: dict[str, Any], desc: str, progress: bool) -> dict[str, Any]:
+    """Run the library's options on the full task in lockstep waves: ``first(obs) -> option`` at a reset,
+    then after every env step ``switch(obs, option, info) -> option``. Returns success, switch counts and
+    the option each step ran (episode 0)."""
+    envs = [library.make_env(**task) for _ in range(min(episodes, MAX_PARALLEL_ENVS))]
+    success = np.zeros(episodes, bool)
+    switches = np.zeros(episodes, int)
+    first_switch = np.full(episodes, -1)
+    used = np.zeros((episodes, max(1, library.num_options)), bool)
+    trace: list[int] = []
+    bar = tqdm(total=episodes, desc=desc, unit="ep", disable=not progress, leave=False)
+    for start in range(0, episodes, len(envs)):
+        wave = list(range(start, min(start + len(envs), episodes)))
+        obs = np.stack([envs[w].reset(seed=seed + e)[0] for w, e in enumerate(wave)])
+        option = [int(first(obs[w])) for w in range(len(wave))]
+        alive = np.ones(len(wave), bool)
+        t = 0
+        while alive.any():
+            codes = np.stack([library.intention.encode(o) for o in option])
+            actions = library.act_codes(obs, codes, deterministic=deterministic)
+            for w in np.flatnonzero(alive):
+                e = wave[w]
+                used[e, option[w]] = True
+                if e == 0:
+                    trace.append(option[w])
+                o, _, term, trunc, info = envs[w].step(actions[w])
+                obs[w] = o
+                success[e] = bool(info.get("is_success", False))
+                if term or trunc:
+                    alive[w] = False
+                    continue
+                nxt = int(switch(o, option[w], info))
+                if nxt != option[w]:
+                    switches[e] += 1
+                    if first_switch[e] < 0:
+                        first_switch[e] = t
+                    option[w] = nxt
+            t += 1
+        bar.update(len(wave))
+    bar.close()
+    for env in envs:
+        env.close()
+    both = used.all(1)
+    return {"success": float(success.mean()), "episodes": episodes, "seed": seed, "task": task,
+            "switched_fraction": float((switches > 0).mean()),
+            "mean_switch_step": float(first_switch[first_switch >= 0].mean()) if (first_switch >= 0).any() else None,
+            "all_options_in_successes": float(both[success].mean()) if success.any() else None,
+            "trace_episode_0": trace}
 
 
 def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30_000, deterministic: bool = True,
@@ -334,35 +418,48 @@ def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30
     if task is None:
         raise ValueError(f"{library.env_id} has no chained full task (no FULL_TASK on the env)")
     plan = [matched_intentions(library)[k] for k in order]
-    envs = [library.make_env(**task) for _ in range(min(episodes, MAX_PARALLEL_ENVS))]
-    switched_at = np.full(episodes, -1)
-    success = np.zeros(episodes, bool)
-    bar = tqdm(total=episodes, desc="manual switch", unit="ep", disable=not progress, leave=False)
-    for start in range(0, episodes, len(envs)):  # waves that reuse the envs, as in run_policy_batch
-        wave = list(range(start, min(start + len(envs), episodes)))
-        obs = np.stack([envs[w].reset(seed=seed + e)[0] for w, e in enumerate(wave)])
-        phase = np.zeros(len(wave), int)
-        alive = np.ones(len(wave), bool)
-        t = 0
-        while alive.any():
-            codes = np.stack([library.intention.encode(plan[p]) for p in phase])
-            actions = library.act_codes(obs, codes, deterministic=deterministic)
-            for w in np.flatnonzero(alive):
-                e = wave[w]
-                o, _, term, trunc, info = envs[w].step(actions[w])
-                obs[w] = o
-                if phase[w] < len(order) - 1 and info["skill_success"][order[phase[w]]]:
-                    phase[w] += 1
-                    switched_at[e] = t
-                success[e] = bool(info.get("is_success", False))
-                if term or trunc:
-                    alive[w] = False
-            t += 1
-        bar.update(len(wave))
-    bar.close()
-    for env in envs:
-        env.close()
-    return {"manual_switch_success": float(success.mean()), "manual_switch_episodes": episodes,
+
+    def switch(obs: np.ndarray, option: int, info: dict[str, Any]) -> int:
+        phase = plan.index(option)
+        if phase < len(order) - 1 and info["skill_success"][order[phase]]:
+            return plan[phase + 1]
+        return option
+
+    r = _chain_on_task(library, lambda obs: plan[0], switch, episodes=episodes, seed=seed,
+                       deterministic=deterministic, task=task, desc="manual switch", progress=progress)
+    return {"manual_switch_success": r["success"], "manual_switch_episodes": episodes,
             "manual_switch_seed": seed, "manual_switch_plan": plan, "manual_switch_task": task,
-            "switched_fraction": float((switched_at >= 0).mean()),
-            "mean_switch_step": float(switched_at[switched_at >= 0].mean()) if (switched_at >= 0).any() else None}
+            "switched_fraction": r["switched_fraction"], "mean_switch_step": r["mean_switch_step"]}
+
+
+def learned_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 10_000, deterministic: bool = True,
+                   env_kwargs: dict[str, Any] | None = None, progress: bool = False) -> dict[str, Any]:
+    """The options chained by their own prior, with no high-level training: at a reset run argmax g(.|s);
+    where the running option ends (g(its intention | s) < the library's termination) run argmax g(.|s)."""
+    if library.prior is None:
+        raise ValueError(f"option library {library.path}: no state-dependent prior (trained with --prior uniform)")
+    task = full_task_kwargs(library) if env_kwargs is None else dict(env_kwargs)
+    if task is None:
+        raise ValueError(f"{library.env_id} has no chained full task (no FULL_TASK on the env)")
+
+    def switch(obs: np.ndarray, option: int, info: dict[str, Any]) -> int:
+        p = library.prior_probs(obs)
+        return int(p.argmax()) if p[option] < library.termination else option
+
+    r = _chain_on_task(library, lambda obs: int(library.prior_probs(obs).argmax()), switch, episodes=episodes,
+                       seed=seed, deterministic=deterministic, task=task, desc="learned switch", progress=progress)
+    return {"learned_switch_success": r["success"], "learned_switch_episodes": episodes, "learned_switch_seed": seed,
+            "learned_switch_task": task, "switched_fraction": r["switched_fraction"],
+            "mean_switch_step": r["mean_switch_step"], "both_options_in_successes": r["all_options_in_successes"],
+            "plan_episode_0": _runs(r["trace_episode_0"])}
+
+
+def _runs(trace: list[int]) -> list[list[int]]:
+    """``[option, steps]`` runs of a per-step option trace."""
+    out: list[list[int]] = []
+    for o in trace:
+        if out and out[-1][0] == o:
+            out[-1][1] += 1
+        else:
+            out.append([o, 1])
+    return out

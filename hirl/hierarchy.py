@@ -282,6 +282,8 @@ def evaluate_agent(agent: Agent, *, episodes: int = 100, seed: int = 10_000, det
         k = agent.library.num_options
         out["option_use"] = [float(np.mean([p == i for p in flat])) if flat else 0.0 for i in range(k)]
         out["first_option"] = [float(np.mean([s[0] == i for s in picks if s])) for i in range(k)]
+        wins = [seq for seq, ok in zip(picks, success, strict=True) if ok]
+        out["option_in_successes"] = [float(np.mean([i in seq for seq in wins])) if wins else 0.0 for i in range(k)]
         out["example_plan"] = picks[0]
     return out
 
@@ -292,6 +294,9 @@ def format_agent_table(m: dict[str, Any]) -> str:
     if "option_use" in m:
         lines.append("option use " + "  ".join(f"{i}: {u:.2f}" for i, u in enumerate(m["option_use"]))
                      + f"   first option {m['first_option']}   plan of episode 0: {m['example_plan']}")
+    if "option_in_successes" in m:
+        lines.append("share of successful episodes that ran each option: "
+                     + "  ".join(f"{i}: {u:.2f}" for i, u in enumerate(m["option_in_successes"])))
     return "\n".join(lines)
 
 
@@ -414,11 +419,63 @@ class _Run:
         self.learner._last_obs = self.venv.reset()  # type: ignore[assignment]
         self.learner._last_episode_starts = np.ones(self.cfg.n_envs, dtype=bool)
 
+    def warm_start_from_prior(self, episodes: int, steps: int = 500) -> dict[str, Any]:
+        """Behaviour-clone the high-level policy towards argmax g(.|s) on the decision states of ``episodes``
+        task episodes run by that choice (seeds ``seed + 50000 ..``; fewer where they would spend more than a
+        tenth of the budget), if those choices solve the task in at
+        least half of them (g knows where options start, not always the task's order: where every option
+        may start alike, its argmax at the start is arbitrary). Their env steps count in the budget."""
+        lib = self.library
+        assert lib is not None and lib.prior is not None
+        env = full_task_env(self.env_id, self.env_kwargs, reward=self.cfg.reward)
+        opt_env = OptionEnv(env, lib, option_steps=self.cfg.option_steps)
+        states, targets, wins = [], [], 0
+        cap = max(1, self.budget // 10)  # at most a tenth of the budget (at least one episode)
+        for e in range(episodes):
+            if e and self.env_steps >= cap:
+                episodes = e
+                break
+            obs, _ = opt_env.reset(seed=self.cfg.seed + 50_000 + e)
+            done, info = False, {}
+            while not done:
+                choice = int(lib.prior_probs(obs).argmax())
+                states.append(np.asarray(obs, np.float32))
+                targets.append(choice)
+                obs, _, term, trunc, info = opt_env.step(choice)
+                self.env_steps += int(info["option_steps"])
+                done = term or trunc
+            wins += bool(info.get("is_success", False))
+        opt_env.close()
+        rate = wins / max(1, episodes)
+        out: dict[str, Any] = {"episodes": episodes, "decisions": len(states), "env_steps": self.env_steps,
+                               "success_of_g_choices": rate, "used": rate >= 0.5}
+        self.history["prior_init"] = [out]
+        if rate < 0.5:
+            return out
+        policy = self.learner.policy
+        x = torch.as_tensor(np.stack(states))
+        y = torch.as_tensor(targets)
+        adam = torch.optim.Adam(policy.parameters(), lr=1e-3)
+        gen = torch.Generator().manual_seed(self.cfg.seed)
+        for _ in range(steps):
+            b = torch.randint(0, len(x), (min(256, len(x)),), generator=gen)
+            loss = -policy.get_distribution(x[b]).log_prob(y[b]).mean()
+            adam.zero_grad()
+            loss.backward()
+            adam.step()
+        with torch.no_grad():
+            pred = policy.get_distribution(x).mode()
+            out["bc_accuracy"] = float((pred == y).float().mean())
+        return out
+
     def learn(self, *, resume: bool, callback: BaseCallback | None = None) -> Agent:
         if resume:
             if not self.checkpoint_path.exists():
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
             self.load_checkpoint()
+        elif self.kind == "hierarchical" and self.cfg.prior_init and self.library is not None \
+                and self.library.prior is not None and self.library.intention.categorical:
+            self.warm_start_from_prior(self.cfg.prior_init)
         if self.env_steps < self.budget:
             cb = _ComposeCallback(self, progress=self.cfg.progress)
             self._t0 = time.time()
@@ -497,6 +554,11 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
     if cfg.eval_episodes:
         summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
                                                          progress=cfg.progress)
+        if lib.prior is not None:
+            from hirl.evaluate import learned_switch
+
+            summary["learned_switch"] = learned_switch(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
+                                                       progress=cfg.progress)
     atomic_write_bytes(out / "summary.json", json.dumps(summary, indent=1).encode())
     return agents
 

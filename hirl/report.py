@@ -35,7 +35,8 @@ COLORS = list(plt.get_cmap("tab10").colors)  # type: ignore[attr-defined]
 
 def _label(lib: OptionLibrary) -> str:
     c = lib.config
-    parts = [f"λ_I={c.get('lambda_i')} ({lib.generator})"]
+    prior = "g(i|s)" if lib.prior is not None else "uniform p(i)"
+    parts = [f"λ_I={c.get('lambda_i')} ({lib.generator}, {prior})"]
     if c.get("bc_steps"):
         seg = c.get("segment", "none")
         parts.append(f"warm start {c['bc_steps']}" + (f" ({seg})" if seg != "none" else ""))
@@ -215,7 +216,8 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
             lines += ["```", format_table(lib.metrics), "```", ""]
             summary.append({"library": lib.path, **{k: lib.metrics.get(k) for k in (
                 "lambda_i", "coverage", "num_skills", "per_skill_success", "min_normalized_return",
-                "generation_nmi", "behaviour_nmi", "segmentation_nmi", "train_env_steps", "train_wall_time_s")}})
+                "generation_nmi", "behaviour_nmi", "segmentation_nmi", "pair_nmi", "success_matrix",
+                "matched_intention", "train_env_steps", "train_wall_time_s")}, "prior": lib.prior is not None})
         else:
             lines += ["(no metrics stored; run `hirl evaluate`)", ""]
     for title, p in figs:
@@ -251,6 +253,15 @@ def compose_section(compose_dir: Path, out: Path) -> list[str]:
     if "manual_switch_success" in sw:
         lines.append(f"| manual switch (intentions {sw['manual_switch_plan']}) | {sw['manual_switch_success']:.2f} | "
                      f"{sw['manual_switch_episodes']} (seeds {sw['manual_switch_seed']}..) | - | - |")
+    ls = summary.get("learned_switch", {})
+    if "learned_switch_success" in ls:
+        lines.append(f"| learned switch (argmax g(i|s), switching where an option ends) | "
+                     f"{ls['learned_switch_success']:.2f} | {ls['learned_switch_episodes']} (seeds "
+                     f"{ls['learned_switch_seed']}..) | - | - |")
+    h = summary.get("hierarchical", {})
+    if "option_in_successes" in h:
+        lines += ["", "Share of the composed agent's successful episodes that ran each option: "
+                  + ", ".join(f"{i}: {u:.2f}" for i, u in enumerate(h["option_in_successes"])) + "."]
     lines.append("")
     if Agent.is_agent_dir(compose_dir / "agent"):
         gif = agent_video(Agent.load(compose_dir / "agent"), out / "agent_episode.gif")

@@ -89,11 +89,13 @@ def test_main_job_runs_on_a_tiny_budget(tmp_path):
                 "--eval-episodes", 2, "--compose-steps", 400, "--out", tmp_path / "main")
     assert r.returncode == 0, r.stderr
     summary = json.loads((tmp_path / "main" / "report" / "summary.json").read_text())
-    assert [s["lambda_i"] for s in summary] == [0.5, 0.0]
+    assert [s["lambda_i"] for s in summary] == [0.5, 0.5]  # state-dependent intentions, the paper's beside
+    assert (tmp_path / "main" / "discover_state" / "library").exists()
+    assert (tmp_path / "main" / "discover_paper" / "library").exists()
     assert (tmp_path / "main" / "report" / "final_positions.png").exists()
     # the point mass has a chained full task: the main job composes its options too, with both baselines
     comp = json.loads((tmp_path / "main" / "compose" / "summary.json").read_text())
-    assert {"hierarchical", "flat", "manual_switch"} <= set(comp)
+    assert {"hierarchical", "flat", "manual_switch", "learned_switch"} <= set(comp)
     assert comp["hierarchical"]["env_steps"] >= 400 and comp["flat"]["env_steps"] >= 400
     report = (tmp_path / "main" / "report" / "report.md").read_text()
     assert "Composition" in report and (tmp_path / "main" / "report" / "agent_episode.gif").exists()

@@ -147,7 +147,7 @@ def test_compose_runs_an_extra_callback_in_each_training(pm_library, tmp_path):
             return True
 
     cb = Counter()
-    agents = compose(ComposeConfig(library=pm_library, out=tmp_path / "c", steps=500, option_steps=5,
+    agents = compose(ComposeConfig(library=pm_library, out=tmp_path / "c", steps=500, option_steps=5, prior_init=0,
                                    flat_baseline=True, eval_episodes=0, progress=False), callback=cb)
     # it saw every step of both trainings, hierarchical first, in env steps
     assert cb.env_steps == [agents["hierarchical"].training["env_steps"], agents["flat"].training["env_steps"]]

@@ -1,4 +1,6 @@
-"""The method's acceptance test on the toy: the intention cost separates the modes, plain GAIL does not.
+"""The method's acceptance tests on the toy.
+
+1. The paper's configuration (``prior="uniform"``): the intention cost separates the modes, plain GAIL does not.
 
 Point mass with two goals (left, right), 100 unlabelled expert demos (50 per goal, shuffled pairs).
 Same code, same seed, same budget (150k env steps, about 45 s each on 2 cores); only λ_I differs.
@@ -9,11 +11,13 @@ This fails if the intention cost is removed or broken (the λ_I > 0 run then is 
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
-from hirl.evaluate import score
+from hirl.envs.pointmass import PointMassEnv
+from hirl.evaluate import learned_switch, score
 from hirl.options.trainer import IntentionGAN
 
 
@@ -26,7 +30,7 @@ def _run(demos, tmp_path, lam):
     # the settings this test was measured with (gamma/normalisation as before the Reacher defaults)
     cfg = DiscoverConfig(demos=demos, out=tmp_path / f"lam{lam}", lambda_i=lam, steps=150_000, seed=2,
                          n_steps=512, gamma=0.99, normalize_obs=False, log_std_init=-0.5, noise_anneal=0.8,
-                         noise_end=0.05, disc_hidden=(64, 64), disc_updates=4, bc_coef=0.0,
+                         noise_end=0.05, disc_hidden=(64, 64), disc_updates=4, bc_coef=0.0, prior="uniform",
                          progress=False,
                          eval_episodes=0)
     gan = IntentionGAN(config=cfg, demos=load_demos(demos)).learn()
@@ -44,3 +48,38 @@ def test_intention_cost_separates_and_gail_collapses(demos, tmp_path):
     assert m_gail["coverage"] < 2, m_gail["success_matrix"]
     # the paper's collapse sign: the baseline's posterior cannot tell its intentions apart
     assert gan_gail.history.posterior_loss[-1] > 3 * gan_info.history.posterior_loss[-1]
+
+
+@pytest.fixture(scope="module")
+def staged_demos(demo_file_factory):
+    # goal-0 demos end on arrival, as the gripper-pusher's grasp demos end once grasped
+    return demo_file_factory("pm_staged100.hdf5", "hirl/PointMass-v0", 100, env_kwargs={"start": "staged"},
+                             end_on_success=(0,))
+
+
+def _run_staged(demos, tmp_path, prior):
+    cfg = DiscoverConfig(demos=demos, out=tmp_path / prior, lambda_i=0.5, steps=30_000, seed=0, bc_steps=1000,
+                         prior=prior, progress=False, eval_episodes=0)
+    gan = IntentionGAN(config=cfg, demos=load_demos(demos)).learn()
+    lib = gan.to_library()
+    return lib, score(lib, episodes=20, demos=load_demos(demos))
+
+
+@pytest.mark.timeout(900)
+def test_state_dependent_intentions_split_skills_the_state_decides(staged_demos, tmp_path):
+    """Point mass whose two skills start apart (home -> goal 0, goal 0 -> goal 1), as the gripper-pusher's
+    grasp and push do. The E-step on the demo episodes and g(i|s) split them into two options, each of which
+    does its own skill only; the paper's uniform per-episode intention, same demos, seed and budget, does not
+    label the demos by skill. Fails if the E-step or the prior is broken."""
+    lib, m_state = _run_staged(staged_demos, tmp_path, "state")
+    S = np.asarray(m_state["success_matrix"])
+    p = m_state["matched_intention"]
+    assert S[p[0], 0] >= 0.9 and S[p[1], 1] >= 0.9, S
+    assert S[p[0], 1] <= 0.1 and S[p[1], 0] <= 0.1, S  # each option does its own skill only
+    assert m_state["segmentation_nmi"] >= 0.9
+    # chained by g alone on the full task (home -> goal 0 -> goal 1): start where g says, switch where it ends
+    lib.save_metrics(m_state)
+    chain = learned_switch(lib, episodes=20, env_kwargs={**lib.env_kwargs, **PointMassEnv.FULL_TASK})
+    assert chain["learned_switch_success"] >= 0.9 and chain["both_options_in_successes"] == 1.0, chain
+    _, m_paper = _run_staged(staged_demos, tmp_path, "uniform")
+    assert m_paper["segmentation_nmi"] < 0.7, m_paper

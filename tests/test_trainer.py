@@ -20,7 +20,7 @@ from hirl.options.trainer import IntentionGAN
 def _cfg(tmp_path, demos, **kw):
     base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
                 eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
-                bc_coef=0.0)  # the paper's loop; the BC term has its own tests
+                bc_coef=0.0, prior="uniform")  # the paper's loop; the BC term and the state prior have their own tests
     base.update(kw)
     return DiscoverConfig(**base)
 
@@ -59,7 +59,7 @@ def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos):
 
     real = reward_mod.relabel_rollout
 
-    def capture(buf, fn, values, dones):
+    def capture(buf, fn, values, dones, off_prior=None):
         before = buf.rewards.copy()
         real(buf, spy, values, dones)
         seen["delta"] = buf.rewards - before

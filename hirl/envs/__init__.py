@@ -57,7 +57,20 @@ def robosuite_alias(name: str) -> tuple[str, tuple[str, ...], Callable[[dict[str
         return "hirl/GripperPusher-v0", OBS_KEYS, from_robosuite_kwargs
     return None
 
+def full_task_of(env_id: str) -> dict[str, Any] | None:
+    """The env kwargs of an env's chained full task (``FULL_TASK`` on its class: the gripper-pusher's grasp
+    then push from the table, the point mass's goal 0 then goal 1), or None where skills are not chained."""
+    from gymnasium.envs.registration import load_env_creator
+
+    # read off the env class: building a robosuite env only to look at a class attribute costs ~0.5 s
+    entry = gym.spec(env_id).entry_point
+    cls = load_env_creator(entry) if isinstance(entry, str) else entry
+    task = getattr(cls, "FULL_TASK", None)
+    return None if task is None else dict(task)
+
+
 if "robosuite" in sys.modules:  # robosuite already loaded: make robosuite.make("GripperPusher") work too
     import hirl.envs.gripper_pusher  # noqa: F401
 
-__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "register_envs", "robosuite_alias", "skill_info"]
+__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "full_task_of", "register_envs", "robosuite_alias",
+           "skill_info"]

@@ -7,6 +7,11 @@ it succeeds when the mass ends within ``success_radius`` of it.
 
 Observation: ``[x, y, vx, vy, g1x, g1y, ..., gKx, gKy]``; action: acceleration in ``[-1, 1]^2``.
 
+``start="staged"`` makes the skills' states disjoint, as the gripper-pusher's are (block on the table / in
+the hand): skill 0 starts at rest near a home point below the circle's centre, skill ``k > 0`` at rest near
+goal ``k - 1``, so the state says which skill is due. A reset draws one of those starts at random;
+``reset(options={"start": k})`` picks skill ``k``'s. The chained task then starts at home.
+
 ``task="sequence"`` is the toy's chained full task (the gripper-pusher's grasp-then-push in miniature, for
 composition tests): visit goal 0, then reach goal 1; the reward is 1 on the step it succeeds
 (``info["is_success"]``), ``info["shaped_reward"]`` is minus the distance to the goal due next, and
@@ -43,6 +48,7 @@ class PointMassEnv(gym.Env):
         damping: float = 0.5,
         accel: float = 3.0,
         task: str | None = None,
+        start: str = "origin",
         terminate_on_success: bool = False,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (96, 96),
@@ -64,6 +70,10 @@ class PointMassEnv(gym.Env):
         if task == "sequence" and num_goals < 2:
             raise ValueError("task='sequence' needs num_goals >= 2")
         self.task = task
+        if start not in ("origin", "staged"):
+            raise ValueError(f"start must be 'origin' or 'staged', got {start!r}")
+        self.start = start
+        self.current_start = 0
         self.terminate_on_success = bool(terminate_on_success)
         self._visited = False
         self.render_mode = render_mode
@@ -104,6 +114,15 @@ class PointMassEnv(gym.Env):
         else:
             self._goals = self._even_goals()
         self._pos = rng.uniform(-0.1, 0.1, size=2)
+        if self.start == "staged":
+            stage = (options or {}).get("start")
+            if stage is None:
+                stage = 0 if self.task == "sequence" else int(rng.integers(self.num_goals))
+            if not 0 <= int(stage) < self.num_goals:
+                raise ValueError(f"options['start'] must be a skill index 0..{self.num_goals - 1}, got {stage!r}")
+            self.current_start = int(stage)
+            home = np.array([0.0, -self.goal_radius]) if stage == 0 else self._goals[int(stage) - 1]
+            self._pos = self._pos + home
         self._vel = np.zeros(2)
         self._t = 0
         self._visited = False
@@ -131,6 +150,11 @@ class PointMassEnv(gym.Env):
             reward, terminated = float(done), done and self.terminate_on_success
         truncated = self._t >= self.horizon and not terminated
         return self._obs(), reward, terminated, truncated, info
+
+    def skill_reset_options(self, skill: int) -> dict[str, Any]:
+        """Each skill's own start (``start="staged"``); every skill starts alike otherwise."""
+        k = check_skill(skill, self.skill_names)
+        return {"start": k} if self.start == "staged" else {}
 
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
         """A PD controller towards goal ``skill`` whose actions mostly stay inside the bounds."""

@@ -1,17 +1,22 @@
 """Latent intentions: their distribution p(i) and the wrapper that feeds i to the policy.
 
-The intention is drawn once per episode and appended to the observation the *policy* sees
-(``[s, code(i)]``, ``code`` = one-hot for categorical, the value itself for continuous). The
-discriminator and the posterior take ``s`` only, by slicing the first ``obs_dim`` entries.
+The intention is appended to the observation the *policy* sees (``[s, code(i)]``, ``code`` = one-hot for
+categorical, the value itself for continuous). The discriminator and the posterior take ``s`` only, by
+slicing the first ``obs_dim`` entries. Without a prior (the paper's configuration) it is drawn once per
+episode from the uniform p(i); with a state-dependent prior g(i|s) (:mod:`hirl.options.prior`) it is drawn
+from g(.|s_0) at a reset and again wherever the running one ends (g(i|s) < ``termination``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+PriorCallable = Callable[[np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -77,22 +82,51 @@ class IntentionSpace:
 
 
 class IntentionWrapper(gym.Wrapper):
-    """Draws i ~ p(i) at each reset and appends its code to the observation.
+    """Draws the intention, appends its code to the observation.
 
-    ``reset(options={"intention": i})`` fixes the intention for that episode (an index for
-    categorical, values for continuous) -- that is how options are executed and evaluated.
+    ``prior=None``: i ~ p(i) (uniform) at each reset, kept for the episode. ``prior=g`` (categorical only; a
+    function from a state to K probabilities): i ~ g(.|s_0) at a reset; after each step, if g(i|s) <
+    ``termination`` the option has left its region and the next i ~ g(.|s) (``info["intention_switched"]``).
+    ``explore``: with a prior, the share of episodes whose intention is drawn uniformly instead and kept to the
+    end (``info["off_prior"]`` on their steps): each option also acts where it would not be chosen.
+    ``reset(options={"intention": i})`` fixes the intention for that episode, with no termination -- that is
+    how options are executed and evaluated.
     """
 
-    def __init__(self, env: gym.Env, space: IntentionSpace):
+    def __init__(self, env: gym.Env, space: IntentionSpace, *, prior: PriorCallable | None = None,
+                 termination: float = 0.1, explore: float = 0.0):
         super().__init__(env)
         box = env.observation_space
         if not isinstance(box, gym.spaces.Box) or len(box.shape) != 1:
             raise TypeError(f"IntentionWrapper needs a flat Box observation space, got {box}")
+        if prior is not None and not space.categorical:
+            raise ValueError("a state-dependent intention prior needs categorical intentions")
         self.space = space
         self.obs_dim = int(box.shape[0])
         self.observation_space = space.augment(box)  # type: ignore[assignment]
         self._rng = np.random.default_rng()
         self.code = space.sample(self._rng)
+        self.prior, self.termination, self.explore = prior, float(termination), float(explore)
+        self._fixed = False
+        self._off_prior = False
+        self.intention = int(self.code.argmax()) if space.categorical else -1
+
+    def set_prior(self, prior: PriorCallable | None, termination: float | None = None,
+                  explore: float | None = None) -> None:
+        """Replace g (used by training after its E-step and when a checkpoint is loaded)."""
+        self.prior = prior
+        if termination is not None:
+            self.termination = float(termination)
+        if explore is not None:
+            self.explore = float(explore)
+
+    def _draw(self, obs: np.ndarray) -> np.ndarray:
+        if self.prior is None:
+            return self.space.sample(self._rng)
+        p = np.asarray(self.prior(obs), np.float64)
+        k = int(self._rng.choice(self.space.num_intentions, p=p / p.sum()))
+        self.intention = k
+        return self.space.encode(k)
 
     def _obs(self, obs: np.ndarray) -> np.ndarray:
         return np.concatenate([obs, self.code.astype(obs.dtype)])
@@ -103,12 +137,26 @@ class IntentionWrapper(gym.Wrapper):
         options = dict(options or {})
         fixed = options.pop("intention", None)
         obs, info = self.env.reset(seed=seed, options=options or None)
-        self.code = self.space.sample(self._rng) if fixed is None else self.space.encode(fixed)
+        self._fixed = fixed is not None
+        self._off_prior = (self.prior is not None and not self._fixed and self.explore > 0
+                           and bool(self._rng.random() < self.explore))
+        if self._off_prior:
+            self.code = self.space.sample(self._rng)
+        else:
+            self.code = self._draw(obs) if fixed is None else self.space.encode(fixed)
+        if self.space.categorical:
+            self.intention = int(self.code.argmax())
         info["intention"] = self.code.copy()
         return self._obs(obs), info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
+        if self._off_prior:
+            info["off_prior"] = True
+        elif self.prior is not None and not self._fixed and not (terminated or truncated):
+            if float(self.prior(obs)[self.intention]) < self.termination:
+                self.code = self._draw(obs)
+                info["intention_switched"] = True
         return self._obs(obs), reward, terminated, truncated, info
 
     def get_rng_state(self) -> dict[str, Any]:

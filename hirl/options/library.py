@@ -4,7 +4,8 @@ On disk, a directory::
 
     library.json   format, env id and kwargs, spaces, intention space, generator, policy kwargs,
                    skill names, the discover config, metrics
-    weights.pt     tensors only (policy, discriminator, posterior), loaded with weights_only=True
+    weights.pt     tensors only (policy, discriminator, posterior and, where the intention depends on the
+                   state, the prior g(i|s)), loaded with weights_only=True
     history.json   what training logged (for the report)
 
 Later stages (``hirl compose``, ``hirl evaluate``, ``hirl report``) load it with
@@ -21,12 +22,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
+from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.sac.policies import SACPolicy
 
 from hirl.checkpoint import atomic_write_bytes, load_checkpoint, read_json_meta, save_checkpoint
 from hirl.errors import CheckpointError
-from hirl.options.intention import IntentionSpace, IntentionWrapper
+from hirl.options.intention import IntentionSpace
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.spaces import describe_space, space_str, spaces_match
 
@@ -44,11 +45,12 @@ def _box(desc: dict[str, Any]) -> gym.spaces.Box:
 def build_policy(generator: str, obs_space: gym.spaces.Box, act_space: gym.spaces.Box,
                  policy_kwargs: dict[str, Any]) -> BasePolicy:
     """An untrained SB3 policy of the generator's class (weights are loaded separately)."""
-    from hirl.options.trainer import sb3_policy_kwargs
+    from hirl.options.trainer import policy_class_of, sb3_policy_kwargs
 
     kw = sb3_policy_kwargs(policy_kwargs)
     if generator in ("ppo", "trpo"):
-        return ActorCriticPolicy(obs_space, act_space, lambda _: 0.0, **kw)
+        cls = policy_class_of(policy_kwargs)
+        return cls(obs_space, act_space, lambda _: 0.0, **kw)
     if generator == "sac":
         return SACPolicy(obs_space, act_space, lambda _: 0.0, **kw)
     raise CheckpointError(f"unknown generator {generator!r} in option library")
@@ -61,7 +63,8 @@ class OptionLibrary:
                  policy_kwargs: dict[str, Any], policy: BasePolicy, discriminator: Discriminator,
                  posterior: IntentionPosterior, observation_space: gym.spaces.Box, action_space: gym.spaces.Box,
                  skill_names: tuple[str, ...], config: dict[str, Any], metrics: dict[str, Any] | None = None,
-                 history: dict[str, Any] | None = None, path: str | None = None):
+                 history: dict[str, Any] | None = None, path: str | None = None, prior: Any = None,
+                 termination: float = 0.0):
         self.env_id, self.env_kwargs, self.intention = env_id, dict(env_kwargs), intention
         self.generator, self.policy_kwargs = generator, dict(policy_kwargs)
         self.policy, self.discriminator, self.posterior = policy, discriminator, posterior
@@ -71,6 +74,10 @@ class OptionLibrary:
         self.metrics = dict(metrics or {})
         self.history = dict(history or {})
         self.path = path
+        self.prior = prior
+        """g(i|s), an :class:`~hirl.options.prior.IntentionPrior` (None: the paper's uniform p(i))."""
+        self.termination = float(termination)
+        """An option ends where g(its intention | s) drops below this (with a prior)."""
         self.freeze()
 
     # -- construction ----------------------------------------------------------------------------------
@@ -88,16 +95,24 @@ class OptionLibrary:
                                   num_intentions=gan.posterior.num_intentions,
                                   continuous_dim=gan.posterior.continuous_dim)
         post.load_state_dict(gan.posterior.state_dict())
-        return cls(env_id=gan.env_id, env_kwargs=gan.env_kwargs, intention=gan.space, generator=gan.config.generator,
+        prior = None
+        if gan.prior is not None:
+            from hirl.options.prior import IntentionPrior
+
+            prior = IntentionPrior(gan.obs_dim, gan.space.num_intentions, gan.prior.hidden)
+            prior.load_state_dict(gan.prior.state_dict())
+        return cls(prior=prior, termination=gan.config.termination if prior is not None else 0.0,
+                   env_id=gan.env_id, env_kwargs=gan.env_kwargs, intention=gan.space, generator=gan.config.generator,
                    policy_kwargs=pk, policy=policy, discriminator=disc, posterior=post,
                    observation_space=gan.env_observation_space, action_space=gan.env_action_space,
-                   skill_names=gan.demos.skill_names, config=gan.config.to_dict(),
+                   skill_names=gan.demos.skill_names,
+                   config={**gan.config.to_dict(), "segment": gan.config.segment_mode},
                    history={**gan.history.to_dict(), "wall_time": gan.wall_time,
-                            "env_steps": int(gan.learner.num_timesteps)})
+                            "env_steps": int(gan.learner.num_timesteps), "segment_stats": gan.segment_stats})
 
     def freeze(self) -> None:
         """Options are frozen: no gradients, eval mode."""
-        for net in (self.policy, self.discriminator, self.posterior):
+        for net in (self.policy, self.discriminator, self.posterior, *([self.prior] if self.prior is not None else [])):
             net.eval()
             for p in net.parameters():
                 p.requires_grad_(False)
@@ -129,8 +144,31 @@ class OptionLibrary:
         """The library's env (its recorded kwargs, overridable), unwrapped by intentions."""
         return gym.make(self.env_id, **{**self.env_kwargs, **env_kwargs})
 
-    def make_intention_env(self) -> IntentionWrapper:
-        return IntentionWrapper(self.make_env(), self.intention)
+    def prior_probs(self, obs: np.ndarray) -> np.ndarray:
+        """g(.|s) for env observation(s) ``obs`` (uniform for a library without a prior)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if self.prior is None:
+            k = max(1, self.num_options)
+            return np.full((*obs.shape[:-1], k), 1.0 / k)
+        return self.prior.probs(obs)
+
+    def segment(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray | None = None,
+                *, switch_cost: float | None = None) -> np.ndarray:
+        """The intention of each demo pair: argmax p(i|s,a) per pair (``episode`` None, the paper's measure);
+        with ``episode`` ids, one intention per episode (the most likely under sum_t log p(i|s_t,a_t)), or with
+        ``switch_cost`` a Viterbi path per episode that pays that many nats per switch."""
+        from hirl.options.segmentation import episode_bounds, viterbi
+
+        with torch.no_grad():
+            o, a = torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(actions, dtype=torch.float32)
+            logits = torch.log_softmax(self.posterior(o, a), -1).numpy()
+        if episode is None:
+            return logits.argmax(-1)
+        labels = np.empty(len(logits), np.int64)
+        for s, e in episode_bounds(np.asarray(episode)):
+            labels[s:e] = (viterbi(logits[s:e], switch_cost) if switch_cost is not None
+                           else int(logits[s:e].sum(0).argmax()))
+        return labels
 
     def check_env(self, env: gym.Env) -> None:
         """Refuse an env whose spaces differ from the library's, naming both."""
@@ -150,14 +188,17 @@ class OptionLibrary:
             "observation_space": describe_space(self.observation_space),
             "action_space": describe_space(self.action_space), "skill_names": list(self.skill_names),
             "config": self.config, "metrics": self.metrics,
+            "prior": None if self.prior is None else {**self.prior.spec(), "termination": self.termination},
         }
 
     def save(self, directory: str | os.PathLike[str]) -> Path:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        save_checkpoint(d / "weights.pt", {"policy": self.policy.state_dict(),
-                                           "discriminator": self.discriminator.state_dict(),
-                                           "posterior": self.posterior.state_dict()}, kind=WEIGHTS_KIND)
+        weights = {"policy": self.policy.state_dict(), "discriminator": self.discriminator.state_dict(),
+                   "posterior": self.posterior.state_dict()}
+        if self.prior is not None:
+            weights["prior"] = self.prior.state_dict()
+        save_checkpoint(d / "weights.pt", weights, kind=WEIGHTS_KIND)
         atomic_write_bytes(d / "history.json", json.dumps(self.history).encode())
         atomic_write_bytes(d / "library.json", json.dumps(self.meta(), indent=1).encode())
         self.path = str(d)
@@ -181,6 +222,15 @@ class OptionLibrary:
             generator = meta["generator"]
             pk = meta["policy_kwargs"]
             skill_names = tuple(meta["skill_names"])
+            prior_meta = meta.get("prior")
+            if prior_meta is not None:
+                from hirl.options.prior import IntentionPrior
+
+                prior = IntentionPrior(int(prior_meta["obs_dim"]), int(prior_meta["num_intentions"]),
+                                       tuple(int(h) for h in prior_meta["hidden"]))
+                termination = float(prior_meta["termination"])
+            else:
+                prior, termination = None, 0.0
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{meta_path}: missing or malformed field ({exc})") from None
         w = load_checkpoint(d / "weights.pt", kind=WEIGHTS_KIND)
@@ -195,6 +245,8 @@ class OptionLibrary:
             policy.load_state_dict(w["policy"])
             disc.load_state_dict(w["discriminator"])
             post.load_state_dict(w["posterior"])
+            if prior is not None:
+                prior.load_state_dict(w["prior"])
         except (RuntimeError, KeyError) as exc:
             raise CheckpointError(f"{d / 'weights.pt'}: weights do not match library.json ({exc})") from None
         history: dict[str, Any] = {}
@@ -206,7 +258,8 @@ class OptionLibrary:
         lib = cls(env_id=meta["env_id"], env_kwargs=meta.get("env_kwargs", {}), intention=intention,
                   generator=generator, policy_kwargs=pk, policy=policy, discriminator=disc, posterior=post,
                   observation_space=obs_space, action_space=act_space, skill_names=skill_names, config=cfg,
-                  metrics=meta.get("metrics", {}), history=history, path=str(d))
+                  metrics=meta.get("metrics", {}), history=history, path=str(d), prior=prior,
+                  termination=termination)
         if env is not None:
             lib.check_env(env)
         return lib

@@ -49,10 +49,15 @@ class LearnedReward:
         return torch.max(torch.min(actions, self.high), self.low)
 
     @torch.no_grad()
-    def __call__(self, policy_obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def __call__(self, policy_obs: torch.Tensor, actions: torch.Tensor,
+                 disc_weight: torch.Tensor | None = None) -> torch.Tensor:
+        """The reward of each row; ``disc_weight`` (0/1 per row) switches the discriminator's term off where
+        an option acts outside its prior's region (the demos show no such pairs to match)."""
         s, code = self.split(policy_obs.float())
         a = self.clip(actions.float())
         r_d = self.discriminator.reward(s, a, self.form)
+        if disc_weight is not None:
+            r_d = r_d * disc_weight
         r_i = self.posterior.reward(s, a, code)
         reward = r_d + self.lambda_i * r_i
         if not torch.isfinite(reward).all():
@@ -64,11 +69,16 @@ class LearnedReward:
 
 
 def relabel_rollout(buffer: RolloutBuffer, reward_fn: LearnedReward, last_values: torch.Tensor,
-                    dones: np.ndarray) -> None:
-    """Add the learned reward to a full rollout buffer and recompute returns and advantages."""
+                    dones: np.ndarray, off_prior: np.ndarray | None = None) -> None:
+    """Add the learned reward to a full rollout buffer and recompute returns and advantages (``off_prior``:
+    a (steps, envs) mask of the steps where D's term is off)."""
     obs = torch.as_tensor(buffer.observations.reshape(-1, buffer.observations.shape[-1]))
     act = torch.as_tensor(buffer.actions.reshape(-1, buffer.actions.shape[-1]))
-    learned = reward_fn(obs, act).numpy().reshape(buffer.rewards.shape)
+    if off_prior is None:
+        learned = reward_fn(obs, act).numpy().reshape(buffer.rewards.shape)
+    else:
+        weight = torch.as_tensor(1.0 - off_prior.reshape(-1), dtype=torch.float32)
+        learned = reward_fn(obs, act, weight).numpy().reshape(buffer.rewards.shape)
     buffer.rewards = buffer.rewards + learned.astype(buffer.rewards.dtype)
     buffer.compute_returns_and_advantage(last_values=last_values, dones=dones)
 

@@ -70,7 +70,18 @@ def policy_kwargs_of(config: DiscoverConfig, obs_dim: int | None = None) -> dict
         "net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
     if config.normalize_obs and obs_dim is not None:
         kw["features_extractor"] = {"name": "DemoNormalizedExtractor", "obs_dim": int(obs_dim)}
+    if config.separate_networks and obs_dim is not None:
+        kw["option_networks"] = {"obs_dim": int(obs_dim), "num_options": int(config.intentions)}
     return kw
+
+
+def policy_class_of(kw: dict[str, Any]) -> Any:
+    """The SB3 actor-critic policy class for JSON-able policy kwargs (one actor per option, or SB3's MLP)."""
+    if "option_networks" in kw:
+        from hirl.options.policies import OptionActorCriticPolicy
+
+        return OptionActorCriticPolicy
+    return ActorCriticPolicy
 
 
 def sb3_policy_kwargs(kw: dict[str, Any]) -> dict[str, Any]:
@@ -84,21 +95,26 @@ def sb3_policy_kwargs(kw: dict[str, Any]) -> dict[str, Any]:
             raise HirlError(f"unknown features extractor {fe!r}")
         out["features_extractor_class"] = DemoNormalizedExtractor
         out["features_extractor_kwargs"] = {"obs_dim": int(fe["obs_dim"])}
+    on = out.pop("option_networks", None)
+    if on is not None:
+        out["option_obs_dim"], out["num_options"] = int(on["obs_dim"]), int(on["num_options"])
     return out
 
 
 def build_learner(config: DiscoverConfig, venv: VecEnv, tb_dir: str | None, obs_dim: int) -> BaseAlgorithm:
+    pk = policy_kwargs_of(config, obs_dim)
+    policy_cls = policy_class_of(pk)
     common: dict[str, Any] = {"seed": config.seed, "device": "cpu", "verbose": 0, "tensorboard_log": tb_dir,
-                              "policy_kwargs": sb3_policy_kwargs(policy_kwargs_of(config, obs_dim)),
+                              "policy_kwargs": sb3_policy_kwargs(pk),
                               "gamma": config.gamma,
                               "learning_rate": config.learning_rate}
     if config.generator == "ppo":
-        return PPO("MlpPolicy", venv, n_steps=config.n_steps, batch_size=config.batch_size,
+        return PPO(policy_cls, venv, n_steps=config.n_steps, batch_size=config.batch_size,
                    n_epochs=config.n_epochs, gae_lambda=config.gae_lambda, ent_coef=config.ent_coef, **common)
     if config.generator == "trpo":
         from sb3_contrib import TRPO
 
-        return TRPO("MlpPolicy", venv, n_steps=config.n_steps, gae_lambda=config.gae_lambda,
+        return TRPO(policy_cls, venv, n_steps=config.n_steps, gae_lambda=config.gae_lambda,
                     batch_size=min(config.batch_size * 4, config.n_steps * config.n_envs), **common)
     if config.generator == "sac":
         return SAC("MlpPolicy", venv, buffer_size=config.buffer_size, batch_size=config.batch_size,
@@ -204,6 +220,8 @@ class IntentionGAN:
         self.wall_time = 0.0
         self._learn_t0: float | None = None
         self._callback: _GANCallback | None = None
+        self._prepared = False  # infer_structure + warm start done (once per run)
+        self._structured = False  # infer_structure done
         self.stop_requested = False
         """Set by SIGINT / SIGTERM during :meth:`learn` (or by the caller): stop at the next rollout boundary
         with the checkpoint written there (see :attr:`stopped`)."""
@@ -211,12 +229,18 @@ class IntentionGAN:
         """The env step of that checkpoint, once a stop happened."""
         self.bc_curve: list[float] = []
         self.segment_stats: dict[str, float] = {}
+        self.segment_labels: np.ndarray | None = None
+        """The demo pairs' intentions from ``--segment`` (None: no labelling)."""
+        self.prior: Any = None
+        """The state-dependent prior g(i|s) (an :class:`~hirl.options.prior.IntentionPrior`; None: uniform)."""
         self._bc_pending: list[torch.Tensor] = []  # BC losses since the last bc_stats (checked there)
         self._codes_cache: tuple[int, torch.Tensor] | None = None
+        self._segment_onehot: torch.Tensor | None = None
         self._posterior_version = 0  # bumped whenever the posterior's weights change
         # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
         self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
-        self._bc_mode = config.bc_codes or ("posterior" if self.space.categorical else "policy")
+        self._bc_mode = config.bc_codes or ("segment" if config.segment_mode in ("episodes", "switches") else
+                                            "posterior" if self.space.categorical else "policy")
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
             self._install_bc()
 
@@ -228,28 +252,66 @@ class IntentionGAN:
         high = torch.as_tensor(self.env_action_space.high)
         return 2.0 * (act - low) / (high - low) - 1.0
 
+    def infer_structure(self) -> dict[str, float]:
+        """Label the demo pairs (``--segment``: the E-step on the demo episodes, or a Gaussian mixture), fit the
+        state-dependent prior g(i|s) to the labels (``--prior state``) and hand it to the rollout envs. Called
+        once, before the warm start; a checkpoint keeps the result. Returns what it measured (the labels' NMI
+        with the demos' hidden labels is computed for the report only, never used)."""
+        c = self.config
+        mode = c.segment_mode
+        stats: dict[str, float] = {}
+        if mode in ("episodes", "switches"):
+            from hirl.options.segmentation import infer_intentions
+
+            seg = infer_intentions(self.demos.obs, self.demos.actions, self.demos.episode,
+                                   self.space.num_intentions, seed=c.seed, switches=mode == "switches",
+                                   switch_cost=c.switch_cost)
+            self.segment_labels = seg.labels
+            stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations)})
+        elif mode == "gmm":
+            from hirl.options.warmstart import gmm_segments
+
+            self.segment_labels = gmm_segments(self.demos.obs, self.demos.actions, self.space.num_intentions, c.seed)
+        if self.segment_labels is not None and (self.demos.labels >= 0).all():
+            from sklearn.metrics import normalized_mutual_info_score
+
+            stats["segment_nmi"] = float(normalized_mutual_info_score(self.demos.labels, self.segment_labels))
+        if c.state_prior and self.segment_labels is not None:
+            from hirl.options.prior import IntentionPrior
+
+            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, c.posterior_hidden)
+            stats.update(self.prior.fit(self.demos.obs, self.segment_labels, self.demos.episode, seed=c.seed))
+            self._push_prior()
+        self.segment_stats = stats
+        self._structured = True
+        return stats
+
+    def _push_prior(self) -> None:
+        fn = self.prior.numpy_fn() if self.prior is not None else None
+        self.venv.env_method("set_prior", fn, self.config.termination, self.config.explore)
+
     def warm_start(self) -> list[float]:
-        """The unsupervised BC warm start (``config.bc_steps``); mixture only when lambda_I > 0."""
+        """The unsupervised BC warm start (``config.bc_steps``): each pair cloned into its label's intention
+        where the demos are labelled (and the posterior pre-trained on the labels); else a mixture over the
+        intentions when lambda_I > 0, plain BC of every intention when lambda_I = 0."""
         from hirl.options.warmstart import warm_start
 
         c = self.config
+        if not self._structured:
+            self.infer_structure()
         policy = self.learner.policy
         params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
         opt = torch.optim.Adam(params, lr=1e-3)
         acts = self._policy_actions(self.expert_act).numpy()
-        labels = None
-        if c.segment == "gmm" and c.lambda_i > 0:
-            from hirl.options.warmstart import gmm_segments
-
-            labels = gmm_segments(self.demos.obs, self.demos.actions, self.space.num_intentions, c.seed)
-            self.pretrain_posterior(labels)
+        labels = self.segment_labels
+        if labels is not None:
+            self.segment_stats.update(self.pretrain_posterior(labels))
         self.bc_curve = warm_start(policy, opt, self.demos.obs, acts, self.space, labels=labels,
                                    mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size, rng=self.rng)
         return self.bc_curve
 
     def pretrain_posterior(self, labels: np.ndarray) -> dict[str, float]:
-        """Fit p(i|s,a) to a segmentation of the expert pairs (``bc_steps`` Adam steps); records how well the
-        segmentation matches the demos' hidden labels (reported only, never used) as ``segment_nmi``."""
+        """Fit p(i|s,a) to a labelling of the expert pairs (``bc_steps`` Adam steps)."""
         c = self.config
         code = torch.nn.functional.one_hot(torch.as_tensor(labels), self.space.num_intentions).float()
         stats: dict[str, float] = {}
@@ -260,11 +322,6 @@ class IntentionGAN:
             loss.backward()
             self.post_opt.step()
         self._posterior_version += 1
-        if (self.demos.labels >= 0).all():
-            from sklearn.metrics import normalized_mutual_info_score
-
-            stats["segment_nmi"] = float(normalized_mutual_info_score(self.demos.labels, labels))
-        self.segment_stats = stats
         return stats
 
     def bc_weight(self, step: int) -> float:
@@ -287,6 +344,8 @@ class IntentionGAN:
         c = self.config
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
         s, a = self.expert_obs[ei], self._policy_actions(self.expert_act[ei])
+        if c.lambda_i > 0 and self._bc_mode == "segment":
+            return torch.cat([s, self._segment_codes()[ei]], 1), a, 1
         if c.lambda_i > 0 and self._bc_mode == "posterior":
             return torch.cat([s, self._posterior_codes()[ei]], 1), a, 1
         m = len(self._bc_grid)
@@ -317,6 +376,8 @@ class IntentionGAN:
         if not self.space.categorical:
             raise HirlError("demo_assignments: only for categorical intentions")
         mode = codes or self._bc_mode
+        if mode == "segment":
+            return self._segment_codes().argmax(1).numpy()
         if mode == "posterior":  # the codes the BC term uses, cached per posterior update
             return self._posterior_codes().argmax(1).numpy()
         if mode != "policy":
@@ -331,6 +392,15 @@ class IntentionGAN:
                                    for c in range(k)], 1)
                 best[lo:lo + len(s)] = nll.argmin(1).numpy()
         return best
+
+    def _segment_codes(self) -> torch.Tensor:
+        """One-hot codes of the demo pairs' labels from ``--segment`` (computed once)."""
+        if self._segment_onehot is None:
+            if self.segment_labels is None:
+                raise HirlError("bc_codes 'segment' needs labels of the demos (--segment episodes, switches or gmm)")
+            self._segment_onehot = torch.nn.functional.one_hot(
+                torch.as_tensor(self.segment_labels), self.space.num_intentions).float()
+        return self._segment_onehot
 
     def _posterior_codes(self) -> torch.Tensor:
         """The posterior's code for every expert pair (one-hot argmax, or the mean for continuous codes),
@@ -484,9 +554,14 @@ class IntentionGAN:
             loss.backward()
             self.disc_opt.step()
             add(st)
+        anchor = self._segment_codes() if self.prior is not None else None
         for _ in range(c.posterior_updates):
             gi = self.rng.integers(0, n, size=min(c.disc_batch, n))
             loss, st = self.posterior.loss(s_all[gi], a_all[gi], code_all[gi])
+            if anchor is not None:  # the demos' labels too: what each option's skill looks like where it is due
+                ej = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=len(gi)))
+                e_loss, _ = self.posterior.loss(self.expert_obs[ej], self.expert_act[ej], anchor[ej])
+                loss = loss + e_loss
             if not torch.isfinite(loss):
                 raise NonFiniteError(f"posterior loss is {float(loss)} at env step {step}")
             self.post_opt.zero_grad()
@@ -530,8 +605,11 @@ class IntentionGAN:
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
             self.load_checkpoint(self.checkpoint_path)
         done = self.learner.num_timesteps
-        if not resume and done == 0 and c.bc_steps > 0:
-            self.warm_start()
+        if not resume and done == 0 and not self._prepared:
+            self._prepared = True
+            self.infer_structure()
+            if c.bc_steps > 0:
+                self.warm_start()
         remaining = c.steps - done if steps is None else min(int(steps), c.steps - done)
         if remaining > 0:
             if self._callback is None:  # one per trainer: chunks share its per-episode sums
@@ -585,6 +663,11 @@ class IntentionGAN:
                 "intention_wrappers": json.dumps(self.venv.env_method("get_rng_state")),
             },
         }
+        if self.segment_labels is not None:
+            payload["segment_labels"] = torch.as_tensor(self.segment_labels)
+            payload["segment_stats"] = json.dumps(self.segment_stats)
+        if self.prior is not None:
+            payload["prior"] = self.prior.state_dict()
         rb = getattr(self.learner, "replay_buffer", None)
         if isinstance(rb, RelabelingReplayBuffer):
             size = rb.buffer_size if rb.full else rb.pos
@@ -637,6 +720,21 @@ class IntentionGAN:
         self._callback = None  # the episodes restart, so do the callback's per-episode sums
         for i, st in enumerate(json.loads(rng["intention_wrappers"])):
             self.venv.env_method("set_rng_state", st, indices=[i])
+        self._prepared = self._structured = True
+        if "segment_labels" in ck:
+            labels = ck["segment_labels"].numpy()
+            if len(labels) != len(self.demos):
+                raise CheckpointError(f"{path}: its demo labels cover {len(labels)} pairs, the demos "
+                                      f"{len(self.demos)}: resume with the same --demos")
+            self.segment_labels = labels
+            self.segment_stats = json.loads(ck["segment_stats"])
+            self._segment_onehot = None
+        if "prior" in ck:
+            from hirl.options.prior import IntentionPrior
+
+            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, self.config.posterior_hidden)
+            self.prior.load_state_dict(ck["prior"])
+            self._push_prior()
         rb = getattr(self.learner, "replay_buffer", None)
         if isinstance(rb, RelabelingReplayBuffer) and "replay" in ck:
             r = ck["replay"]
@@ -679,6 +777,7 @@ class _GANCallback(BaseCallback):
         self.last_ckpt = 0
         self.last_disc = 0
         self.ep_returns: np.ndarray | None = None
+        self.off_prior: np.ndarray | None = None  # (n_steps, n_envs): rollout steps run outside g's choice
         self._on_policy = False
         self.halted = False
         """A stop was requested: the checkpoint was written at a rollout start and SB3's loop ends."""
@@ -720,6 +819,12 @@ class _GANCallback(BaseCallback):
                     h.episode_returns.append(ep[e].round(4).tolist())
                     h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
                     ep[e] = 0
+        if self._on_policy and gan.prior is not None:
+            buf = self.model.rollout_buffer  # type: ignore[attr-defined]
+            if self.off_prior is None or self.off_prior.shape != buf.rewards.shape:
+                self.off_prior = np.zeros(buf.rewards.shape, np.float32)
+            if buf.pos < len(self.off_prior):
+                self.off_prior[buf.pos] = [float(bool(info.get("off_prior"))) for info in infos]
         new_obs = self.locals.get("new_obs")
         if new_obs is not None and not np.isfinite(new_obs).all():
             raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
@@ -763,7 +868,11 @@ class _GANCallback(BaseCallback):
         act = buf.actions.reshape(-1, buf.actions.shape[-1])
         stats = gan.update_networks(obs, act, self.model.num_timesteps)
         try:
-            relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"])
+            off = self.off_prior
+            mask = off if gan.prior is not None and off is not None and off.any() else None
+            relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"], mask)
+            if self.off_prior is not None:
+                self.off_prior[:] = 0.0
         except NonFiniteError as exc:
             raise NonFiniteError(f"{exc} for the rollout that ended at env step {self.model.num_timesteps}") from None
         stats.update(gan.reward_fn.last_stats)

@@ -1,0 +1,82 @@
+"""An actor with one network per option: pi(a|s,i) = the i-th option's own MLP of s.
+
+With SB3's ``MlpPolicy`` every intention shares the actor's hidden layers and the code only enters as an
+input, so what an option does where its demos never go is an extrapolation of the *other* options' data:
+on the gripper-pusher, the push option, run from the table (never in its demos or its rollouts), opened
+the hand as the grasp option does there, and grasped the block (docs/results.md). With a network
+per option, each option's actor is fitted on its own pairs only (the BC codes and the rollouts of the
+state-dependent prior) and carries nothing of the others'.
+
+:class:`OptionActorCriticPolicy` is an :class:`~stable_baselines3.common.policies.ActorCriticPolicy` whose
+``_build_mlp_extractor`` (SB3's extension point) builds :class:`OptionMlpExtractor`: K actor MLPs on the env
+part of the features, combined by the one-hot code (the latent is the K blocks side by side, the running
+option's filled, the others 0, so the action layer's weights are per option too); the critic is one MLP
+on state and code, as before.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+
+class OptionMlpExtractor(nn.Module):
+    """K actor MLPs over ``features[:, :obs_dim]`` selected by ``features[:, obs_dim:obs_dim + K]``; one critic."""
+
+    def __init__(self, feature_dim: int, *, obs_dim: int, num_options: int, pi: list[int], vf: list[int],
+                 activation_fn: type[nn.Module]):
+        super().__init__()
+        if feature_dim < obs_dim + num_options:
+            raise ValueError(f"features of {feature_dim} numbers cannot hold a state of {obs_dim} and {num_options} "
+                             "option codes")
+        self.obs_dim, self.num_options = int(obs_dim), int(num_options)
+
+        def mlp(inp: int, sizes: list[int]) -> nn.Sequential:
+            layers: list[nn.Module] = []
+            for h in sizes:
+                layers += [nn.Linear(inp, h), activation_fn()]
+                inp = h
+            return nn.Sequential(*layers)
+
+        self.actors = nn.ModuleList([mlp(obs_dim, pi) for _ in range(num_options)])
+        self.critic = mlp(feature_dim, vf)
+        last_pi = pi[-1] if pi else obs_dim
+        self.latent_dim_pi = last_pi * num_options
+        self.latent_dim_vf = vf[-1] if vf else feature_dim
+
+    def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
+        s = features[..., : self.obs_dim]
+        code = features[..., self.obs_dim : self.obs_dim + self.num_options]
+        blocks = [code[..., k : k + 1] * net(s) for k, net in enumerate(self.actors)]
+        return torch.cat(blocks, dim=-1)
+
+    def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
+        return self.critic(features)
+
+
+class OptionActorCriticPolicy(ActorCriticPolicy):
+    """SB3's actor-critic policy with one actor network per option (see the module docstring)."""
+
+    def __init__(self, *args: Any, option_obs_dim: int, num_options: int, **kwargs: Any):
+        self.option_obs_dim, self.num_options = int(option_obs_dim), int(num_options)
+        super().__init__(*args, **kwargs)
+
+    def _build_mlp_extractor(self) -> None:
+        arch = self.net_arch
+        pi, vf = (list(arch.get("pi", [])), list(arch.get("vf", []))) if isinstance(arch, dict) else (
+            list(arch), list(arch))
+        self.mlp_extractor = OptionMlpExtractor(  # type: ignore[assignment]
+            self.features_dim, obs_dim=self.option_obs_dim,
+                                                num_options=self.num_options, pi=pi, vf=vf,
+                                                activation_fn=self.activation_fn)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(option_obs_dim=self.option_obs_dim, num_options=self.num_options)
+        return data

@@ -1,0 +1,95 @@
+"""The E-step (hirl.options.segmentation), the state-dependent prior (hirl.options.prior) and the intention
+wrapper that draws from it: labels found without labels, never read, and options that end where g says."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from sklearn.metrics import normalized_mutual_info_score as nmi
+
+from hirl.demos import load_demos
+from hirl.options.intention import IntentionSpace, IntentionWrapper
+from hirl.options.prior import IntentionPrior
+from hirl.options.segmentation import episode_bounds, infer_intentions, viterbi
+
+
+@pytest.fixture(scope="module")
+def staged(demo_file_factory):
+    """Point mass whose skills start apart (home -> goal 0, goal 0 -> goal 1): the state decides the skill."""
+    return load_demos(demo_file_factory("pm_staged60.hdf5", "hirl/PointMass-v0", 60, env_kwargs={"start": "staged"}))
+
+
+@pytest.fixture(scope="module")
+def alike(demo_file_factory):
+    """Point mass whose skills start alike (near the origin): the state at the start says nothing."""
+    return load_demos(demo_file_factory("pm60.hdf5", "hirl/PointMass-v0", 60))
+
+
+def test_episode_bounds():
+    assert episode_bounds(np.array([0, 0, 1, 1, 1, 5])) == [(0, 2), (2, 5), (5, 6)]
+    assert episode_bounds(np.array([], dtype=int)) == []
+
+
+def test_viterbi_pays_for_switches():
+    ll = np.zeros((10, 2))
+    ll[:5, 0] = 1.0
+    ll[5:, 1] = 1.0
+    assert viterbi(ll, switch_cost=0.5).tolist() == [0] * 5 + [1] * 5  # a switch that pays 5 nats is taken
+    assert len(set(viterbi(ll, switch_cost=6.0).tolist())) == 1  # one that costs more than it gains is not
+    ll[7, 0] = 1.5  # one odd step does not split a segment when switching costs more than it gains
+    assert viterbi(ll, switch_cost=2.0).tolist() == [0] * 5 + [1] * 5
+
+
+@pytest.mark.parametrize("which", ["staged", "alike"])
+def test_estep_finds_the_skills_without_their_labels(which, request):
+    d = request.getfixturevalue(which)
+    seg = infer_intentions(d.obs, d.actions, d.episode, 2, seed=0, fit_steps=150, restarts=1)
+    assert nmi(d.labels, seg.labels) > 0.95
+    # one intention per demo episode
+    for s, e in episode_bounds(d.episode):
+        assert len(set(seg.labels[s:e].tolist())) == 1
+    # the hidden labels are never read: permuted or deleted, the result is the same
+    for labels in (np.random.default_rng(0).permutation(d.labels), np.full_like(d.labels, -1)):
+        other = dataclasses.replace(d, labels=labels)
+        again = infer_intentions(other.obs, other.actions, other.episode, 2, seed=0, fit_steps=150, restarts=1)
+        np.testing.assert_array_equal(again.labels, seg.labels)
+
+
+def test_prior_is_sharp_where_the_state_decides_and_uniform_where_it_does_not(staged, alike):
+    for d, sharp in ((staged, True), (alike, False)):
+        g = IntentionPrior(d.obs.shape[1], 2)
+        st = g.fit(d.obs, d.labels, d.episode, seed=0)
+        if sharp:
+            assert st["prior/heldout_accuracy"] > 0.97 and st["prior/start_entropy"] < 0.15, st
+        else:  # which goal a demo heads for is not in its first state
+            assert st["prior/start_entropy"] > 0.8 * np.log(2), st
+        # numpy copy used by the rollout envs: the same function
+        np.testing.assert_allclose(g.numpy_fn()(d.obs[:50]), g.probs(d.obs[:50]), atol=1e-5)
+
+
+def test_wrapper_draws_from_the_prior_and_ends_options_where_it_says():
+    space = IntentionSpace(num_intentions=2)
+    env = gym.make("hirl/PointMass-v0")
+
+    def prior(obs):  # intention 0 on the left half-plane, 1 on the right
+        return np.array([1.0, 0.0]) if obs[0] < 0 else np.array([0.0, 1.0])
+
+    w = IntentionWrapper(env, space, prior=prior, termination=0.1)
+    obs, _ = w.reset(seed=2)  # starts left of x = 0
+    first = w.intention
+    assert first == (0 if obs[0] < 0 else 1)
+    switched = 0
+    for _ in range(30):  # push right: the option of the left half ends when the mass crosses x = 0
+        obs, _, _, _, info = w.step(np.array([1.0, 0.0], np.float32))
+        switched += bool(info.get("intention_switched"))
+        assert obs[-2:].tolist() == space.encode(w.intention).tolist()
+    assert first == 0 and w.intention == 1 and switched == 1
+    w.reset(seed=1, options={"intention": 0})  # a fixed intention runs to the end
+    for _ in range(30):
+        w.step(np.array([1.0, 0.0], np.float32))
+    assert w.intention == 0
+    with pytest.raises(ValueError, match="categorical"):
+        IntentionWrapper(env, IntentionSpace(num_intentions=0, continuous_dim=1), prior=prior)
