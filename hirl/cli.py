@@ -318,14 +318,13 @@ def cmd_report(cfg: ReportConfig) -> Path:
 
 def cmd_run(cfg: RunConfig) -> Path:
     from hirl.config import MAIN_JOB_KWARGS, parse_env_kwargs
+    from hirl.envs import full_task_of
 
     out = writable_dir(cfg.out, "--out")
     demos = out / "demos.hdf5"
     kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
     if not demos.exists() or cfg.force:
-        from hirl.evaluate import full_task_kwargs
-
-        chained = full_task_kwargs(cfg.env) is not None
+        chained = full_task_of(cfg.env) is not None
         cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
                               seed=cfg.seed, end_on_success=tuple(cfg.end_on_success) if chained else (),
                               force=True))
@@ -360,9 +359,7 @@ def cmd_run(cfg: RunConfig) -> Path:
         for v in todo:
             _discover_from_values(v)
     compose_dir = None
-    from hirl.evaluate import full_task_kwargs
-
-    if cfg.compose and full_task_kwargs(cfg.env) is not None:
+    if cfg.compose and full_task_of(cfg.env) is not None:
         compose_dir = out / "compose"
         done = (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume)
         if done:

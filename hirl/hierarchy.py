@@ -45,10 +45,10 @@ from hirl.checkpoint import (
     set_learner_parameters,
 )
 from hirl.config import ComposeConfig, parse_env_kwargs
+from hirl.envs import full_task_of
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
-from hirl.evaluate import full_task_kwargs
-from hirl.options.library import OptionLibrary, _box
-from hirl.spaces import describe_space
+from hirl.options.library import OptionLibrary
+from hirl.spaces import describe_space, space_from_description
 
 AGENT_KIND = "hirl-agent"
 CHECKPOINT_KIND = "hirl-compose-checkpoint"
@@ -69,7 +69,7 @@ class TaskReward(gym.Wrapper):
 
 def task_kwargs(env_id: str, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """The env's full-task kwargs (``FULL_TASK`` on its class) with early termination on success."""
-    task = full_task_kwargs(env_id)
+    task = full_task_of(env_id)
     if task is None:
         raise HirlError(f"{env_id} has no chained full task (no FULL_TASK on the env class) to compose options on")
     return {**task, "terminate_on_success": True, **(overrides or {})}
@@ -213,9 +213,9 @@ class Agent:
                               missing=f"{d}: not an agent (no agent.json); make one with `hirl compose`")
         try:
             kind = meta["agent"]
-            obs_space = _box(meta["observation_space"])
+            obs_space = space_from_description(meta["observation_space"])
             a = meta["action_space"]
-            act_space = gym.spaces.Discrete(int(a["n"])) if a["type"] == "Discrete" else _box(a)
+            act_space = gym.spaces.Discrete(int(a["n"])) if a["type"] == "Discrete" else space_from_description(a)
             hidden = tuple(int(h) for h in meta["policy_hidden"])
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"{meta_path}: missing or malformed field ({exc})") from None

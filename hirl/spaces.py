@@ -23,6 +23,14 @@ def describe_space(space: gym.Space) -> dict[str, Any]:
     raise TypeError(f"hirl supports Box and Discrete spaces, got {space!r}")
 
 
+def space_from_description(desc: dict[str, Any]) -> gym.spaces.Box:
+    """The Box space that :func:`describe_space` described (``None`` bounds read as NaN)."""
+    shape = tuple(desc["shape"])
+    low = np.array([np.nan if v is None else v for v in desc["low"]], dtype=np.float64).reshape(shape)
+    high = np.array([np.nan if v is None else v for v in desc["high"]], dtype=np.float64).reshape(shape)
+    return gym.spaces.Box(low.astype(desc["dtype"]), high.astype(desc["dtype"]), dtype=np.dtype(desc["dtype"]))
+
+
 def spaces_match(desc: dict[str, Any], space: gym.Space) -> bool:
     """Whether ``space`` has the type, shape and bounds described by ``desc``."""
     other = describe_space(space)

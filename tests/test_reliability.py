@@ -99,3 +99,23 @@ def test_foreign_and_newer_checkpoints_are_refused(tmp_path):
     p.write_text("just text")
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_checkpoint(p, kind="test")
+
+
+def test_a_resume_refuses_what_would_change_the_run(tmp_path, pm_demos, demo_file_factory):
+    """A resume continues the same run: a changed lambda_I, prior or seed, other demos, or a budget below the
+    steps already done is refused with the key and the fix; the budget itself may grow."""
+    from hirl.errors import CheckpointError, ConfigError
+
+    demos = load_demos(pm_demos)
+    IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512, lambda_i=0.2), demos=demos).learn()
+    for change, key in (({"lambda_i": 0.0}, "lambda_i"), ({"prior": "uniform"}, "prior"), ({"seed": 3}, "seed")):
+        gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=1024, **{"lambda_i": 0.2, **change}), demos=demos)
+        with pytest.raises(CheckpointError, match=f"{key}=.*pass --{key.replace('_', '-')}"):
+            gan.learn(resume=True)
+    other = load_demos(demo_file_factory("pm_other.hdf5", "hirl/PointMass-v0", 12))
+    with pytest.raises(CheckpointError, match="other demonstrations"):
+        IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=1024, lambda_i=0.2), demos=other).learn(resume=True)
+    with pytest.raises(ConfigError, match="past --steps 256"):
+        IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=256, lambda_i=0.2), demos=demos).learn(resume=True)
+    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=1024, lambda_i=0.2), demos=demos).learn(resume=True)
+    assert gan.learner.num_timesteps >= 1024

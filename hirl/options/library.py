@@ -29,24 +29,16 @@ from hirl.checkpoint import atomic_write_bytes, load_checkpoint, read_json_meta,
 from hirl.errors import CheckpointError
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import Discriminator, IntentionPosterior
-from hirl.spaces import describe_space, space_str, spaces_match
+from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
+from hirl.spaces import describe_space, space_from_description, space_str, spaces_match
 
 FORMAT_VERSION = 1
 WEIGHTS_KIND = "hirl-option-library"
 
 
-def _box(desc: dict[str, Any]) -> gym.spaces.Box:
-    shape = tuple(desc["shape"])
-    low = np.array([np.nan if v is None else v for v in desc["low"]], dtype=np.float64).reshape(shape)
-    high = np.array([np.nan if v is None else v for v in desc["high"]], dtype=np.float64).reshape(shape)
-    return gym.spaces.Box(low.astype(desc["dtype"]), high.astype(desc["dtype"]), dtype=np.dtype(desc["dtype"]))
-
-
 def build_policy(generator: str, obs_space: gym.spaces.Box, act_space: gym.spaces.Box,
                  policy_kwargs: dict[str, Any]) -> BasePolicy:
     """An untrained SB3 policy of the generator's class (weights are loaded separately)."""
-    from hirl.options.trainer import policy_class_of, sb3_policy_kwargs
-
     kw = sb3_policy_kwargs(policy_kwargs)
     if generator in ("ppo", "trpo"):
         cls = policy_class_of(policy_kwargs)
@@ -83,8 +75,6 @@ class OptionLibrary:
     # -- construction ----------------------------------------------------------------------------------
     @classmethod
     def from_trainer(cls, gan: Any) -> OptionLibrary:
-        from hirl.options.trainer import policy_kwargs_of
-
         obs_space = gan.space.augment(gan.env_observation_space)
         pk = policy_kwargs_of(gan.config, gan.obs_dim)
         policy = build_policy(gan.config.generator, obs_space, gan.env_action_space, pk)
@@ -217,7 +207,8 @@ class OptionLibrary:
                               missing=f"{d}: not an option library (no library.json); make one with `hirl discover`")
         try:
             intention = IntentionSpace(**meta["intention"])
-            obs_space, act_space = _box(meta["observation_space"]), _box(meta["action_space"])
+            obs_space = space_from_description(meta["observation_space"])
+            act_space = space_from_description(meta["action_space"])
             cfg = meta["config"]
             generator = meta["generator"]
             pk = meta["policy_kwargs"]

@@ -12,6 +12,9 @@ state-dependent prior) and carries nothing of the others'.
 part of the features, combined by the one-hot code (the latent is the K blocks side by side, the running
 option's filled, the others 0, so the action layer's weights are per option too); the critic is one MLP
 on state and code, as before.
+
+:func:`policy_kwargs_of` gives a run's policy kwargs as JSON (an option library records them) and
+:func:`sb3_policy_kwargs` / :func:`policy_class_of` turn them back into what SB3 takes.
 """
 
 from __future__ import annotations
@@ -21,6 +24,10 @@ from typing import Any
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
+
+from hirl.config import DiscoverConfig
+from hirl.errors import HirlError
+from hirl.options.features import DemoNormalizedExtractor
 
 
 class OptionMlpExtractor(nn.Module):
@@ -72,11 +79,42 @@ class OptionActorCriticPolicy(ActorCriticPolicy):
         pi, vf = (list(arch.get("pi", [])), list(arch.get("vf", []))) if isinstance(arch, dict) else (
             list(arch), list(arch))
         self.mlp_extractor = OptionMlpExtractor(  # type: ignore[assignment]
-            self.features_dim, obs_dim=self.option_obs_dim,
-                                                num_options=self.num_options, pi=pi, vf=vf,
-                                                activation_fn=self.activation_fn)
+            self.features_dim, obs_dim=self.option_obs_dim, num_options=self.num_options, pi=pi, vf=vf,
+            activation_fn=self.activation_fn)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(option_obs_dim=self.option_obs_dim, num_options=self.num_options)
         return data
+
+
+def policy_kwargs_of(config: DiscoverConfig, obs_dim: int | None = None) -> dict[str, Any]:
+    """JSON-able policy kwargs (the library rebuilds the policy from these; see :func:`sb3_policy_kwargs`)."""
+    arch = list(config.policy_hidden)
+    kw: dict[str, Any] = {"net_arch": arch} if config.generator == "sac" else {
+        "net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
+    if config.normalize_obs and obs_dim is not None:
+        kw["features_extractor"] = {"name": "DemoNormalizedExtractor", "obs_dim": int(obs_dim)}
+    if config.separate_networks and obs_dim is not None:
+        kw["option_networks"] = {"obs_dim": int(obs_dim), "num_options": int(config.intentions)}
+    return kw
+
+
+def policy_class_of(kw: dict[str, Any]) -> Any:
+    """The SB3 actor-critic policy class for JSON-able policy kwargs (one actor per option, or SB3's MLP)."""
+    return OptionActorCriticPolicy if "option_networks" in kw else ActorCriticPolicy
+
+
+def sb3_policy_kwargs(kw: dict[str, Any]) -> dict[str, Any]:
+    """JSON-able policy kwargs -> what SB3 takes (classes instead of names)."""
+    out = dict(kw)
+    fe = out.pop("features_extractor", None)
+    if fe is not None:
+        if fe.get("name") != "DemoNormalizedExtractor":
+            raise HirlError(f"unknown features extractor {fe!r}")
+        out["features_extractor_class"] = DemoNormalizedExtractor
+        out["features_extractor_kwargs"] = {"obs_dim": int(fe["obs_dim"])}
+    on = out.pop("option_networks", None)
+    if on is not None:
+        out["option_obs_dim"], out["num_options"] = int(on["obs_dim"]), int(on["num_options"])
+    return out

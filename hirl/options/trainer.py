@@ -22,7 +22,7 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -44,10 +44,11 @@ from hirl.checkpoint import (
 )
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
-from hirl.errors import CheckpointError, HirlError, NonFiniteError
+from hirl.errors import CheckpointError, ConfigError, HirlError, NonFiniteError
 from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.networks import Discriminator, IntentionPosterior
+from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
 from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
 
 CHECKPOINT_KIND = "hirl-discover-checkpoint"
@@ -61,44 +62,6 @@ def intention_space_of(config: DiscoverConfig) -> IntentionSpace:
 
 def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: IntentionSpace) -> gym.Env:
     return IntentionWrapper(gym.make(env_id, **env_kwargs), space)
-
-
-def policy_kwargs_of(config: DiscoverConfig, obs_dim: int | None = None) -> dict[str, Any]:
-    """JSON-able policy kwargs (the library rebuilds the policy from these; see :func:`sb3_policy_kwargs`)."""
-    arch = list(config.policy_hidden)
-    kw: dict[str, Any] = {"net_arch": arch} if config.generator == "sac" else {
-        "net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
-    if config.normalize_obs and obs_dim is not None:
-        kw["features_extractor"] = {"name": "DemoNormalizedExtractor", "obs_dim": int(obs_dim)}
-    if config.separate_networks and obs_dim is not None:
-        kw["option_networks"] = {"obs_dim": int(obs_dim), "num_options": int(config.intentions)}
-    return kw
-
-
-def policy_class_of(kw: dict[str, Any]) -> Any:
-    """The SB3 actor-critic policy class for JSON-able policy kwargs (one actor per option, or SB3's MLP)."""
-    if "option_networks" in kw:
-        from hirl.options.policies import OptionActorCriticPolicy
-
-        return OptionActorCriticPolicy
-    return ActorCriticPolicy
-
-
-def sb3_policy_kwargs(kw: dict[str, Any]) -> dict[str, Any]:
-    """JSON-able policy kwargs -> what SB3 takes (classes instead of names)."""
-    from hirl.options.features import DemoNormalizedExtractor
-
-    out = dict(kw)
-    fe = out.pop("features_extractor", None)
-    if fe is not None:
-        if fe.get("name") != "DemoNormalizedExtractor":
-            raise HirlError(f"unknown features extractor {fe!r}")
-        out["features_extractor_class"] = DemoNormalizedExtractor
-        out["features_extractor_kwargs"] = {"obs_dim": int(fe["obs_dim"])}
-    on = out.pop("option_networks", None)
-    if on is not None:
-        out["option_obs_dim"], out["num_options"] = int(on["obs_dim"]), int(on["num_options"])
-    return out
 
 
 def build_learner(config: DiscoverConfig, venv: VecEnv, tb_dir: str | None, obs_dim: int) -> BaseAlgorithm:
@@ -605,6 +568,9 @@ class IntentionGAN:
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
             self.load_checkpoint(self.checkpoint_path)
         done = self.learner.num_timesteps
+        if resume and c.steps < done:
+            raise ConfigError(f"steps: the checkpoint {self.checkpoint_path} is at {done} env steps, past --steps "
+                              f"{c.steps}; pass --steps {done} to score it as it is, or more to train on")
         if not resume and done == 0 and not self._prepared:
             self._prepared = True
             self.infer_structure()
@@ -643,6 +609,7 @@ class IntentionGAN:
         params = self.learner.get_parameters()
         payload: dict[str, Any] = {
             "config": json.dumps(self.config.to_dict()),
+            "demos_sha256": self._demos_sha256(),
             "env_id": self.env_id,
             "env_kwargs": json.dumps(self.env_kwargs),
             "num_timesteps": int(self.learner.num_timesteps),
@@ -683,18 +650,46 @@ class IntentionGAN:
         save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
         return path
 
+    RESUMABLE_KEYS = ("demos", "out", "steps", "progress", "progress_position", "eval_episodes", "checkpoint_every",
+                      "torch_threads", "vec_env", "resume", "force", "env", "env_kwargs")
+    """Settings a resume may change: where things go and how long to train, not what is trained."""
+    LEGACY_VALUES: ClassVar[dict[str, Any]] = {"prior": "uniform", "termination": 0.1, "explore": 0.0,
+                                               "switch_cost": 20.0, "option_networks": None}
+    """What a checkpoint from before a setting existed ran with (the paper's configuration)."""
+
+    def _check_resume_config(self, path: Path, saved: dict[str, Any]) -> None:
+        """Refuse a resume that would change what the run trains (any setting but :attr:`RESUMABLE_KEYS`)."""
+        mine = self.config.to_dict()
+        for key, value in mine.items():
+            if key in self.RESUMABLE_KEYS:
+                continue
+            old = saved.get(key, self.LEGACY_VALUES.get(key, value))
+            if isinstance(old, list):
+                old = list(old)
+            if old != value:
+                raise CheckpointError(
+                    f"{path}: the checkpoint was trained with {key}={old!r}, this run asks {value!r}; a resume "
+                    f"continues the same run: pass --{key.replace('_', '-')} {old}, or use a fresh --out (settings "
+                    f"a resume may change: {', '.join(self.RESUMABLE_KEYS[:-4])})")
+
+    def _demos_sha256(self) -> str:
+        import hashlib
+
+        h = hashlib.sha256(np.ascontiguousarray(self.demos.obs).tobytes())
+        h.update(np.ascontiguousarray(self.demos.actions).tobytes())
+        h.update(np.ascontiguousarray(self.demos.episode).tobytes())
+        return h.hexdigest()
+
     def load_checkpoint(self, path: Path) -> None:
         ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
         if ck["env_id"] != self.env_id or json.loads(ck["env_kwargs"]) != self.env_kwargs:
             raise CheckpointError(
                 f"{path}: made for env {ck['env_id']} {ck['env_kwargs']}, not {self.env_id} "
                 f"{json.dumps(self.env_kwargs)}; use a fresh --out or the same --env/--env-kwargs")
-        saved = json.loads(ck["config"])
-        for key in ("intentions", "continuous", "generator", "policy_hidden", "disc_hidden", "posterior_hidden"):
-            mine = self.config.to_dict()[key]
-            if saved.get(key) != mine:
-                raise CheckpointError(f"{path}: checkpoint has {key}={saved.get(key)!r}, this run {mine!r}; "
-                                      "resume with the same settings or use a fresh --out")
+        self._check_resume_config(path, json.loads(ck["config"]))
+        if "demos_sha256" in ck and ck["demos_sha256"] != self._demos_sha256():
+            raise CheckpointError(f"{path}: was trained on other demonstrations than {self.demos.path} (their "
+                                  "pairs differ); resume with the demos it was trained on, or use a fresh --out")
         try:
             self.learner.set_parameters(ck["learner"], exact_match=True)
             self.discriminator.load_state_dict(ck["discriminator"])

@@ -16,9 +16,8 @@ per intention can fit *all* the pairs when the skills live in different parts of
 gripper-pusher's grasp and push), so the mixture likelihood has no reason to split them by skill; a
 Gaussian component per intention has.
 
-``intention_labels`` gives, for expert pairs, the posterior over intentions under the warm-started
-policy (responsibilities); the trainer uses them to pre-train p(i|s,a) and, while the BC term lasts, to
-pick the intention that a BC step on an expert pair trains.
+Where the demo pairs are labelled (``--segment``: the E-step of :mod:`hirl.options.segmentation`, or the
+Gaussian mixture below), the warm start clones each pair into its label's intention.
 """
 
 from __future__ import annotations
@@ -116,12 +115,3 @@ def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.nda
             curve.append(float(loss.detach()))
     policy.set_training_mode(False)
     return curve
-
-
-@torch.no_grad()
-def intention_labels(policy: BasePolicy, obs: np.ndarray, act: np.ndarray, space: IntentionSpace,
-                     n_codes: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Responsibilities (N, M) of every code for every expert pair, and the codes (M, code_dim)."""
-    codes = _codes(space, n_codes)
-    lp = mixture_log_probs(policy_log_prob(policy), torch.as_tensor(obs), torch.as_tensor(act), codes)
-    return torch.softmax(lp, dim=1).numpy(), codes.numpy()
