@@ -2,14 +2,15 @@
 
     hirl experts   --env ID --out DIR [--skills K ...] [--steps N] [--resume]   (SAC experts per behaviour)
                    [--init-from CKPT] [--ship DIR]
-    hirl demos     --env ID [--env-kwargs JSON] --episodes N --out FILE
+    hirl demos     --env ID [--env-kwargs JSON] --episodes N --out FILE [--chain]
     hirl discover  --demos FILE [--env ID] --intentions K [--continuous] [--lambda-i X] [--steps N]
-                   [--seed S] --out DIR [--config FILE] [--resume]
+                   [--prior state|uniform] [--seed S] --out DIR [--config FILE] [--resume]
     hirl compose   LIBRARY --out DIR [--steps N] [--option-steps N] [--reward sparse|shaped] [--flat-baseline]
                    [--seed S] [--resume]
     hirl evaluate  DIR [--episodes N] [--json] [--video FILE]   (an option library or a composed agent)
     hirl report    DIR [DIR ...] --out DIR
-    hirl run       the main job (demos, discover with and without the intention cost, compose, report)
+    hirl run       the main job (demos, discover with state-dependent intentions beside the paper's
+                   configuration, compose, report)
 
 ``hirl COMMAND --help`` explains every option. User mistakes print one line on stderr, exit code 2.
 """
@@ -78,7 +79,7 @@ def writable_dir(path: Path, what: str) -> Path:
 def _usage() -> str:
     lines = ["usage: hirl COMMAND [options]   (hirl COMMAND --help for its options)", "", "commands:"]
     for name, cls in COMMANDS.items():
-        doc = (cls.__doc__ or "").strip().splitlines()[0]
+        doc = " ".join((cls.__doc__ or "").strip().split("\n\n")[0].split())  # the first paragraph, whole
         lines.append(f"  {name:<10}{doc}")
     return "\n".join(lines)
 

@@ -93,7 +93,7 @@ class DiscoverConfig:
     n_epochs: int = 10
     """ppo: epochs per rollout."""
     gamma: float = 0.9
-    """Discount factor (0.9: short-horizon credit; labelled PPO on Reacher-2 went from 0 % to 96 % success)."""
+    """Discount factor (0.9: short-horizon credit, which precise reaching needs; see docs/results.md)."""
     normalize_obs: bool = True
     """Normalise the policy's env observation with fixed statistics of the demonstrations."""
     gae_lambda: float = 0.95
@@ -138,7 +138,7 @@ class DiscoverConfig:
     """Weight of a behaviour-cloning term in the generator's actor loss (0 = off: the paper's method). Every
     gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
     argmax p(i|s_E,a_E) (no labels); with lambda_I = 0 every intention clones the whole mixture instead.
-    ppo and sac only (pass 0 with trpo). Reacher-2: success 0.68/0.76 at 3M without, 0.98/1.00 at 1M with."""
+    ppo and sac only (pass 0 with trpo)."""
     bc_batch: int = 256
     """Expert pairs per BC minibatch (one per generator gradient step)."""
     bc_every: int = 1
@@ -509,8 +509,8 @@ MAIN_JOB_KWARGS: dict[str, dict[str, Any]] = {
     "hirl/GripperPusher-v0": {"carry_height": [0.01, 0.11], "carry_steps": 30},
 }
 """The main job's env kwargs when none are given: the gripper-pusher's push demos then start as low as 1 cm
-over the table, where a grasp leaves the block (with the default 5-11 cm the learnt push failed after 15 % of
-the grasps; measured in the README)."""
+over the table, where a grasp leaves the block (with the env's default 5-11 cm the learnt push fails after
+some grasps; docs/results.md)."""
 
 
 @dataclass
