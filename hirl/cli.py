@@ -186,6 +186,7 @@ def cmd_demos(cfg: DemosConfig) -> None:
     writable_dir(cfg.out.parent, "--out: the folder of")
     demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
                           skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
+                          after_success=cfg.after_success,
                           only_successful=not cfg.keep_failed, chain=cfg.chain, progress=cfg.progress)
     write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     d = load_demos(cfg.out)
@@ -328,6 +329,7 @@ def cmd_run(cfg: RunConfig) -> Path:
         chained = full_task_of(cfg.env) is not None
         cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
                               seed=cfg.seed, end_on_success=tuple(cfg.end_on_success) if chained else (),
+                              after_success=cfg.after_success,
                               force=True))
     base = read_config_file(cfg.config) if cfg.config else {}
     libs = []

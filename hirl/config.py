@@ -318,6 +318,8 @@ class DemosConfig:
     """Skills to include (default: all)."""
     end_on_success: tuple[int, ...] = ()
     """Skills whose demos stop once their success test holds (e.g. the gripper-pusher's grasp: 0)."""
+    after_success: int = 0
+    """--end-on-success skills: steps their demos go on after the test first holds (0: stop there)."""
     chain: bool = False
     """Full-task demos: every demo chains the skills' experts on the env's full task (each until its success
     test holds; the gripper-pusher's grasp then push from the table). Where it switched is recorded only in
@@ -333,6 +335,8 @@ class DemosConfig:
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
+        if self.after_success < 0:
+            raise ConfigError(f"after_success: must be >= 0, got {self.after_success}")
         parse_env_kwargs(self.env_kwargs)
 
 
@@ -541,6 +545,9 @@ class RunConfig:
     end_on_success: tuple[int, ...] = (0,)
     """Skills whose demos stop once done (default: the first skill of a chained task, the gripper-pusher's grasp;
     ignored for envs without a FULL_TASK)."""
+    after_success: int = 10
+    """Steps those demos go on after their test first holds (the grasp expert keeps the block lifted, so the
+    grasp option sees the hold that its own success test asks for at the episode's end)."""
     generator: Generator = "ppo"
     """RL learner of the policy."""
     seed: int = 0

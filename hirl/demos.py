@@ -116,6 +116,7 @@ def collect_demos(
     skills: list[int] | None = None,
     only_successful: bool = True,
     end_on_success: tuple[int, ...] = (),
+    after_success: int = 0,
     chain: bool = False,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
@@ -125,7 +126,8 @@ def collect_demos(
     same arguments give the same demos. With ``only_successful`` a failed expert episode is replaced (and
     experts that keep failing are an error); without it every episode is kept, its ``success`` recorded.
     Demos of the skills in ``end_on_success`` stop at the first step where the skill's success test holds
-    (a chained skill such as the gripper-pusher's grasp is over once done; what follows is the next skill's).
+    (a chained skill such as the gripper-pusher's grasp is over once done; what follows is the next skill's),
+    or ``after_success`` steps later (what the expert does just after: the grasp keeps the block lifted).
 
     ``chain``: every demo is the env's full task (``FULL_TASK``, e.g. the gripper-pusher's grasp then push
     from the table, ending when the task succeeds) done by the experts in turn, each until its skill's success
@@ -167,6 +169,7 @@ def collect_demos(
         rec: dict[str, list[Any]] = {"obs": [], "next_obs": [], "actions": [], "rewards": [], "dones": []}
         done = False
         info: dict[str, Any] = {}
+        left: int | None = None  # steps to go once the skill's test held (end_on_success)
         while not done:
             action = expert(obs)
             nxt, _, terminated, truncated, info = env.step(action)
@@ -177,8 +180,12 @@ def collect_demos(
             rec["rewards"].append(float(info["skill_rewards"][skill]))
             rec["dones"].append(bool(terminated))
             obs = nxt
-            if skill in end_on_success and bool(info["skill_success"][skill]):
-                break
+            if left is None and skill in end_on_success and bool(info["skill_success"][skill]):
+                left = int(after_success)
+            if left is not None:
+                if left <= 0:
+                    break
+                left -= 1
         success = bool(info["skill_success"][skill])
         if only_successful and not success:
             continue
