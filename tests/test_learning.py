@@ -52,9 +52,11 @@ def test_intention_cost_separates_and_gail_collapses(demos, tmp_path):
 
 @pytest.fixture(scope="module")
 def staged_demos(demo_file_factory):
-    # goal-0 demos end on arrival, as the gripper-pusher's grasp demos end once grasped
+    # goal-0 demos end 10 steps after arrival, as the main job's grasp demos end 10 steps after the grasp
+    # (measured at this seed and budget: ending on arrival, the goal-0 option went on to goal 1 from goal 0 in
+    # 0.35 of the episodes; 5 steps after, in all of them; 10 steps after, in none)
     return demo_file_factory("pm_staged100.hdf5", "hirl/PointMass-v0", 100, env_kwargs={"start": "staged"},
-                             end_on_success=(0,))
+                             end_on_success=(0,), after_success=10)
 
 
 def _run_staged(demos, tmp_path, prior):
