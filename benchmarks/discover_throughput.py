@@ -10,9 +10,9 @@ hyper-parameters and network sizes, one torch thread:
            defaults (BC term on) and with --bc-coef 0 (the paper's loss)
 The three learners run in lockstep (two rollouts each in turn) and are timed by this process's CPU time,
 so the machine's speed drifting during the run (it does here, up to 2x) does not favour one of them.
-Prints steps/s, the ratio discover/ppo (target >= 0.90, i.e. overhead <= 10 %) and discover
-over 1,000 steps/s, the `imitation` library's GAIL on Reacher measured on this machine (GUIDE §6; that
-library is not installed here, it pins old gymnasium/SB3).
+Prints steps/s and the ratio discover/ppo (target >= 0.90, i.e. overhead <= 10 %). A comparison with the
+`imitation` library's GAIL needs that library measured in the same run (it pins old gymnasium/SB3 and is
+not installed here); no peer figure is quoted.
 """
 
 from __future__ import annotations
@@ -33,9 +33,8 @@ import hirl  # noqa: F401
 from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
 from hirl.options.intention import IntentionSpace, IntentionWrapper
-from hirl.options.trainer import IntentionGAN, policy_kwargs_of, sb3_policy_kwargs
-
-IMITATION_GAIL_STEPS_PER_S = 1000.0  # GUIDE §6: imitation's GAIL, Reacher, 1 env, this machine
+from hirl.options.policies import policy_kwargs_of, sb3_policy_kwargs
+from hirl.options.trainer import IntentionGAN
 
 
 def main() -> None:
@@ -105,9 +104,7 @@ def main() -> None:
         med = float(np.median(per_round[key]))
         print(f"{name:<30} = {ratio[key]:.3f}   (overhead {100 * (1 - ratio[key]):.1f} %; median over rounds "
               f"{med:.3f}, quartiles {np.percentile(per_round[key], 25):.3f}-{np.percentile(per_round[key], 75):.3f})")
-    disc_r, ppo_r = rate["discover"], rate["ppo"]
-    print(f"discover / imitation GAIL ref  = {disc_r / IMITATION_GAIL_STEPS_PER_S:.2f}x  (ref 1,000 steps/s, GUIDE §6)")
-    print(f"PPO / raw simulator            = {ppo_r / raw:.3f}")
+    print(f"PPO / raw simulator            = {rate['ppo'] / raw:.3f}")
 
 
 if __name__ == "__main__":
