@@ -93,3 +93,21 @@ def test_wrapper_draws_from_the_prior_and_ends_options_where_it_says():
     assert w.intention == 0
     with pytest.raises(ValueError, match="categorical"):
         IntentionWrapper(env, IntentionSpace(num_intentions=0, continuous_dim=1), prior=prior)
+
+
+def test_explore_episodes_keep_a_uniform_intention_and_are_flagged():
+    """--explore: such an episode's intention is drawn uniformly and kept (no termination), every step says
+    off_prior (D's term is off there); the others follow g."""
+    space = IntentionSpace(num_intentions=2)
+    w = IntentionWrapper(gym.make("hirl/PointMass-v0"), space, prior=lambda obs: np.array([1.0, 0.0]),
+                         termination=0.5, explore=0.5)
+    seen = {True: set(), False: set()}
+    for ep in range(20):
+        w.reset(seed=ep)
+        first = w.intention
+        flags = {bool(w.step(np.zeros(2, np.float32))[4].get("off_prior")) for _ in range(5)}
+        assert len(flags) == 1
+        off = flags.pop()
+        seen[off].add(first)
+        assert w.intention == first  # kept: an explore episode never ends its option, g always picks 0
+    assert seen[False] == {0} and seen[True] == {0, 1}
