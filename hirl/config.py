@@ -219,14 +219,9 @@ class DiscoverConfig:
         return None if self.env_kwargs is None else parse_env_kwargs(self.env_kwargs)
 
     @property
-    def latent(self) -> bool:
-        """Whether the run has latent structure beyond GAIL: categorical intentions with lambda_I > 0."""
-        return self.lambda_i > 0 and not self.continuous
-
-    @property
     def segment_mode(self) -> str:
         """--segment as it applies: its default resolved, none where the run has no latent structure."""
-        if self.continuous or self.lambda_i <= 0:
+        if self.continuous or self.lambda_i <= 0:  # no latent structure beyond GAIL
             return "none"
         if self.segment is None:
             return "episodes" if self.prior == "state" else "none"
@@ -242,7 +237,7 @@ class DiscoverConfig:
     @property
     def state_prior(self) -> bool:
         """Whether rollouts draw the intention from a learned g(i|s) (needs demo labels to fit g on)."""
-        return self.prior == "state" and self.latent and self.segment_mode != "none"
+        return self.prior == "state" and self.segment_mode != "none"
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

@@ -131,9 +131,8 @@ def collect_demos(
 
     ``chain``: every demo is the env's full task (``FULL_TASK``, e.g. the gripper-pusher's grasp then push
     from the table, ending when the task succeeds) done by the experts in turn, each until its skill's success
-    test holds; the demo records
-    nothing about where it switched except the hidden per-step ``labels`` (scoring only). A demo is kept when
-    the task succeeds.
+    test holds; the demo records nothing about where it switched except the hidden per-step ``labels``
+    (scoring only). A demo is kept when the task succeeds.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hirl.options.networks import InputNormalizer, mlp
+from hirl.options.segmentation import episode_bounds
 
 
 class IntentionPrior(nn.Module):
@@ -71,7 +72,7 @@ class IntentionPrior(nn.Module):
         self.load_state_dict(best[1])
         with torch.no_grad():
             acc = float((self(x[va]).argmax(-1) == y[va]).float().mean())
-        first = np.concatenate([[0], np.flatnonzero(np.diff(episode) != 0) + 1])
+        first = [s for s, _ in episode_bounds(episode)]
         p = self.probs(obs[first])
         entropy = float(-(p * np.log(np.clip(p, 1e-12, 1.0))).sum(-1).mean())
         return {"prior/heldout_loss": best[0], "prior/heldout_accuracy": acc, "prior/start_entropy": entropy,

@@ -183,8 +183,7 @@ class IntentionGAN:
         self.wall_time = 0.0
         self._learn_t0: float | None = None
         self._callback: _GANCallback | None = None
-        self._prepared = False  # infer_structure + warm start done (once per run)
-        self._structured = False  # infer_structure done
+        self._structured = False  # infer_structure done (once per run; a checkpoint holds its result)
         self.stop_requested = False
         """Set by SIGINT / SIGTERM during :meth:`learn` (or by the caller): stop at the next rollout boundary
         with the checkpoint written there (see :attr:`stopped`)."""
@@ -571,10 +570,10 @@ class IntentionGAN:
         if resume and c.steps < done:
             raise ConfigError(f"steps: the checkpoint {self.checkpoint_path} is at {done} env steps, past --steps "
                               f"{c.steps}; pass --steps {done} to score it as it is, or more to train on")
-        if not resume and done == 0 and not self._prepared:
-            self._prepared = True
-            self.infer_structure()
-            if c.bc_steps > 0:
+        if not resume and done == 0:
+            if not self._structured:
+                self.infer_structure()
+            if c.bc_steps > 0 and not self.bc_curve:  # not warm-started yet (its curve is empty until then)
                 self.warm_start()
         remaining = c.steps - done if steps is None else min(int(steps), c.steps - done)
         if remaining > 0:
@@ -651,8 +650,10 @@ class IntentionGAN:
         return path
 
     RESUMABLE_KEYS = ("demos", "out", "steps", "progress", "progress_position", "eval_episodes", "checkpoint_every",
-                      "torch_threads", "vec_env", "resume", "force", "env", "env_kwargs")
+                      "torch_threads", "vec_env")
     """Settings a resume may change: where things go and how long to train, not what is trained."""
+    UNCHECKED_KEYS = ("resume", "force", "env", "env_kwargs")
+    """Not compared here: the run's mode, and the env (checked against the checkpoint's env id and kwargs)."""
     LEGACY_VALUES: ClassVar[dict[str, Any]] = {"prior": "uniform", "termination": 0.1, "explore": 0.0,
                                                "switch_cost": 20.0, "option_networks": None}
     """What a checkpoint from before a setting existed ran with (the paper's configuration)."""
@@ -661,7 +662,7 @@ class IntentionGAN:
         """Refuse a resume that would change what the run trains (any setting but :attr:`RESUMABLE_KEYS`)."""
         mine = self.config.to_dict()
         for key, value in mine.items():
-            if key in self.RESUMABLE_KEYS:
+            if key in self.RESUMABLE_KEYS or key in self.UNCHECKED_KEYS:
                 continue
             old = saved.get(key, self.LEGACY_VALUES.get(key, value))
             if isinstance(old, list):
@@ -670,7 +671,7 @@ class IntentionGAN:
                 raise CheckpointError(
                     f"{path}: the checkpoint was trained with {key}={old!r}, this run asks {value!r}; a resume "
                     f"continues the same run: pass --{key.replace('_', '-')} {old}, or use a fresh --out (settings "
-                    f"a resume may change: {', '.join(self.RESUMABLE_KEYS[:-4])})")
+                    f"a resume may change: {', '.join(self.RESUMABLE_KEYS)})")
 
     def _demos_sha256(self) -> str:
         import hashlib
@@ -715,7 +716,7 @@ class IntentionGAN:
         self._callback = None  # the episodes restart, so do the callback's per-episode sums
         for i, st in enumerate(json.loads(rng["intention_wrappers"])):
             self.venv.env_method("set_rng_state", st, indices=[i])
-        self._prepared = self._structured = True
+        self._structured = True
         if "segment_labels" in ck:
             labels = ck["segment_labels"].numpy()
             if len(labels) != len(self.demos):
@@ -814,7 +815,7 @@ class _GANCallback(BaseCallback):
                     h.episode_returns.append(ep[e].round(4).tolist())
                     h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
                     ep[e] = 0
-        if self._on_policy and gan.prior is not None:
+        if self._on_policy and gan.prior is not None and gan.config.explore > 0:
             buf = self.model.rollout_buffer  # type: ignore[attr-defined]
             if self.off_prior is None or self.off_prior.shape != buf.rewards.shape:
                 self.off_prior = np.zeros(buf.rewards.shape, np.float32)
