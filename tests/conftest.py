@@ -65,20 +65,21 @@ def kill_after_checkpoint():
     return _kill_after_checkpoint
 
 
-def make_demo_file(path, env_id, episodes, env_kwargs=None, end_on_success=(), after_success=0):
+def make_demo_file(path, env_id, episodes, env_kwargs=None, end_on_success=(), after_success=0, chain=False):
     """Expert demos of ``env_id`` (seed 0) written to ``path``."""
     from hirl.demos import collect_demos, write_demos
 
     write_demos(path, collect_demos(env_id, env_kwargs=env_kwargs, episodes=episodes, seed=0, progress=False,
-                                    end_on_success=tuple(end_on_success), after_success=after_success),
+                                    end_on_success=tuple(end_on_success), after_success=after_success,
+                                    chain=chain),
                 env_id=env_id, env_kwargs=env_kwargs)
     return path
 
 
 @pytest.fixture(scope="session")
 def demo_file_factory(tmp_path_factory):
-    """``factory(name, env_id, episodes, env_kwargs=None, end_on_success=(), after_success=0)`` -> a demo file in a
-    session temp dir."""
+    """``factory(name, env_id, episodes, env_kwargs=None, end_on_success=(), after_success=0, chain=False)`` -> a
+    demo file in a session temp dir."""
     return lambda name, *args, **kw: make_demo_file(tmp_path_factory.mktemp("demos") / name, *args, **kw)
 
 

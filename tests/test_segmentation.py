@@ -11,9 +11,10 @@ import pytest
 from sklearn.metrics import normalized_mutual_info_score as nmi
 
 from hirl.demos import load_demos
+from hirl.evaluate import boundary_error
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.prior import IntentionPrior
-from hirl.options.segmentation import episode_bounds, infer_intentions, viterbi
+from hirl.options.segmentation import LinearOptions, episode_bounds, infer_intentions, viterbi
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +57,41 @@ def test_estep_finds_the_skills_without_their_labels(which, request):
         other = dataclasses.replace(d, labels=labels)
         again = infer_intentions(other.obs, other.actions, other.episode, 2, seed=0, fit_steps=150, restarts=1)
         np.testing.assert_array_equal(again.labels, seg.labels)
+
+
+@pytest.mark.parametrize("env_id, env_kwargs, episodes", [
+    ("hirl/PointMass-v0", {"start": "staged"}, 40),  # home -> goal 0 -> goal 1
+    ("hirl/GripperPusher-v0", {"carry_height": [0.01, 0.11], "carry_steps": 30}, 24),  # grasp, then push
+])
+def test_chain_estep_finds_where_each_demo_switches(env_id, env_kwargs, episodes, demo_file_factory):
+    """Full-task demos, the switch recorded only in the hidden labels: the Viterbi E-step over closed-form
+    linear options puts it where the experts switched. On the gripper-pusher it fails if the gripper's
+    open/close command is modelled as Gaussian (the boundary then goes where the hand closes, 13 steps
+    early) or if only the equal-parts start is tried."""
+    d = load_demos(demo_file_factory(f"chain_{env_id.split('/')[1]}.hdf5", env_id, episodes, env_kwargs=env_kwargs,
+                                     chain=True))
+    seg = infer_intentions(d.obs, d.actions, d.episode, 2, seed=0, switches=True)
+    assert nmi(d.labels, seg.labels) >= 0.9, nmi(d.labels, seg.labels)
+    assert boundary_error(seg.labels, d.labels, d.episode) <= 1.0
+    assert len(seg.restart_scores) == 13  # the equal parts and 12 stratified random cuts
+    # the hidden labels are never read (they are not an argument); another seed draws other cuts, same answer
+    again = infer_intentions(d.obs, d.actions, d.episode, 2, seed=1, switches=True)
+    assert nmi(seg.labels, again.labels) >= 0.9
+
+
+def test_linear_options_model_a_two_valued_dimension_as_logistic():
+    rng = np.random.default_rng(0)
+    obs = rng.standard_normal((400, 3))
+    grip = np.where(obs[:, 0] > 0, 1.0, -1.0)  # a command that flips with the state
+    actions = np.stack([obs[:, 1] + 0.05 * rng.standard_normal(400), np.full(400, 0.3), grip], 1)
+    opts = LinearOptions(obs, actions)
+    assert opts.binary_dims == [2] and opts.continuous_dims == [0]  # the constant dimension says nothing
+    fit = opts.fit(np.arange(400))
+    ll = opts.log_likelihood(fit)
+    assert np.isfinite(ll).all() and ll.mean() > 0.5  # the Gaussian part is sharp, the logistic part right
+    held = opts.fit(np.flatnonzero(grip > 0))  # one value throughout: a bounded rate, not an infinite density
+    assert np.isfinite(opts.log_likelihood(held)).all()
+    assert opts.log_likelihood(held)[grip > 0].mean() > opts.log_likelihood(held)[grip < 0].mean() + 3
 
 
 def test_prior_is_sharp_where_the_state_decides_and_uniform_where_it_does_not(staged, alike):

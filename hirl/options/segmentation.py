@@ -11,10 +11,16 @@ demo file still says which pairs follow each other within one demo, and that is 
   for the episodes) is fitted to the pairs of its episodes, and every episode moves to the intention whose
   policy gives its actions the highest log-likelihood, until no episode moves. Restarts from random episode
   labellings are scored by the log-likelihood of fresh fits, so the best labelling wins on its own terms.
-- **segments with switches** (``switches=True``, demos that chain skills in one trajectory): the same hard
-  EM, where the E-step is a Viterbi path per episode through the per-pair log-likelihoods with a sticky
-  transition (a switch costs ``switch_cost`` nats); the first labelling cuts each demo into K equal
-  consecutive parts, and each option's policy is linear-Gaussian (an MLP option fits a whole chain alone).
+- **segments with switches** (``switches=True``, demos that chain skills in one trajectory): hard EM where
+  the E-step is a Viterbi path per episode through the per-pair log-likelihoods with a sticky transition (a
+  switch costs ``switch_cost`` nats). Each option is a linear policy fitted in closed form (so a fit is
+  exact and two labellings compare on their merits, not on an optimiser's budget): least squares with a
+  per-dimension Gaussian residual for continuous action dimensions, and logistic regression for a
+  dimension that takes two values only (a gripper's open / close command). A Gaussian on such a dimension
+  has no noise to fit, so whichever option holds one value throughout gets an unbounded likelihood there
+  and the boundary goes where that command flips. The first labellings cut every demo into K consecutive
+  parts (equal parts, then ``restarts`` random cut points shared by the demos); the path with the best
+  Viterbi objective wins. An MLP option fits a whole chain alone, so the options would not compete.
 
 Nothing here reads a demo's hidden skill label, start mode or success test (tested by permuting them).
 """
@@ -23,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -94,18 +101,15 @@ def viterbi(ll: np.ndarray, switch_cost: float) -> np.ndarray:
 
 
 class EStep:
-    """Hard EM over the demos' episodes (see the module docstring)."""
+    """Hard EM over the demos' episodes, one intention per episode (see the module docstring)."""
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
-                 switches: bool = False, switch_cost: float = 20.0, window: int = 8, hidden: int | None = None,
-                 fit_steps: int = 300, batch: int = 256, max_iterations: int = 15, restarts: int = 0):
+                 hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
+                 restarts: int = 0):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
-        self.k, self.seed, self.switches, self.switch_cost = int(k), int(seed), bool(switches), float(switch_cost)
-        # segments inside a demo: a linear-Gaussian policy per option, so that one option cannot fit the whole
-        # chain and the options compete for its parts (with an MLP each, one option took every demo whole)
-        hidden = (0 if self.switches else 64) if hidden is None else hidden
-        self.window, self.hidden, self.fit_steps, self.batch = int(window), int(hidden), int(fit_steps), int(batch)
+        self.k, self.seed = int(k), int(seed)
+        self.hidden, self.fit_steps, self.batch = int(hidden), int(fit_steps), int(batch)
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.bounds = episode_bounds(np.asarray(episode))
         mean, std = obs.mean(0), obs.std(0) + 1e-3
@@ -116,36 +120,21 @@ class EStep:
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
     # -- initial labellings --------------------------------------------------------------------------------------
-    def _units(self) -> list[tuple[int, int]]:
-        """The pieces the first labelling assigns: whole episodes, or windows of ``window`` pairs."""
-        if not self.switches:
-            return self.bounds
-        return [(s, min(s + self.window, stop)) for start, stop in self.bounds for s in range(start, stop, self.window)]
-
     def kmeans_labels(self) -> np.ndarray:
-        """k-means (10 starts) over the mean standardised (s, a) of each episode; with switches, each demo
-        cut into K equal consecutive parts (the flat start of sequence models: the demos chain the skills)."""
+        """k-means (10 starts) over the mean standardised (s, a) of each episode."""
         from sklearn.cluster import KMeans
 
-        if self.switches:
-            labels = np.empty(len(self.x), np.int64)
-            for s, e in self.bounds:
-                labels[s:e] = np.minimum((np.arange(e - s) * self.k) // max(1, e - s), self.k - 1)
-            return labels
-
-        units = self._units()
-        feats = np.stack([self.z[s:e].mean(0) for s, e in units])
-        n_clusters = min(self.k, len(units))
+        feats = np.stack([self.z[s:e].mean(0) for s, e in self.bounds])
+        n_clusters = min(self.k, len(self.bounds))
         unit_labels = KMeans(n_clusters, n_init=10, random_state=self.seed).fit_predict(feats)
-        return self._spread(units, unit_labels)
+        return self._spread(unit_labels)
 
     def random_labels(self) -> np.ndarray:
-        units = self._units()
-        return self._spread(units, self.rng.integers(0, self.k, size=len(units)))
+        return self._spread(self.rng.integers(0, self.k, size=len(self.bounds)))
 
-    def _spread(self, units: list[tuple[int, int]], unit_labels: np.ndarray) -> np.ndarray:
+    def _spread(self, unit_labels: np.ndarray) -> np.ndarray:
         labels = np.empty(len(self.x), np.int64)
-        for (s, e), lab in zip(units, unit_labels, strict=True):
+        for (s, e), lab in zip(self.bounds, unit_labels, strict=True):
             labels[s:e] = int(lab)
         return labels
 
@@ -172,13 +161,10 @@ class EStep:
         return torch.stack([m.log_prob(self.x, self.a) for m in models], 1).numpy()
 
     def assign(self, ll: np.ndarray) -> np.ndarray:
-        """The E-step: the best intention per episode, or the best sticky path per episode."""
+        """The E-step: the intention whose policy explains each episode best."""
         labels = np.empty(len(ll), np.int64)
         for s, e in self.bounds:
-            if self.switches:
-                labels[s:e] = viterbi(ll[s:e], self.switch_cost)
-            else:
-                labels[s:e] = int(ll[s:e].sum(0).argmax())
+            labels[s:e] = int(ll[s:e].sum(0).argmax())
         return labels
 
     def refine(self, labels: np.ndarray) -> tuple[np.ndarray, int]:
@@ -189,7 +175,7 @@ class EStep:
         for it in range(1, self.max_iterations + 1):  # noqa: B007 (the count is returned)
             self.fit(models, opts, labels)
             new = self.assign(self.pair_log_likelihood(models))
-            if len(np.unique(new)) < min(self.k, len(self.bounds)) and not self.switches:
+            if len(np.unique(new)) < min(self.k, len(self.bounds)):
                 new = self._reseed_empty(new, self.pair_log_likelihood(models))
             changed = int((new != labels).sum())
             labels = new
@@ -237,7 +223,148 @@ class EStep:
         return Segmentation(labels=best[1], log_likelihood=best[0], iterations=best[2], restart_scores=scores)
 
 
+@dataclass(frozen=True)
+class _LinearFit:
+    weights: np.ndarray | None
+    """(D + 1, C) least-squares weights of the continuous dimensions (None: the option has no pairs)."""
+    sigma: np.ndarray
+    """(C,) residual std of each continuous dimension."""
+    binary: list[Any]
+    """Per two-valued dimension: a fitted logistic regression, or the probability of its high value."""
+
+
+class LinearOptions:
+    """Option policies linear in the standardised state, fitted in closed form: least squares with a Gaussian
+    residual per continuous action dimension, logistic regression for a dimension that takes two values only.
+    A dimension that takes one value says nothing about the option and is left out."""
+
+    def __init__(self, obs: np.ndarray, actions: np.ndarray, *, ridge: float = 1e-3):
+        self.x = (obs - obs.mean(0)) / (obs.std(0) + 1e-3)
+        self.x1 = np.hstack([self.x, np.ones((len(self.x), 1))])
+        a = np.asarray(actions, np.float64)
+        values = [np.unique(a[:, j]) for j in range(a.shape[1])]
+        self.binary_dims = [j for j, v in enumerate(values) if len(v) == 2]
+        self.continuous_dims = [j for j, v in enumerate(values) if len(v) > 2]
+        self.ac = a[:, self.continuous_dims]
+        self.high = np.stack([a[:, j] == values[j][1] for j in self.binary_dims], 1) if self.binary_dims else \
+            np.zeros((len(a), 0), bool)
+        self.sigma_floor = 1e-3 * self.ac.std(0) + 1e-6
+        self.ridge = float(ridge)
+
+    def fit(self, idx: np.ndarray) -> _LinearFit:
+        from sklearn.linear_model import LogisticRegression
+
+        if len(idx) == 0:
+            return _LinearFit(None, np.ones(self.ac.shape[1]), [])
+        x1, ac = self.x1[idx], self.ac[idx]
+        w = np.linalg.solve(x1.T @ x1 + self.ridge * np.eye(x1.shape[1]), x1.T @ ac)
+        sigma = np.maximum(np.sqrt(((ac - x1 @ w) ** 2).mean(0)), self.sigma_floor)
+        binary: list[Any] = []
+        for b in range(self.high.shape[1]):
+            y = self.high[idx, b]
+            if y.all() or not y.any():  # one value throughout: the Krichevsky-Trofimov estimate of its rate
+                binary.append((float(y.sum()) + 0.5) / (len(y) + 1.0))
+            else:
+                binary.append(LogisticRegression(max_iter=500).fit(self.x[idx], y))
+        return _LinearFit(w, sigma, binary)
+
+    def log_likelihood(self, fit: _LinearFit) -> np.ndarray:
+        """(N,) log pi(a|s) of every pair under one option's fit (-inf everywhere for an empty option)."""
+        if fit.weights is None:
+            return np.full(len(self.x), -np.inf)
+        z = (self.ac - self.x1 @ fit.weights) / fit.sigma
+        ll = (-0.5 * z**2 - np.log(fit.sigma) - 0.5 * np.log(2 * np.pi)).sum(1)
+        for b, m in enumerate(fit.binary):
+            p = np.full(len(self.x), m) if isinstance(m, float) else m.predict_proba(self.x)[:, 1]
+            p = np.clip(p, 1e-9, 1 - 1e-9)
+            ll += np.log(np.where(self.high[:, b], p, 1.0 - p))
+        return ll
+
+
+class ChainEStep:
+    """Hard EM with a Viterbi path per demo, over closed-form linear options (see the module docstring)."""
+
+    def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
+                 switch_cost: float = 20.0, max_iterations: int = 30, restarts: int = 12):
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        self.k, self.seed, self.switch_cost = int(k), int(seed), float(switch_cost)
+        self.max_iterations, self.restarts = int(max_iterations), int(restarts)
+        self.bounds = episode_bounds(np.asarray(episode))
+        self.options = LinearOptions(obs, actions)
+        self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
+
+    def cut_labels(self, fractions: Sequence[float]) -> np.ndarray:
+        """Every demo cut into K consecutive parts at the same ``fractions`` (K - 1 of them, in (0, 1)) of its
+        length."""
+        edges = np.sort(np.asarray(fractions, np.float64))
+        labels = np.empty(len(self.options.x), np.int64)
+        for s, e in self.bounds:
+            labels[s:e] = np.searchsorted(edges, (np.arange(e - s) + 0.5) / (e - s))
+        return labels
+
+    def equal_parts(self) -> np.ndarray:
+        return self.cut_labels(np.arange(1, self.k) / self.k)
+
+    def random_cuts(self) -> list[np.ndarray]:
+        """``restarts`` labellings cut at random points, stratified: over the restarts, each of the K - 1 cut
+        points falls once in each of ``restarts`` equal slices of (0, 1) (a Latin hypercube)."""
+        r = self.restarts
+        if r == 0 or self.k == 1:
+            return []
+        slots = np.stack([self.rng.permutation(r) for _ in range(self.k - 1)], 1)  # (r, K - 1)
+        fractions = (slots + self.rng.uniform(size=slots.shape)) / r
+        return [self.cut_labels(np.clip(f, 0.02, 0.98)) for f in fractions]
+
+    def pair_log_likelihood(self, labels: np.ndarray) -> np.ndarray:
+        """(N, K) log pi_k(a|s) of every pair under every option fitted to the pairs ``labels`` give it."""
+        return np.stack([self.options.log_likelihood(self.options.fit(np.flatnonzero(labels == j)))
+                         for j in range(self.k)], 1)
+
+    def assign(self, ll: np.ndarray) -> np.ndarray:
+        labels = np.empty(len(ll), np.int64)
+        for s, e in self.bounds:
+            labels[s:e] = viterbi(ll[s:e], self.switch_cost)
+        return labels
+
+    def objective(self, labels: np.ndarray) -> tuple[float, float]:
+        """(Viterbi objective, log-likelihood) of ``labels`` under the options fitted to them: the objective
+        is the log-likelihood less ``switch_cost`` per switch inside a demo."""
+        ll = self.pair_log_likelihood(labels)
+        total = float(ll[np.arange(len(labels)), labels].sum())
+        switches = sum(int((np.diff(labels[s:e]) != 0).sum()) for s, e in self.bounds)
+        return total - self.switch_cost * switches, total
+
+    def refine(self, labels: np.ndarray) -> tuple[np.ndarray, int]:
+        """Hard EM from ``labels`` until no pair changes (or ``max_iterations``)."""
+        it = 0
+        for it in range(1, self.max_iterations + 1):  # noqa: B007 (the count is returned)
+            new = self.assign(self.pair_log_likelihood(labels))
+            changed = int((new != labels).sum())
+            labels = new
+            if changed == 0:
+                break
+        return labels, it
+
+    def run(self) -> Segmentation:
+        starts = [self.equal_parts(), *self.random_cuts()]
+        best: tuple[float, float, np.ndarray, int] | None = None
+        scores: list[float] = []
+        for init in starts:
+            labels, iters = self.refine(init)
+            obj, total = self.objective(labels)
+            scores.append(obj)
+            if best is None or obj > best[0]:
+                best = (obj, total, labels, iters)
+        assert best is not None
+        return Segmentation(labels=best[2], log_likelihood=best[1], iterations=best[3], restart_scores=scores)
+
+
 def infer_intentions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                      switches: bool = False, **kwargs: float) -> Segmentation:
-    """Label every demo pair with one of ``k`` intentions (see :class:`EStep`); no hidden label is read."""
-    return EStep(obs, actions, episode, k, seed=seed, switches=switches, **kwargs).run()  # type: ignore[arg-type]
+    """Label every demo pair with one of ``k`` intentions: one per demo episode (:class:`EStep`), or
+    segments with switches inside each demo (:class:`ChainEStep`). No hidden label is read."""
+    if switches:
+        return ChainEStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]
+    kwargs.pop("switch_cost", None)
+    return EStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]
