@@ -294,7 +294,7 @@ class ChainEStep:
         self.options = LinearOptions(obs, actions)
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
-    def cut_labels(self, fractions: Sequence[float]) -> np.ndarray:
+    def cut_labels(self, fractions: Sequence[float] | np.ndarray) -> np.ndarray:
         """Every demo cut into K consecutive parts at the same ``fractions`` (K - 1 of them, in (0, 1)) of its
         length."""
         edges = np.sort(np.asarray(fractions, np.float64))
