@@ -13,6 +13,7 @@ import json
 import os
 import pickle
 import random
+import re
 import signal
 import tempfile
 import threading
@@ -79,9 +80,12 @@ def load_checkpoint(path: str | os.PathLike[str], *, kind: str) -> dict[str, Any
     try:
         obj = torch.load(p, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(exc))
+        what = f" (it names {found.group(1)})" if found else ""
         raise CheckpointError(
-            f"{p}: refused: the file holds objects other than tensors and plain data (a pickle payload?); "
-            f"hirl never unpickles code ({str(exc).splitlines()[0]})") from None
+            f"{p}: refused: the file holds objects other than tensors and plain data{what}; hirl never "
+            "unpickles code, and loading it with torch.load(weights_only=False) would run whatever it holds: do "
+            "not, unless you made the file yourself") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
         raise CheckpointError(f"{p}: not a readable checkpoint (truncated or corrupt?): {exc}") from None
     if not isinstance(obj, dict) or "format" not in obj or "kind" not in obj:

@@ -17,6 +17,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import os
@@ -40,6 +42,7 @@ from hirl.config import (
     config_from_dict,
     read_config_file,
 )
+from hirl.envs import make_env
 from hirl.errors import HirlError, Interrupted
 
 COMMANDS: dict[str, type] = {
@@ -61,13 +64,34 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr)
 
 
+_CREATED: list[Path] = []
+"""Folders this process created for its outputs; a refused run removes those it left holding no result."""
+
+
+def _remove_unused_outputs() -> None:
+    """After a refusal (exit 2): remove the folders this run created that hold nothing but its config.json
+    (and empty folders), so a refused run leaves nothing behind. Anything else in them is kept."""
+    import shutil
+
+    for top in reversed(_CREATED):
+        if not top.is_dir():
+            continue
+        files = [f for f in top.rglob("*") if f.is_file()]
+        if all(f.name == "config.json" for f in files):
+            shutil.rmtree(top, ignore_errors=True)
+    _CREATED.clear()
+
+
 def writable_dir(path: Path, what: str) -> Path:
     """Create ``path`` (a directory) if needed and check a file can be written in it, before any work is
     done, so a bad ``--out`` costs nothing; a :class:`HirlError` names the option, the path and the reason."""
     import tempfile
 
+    top = next((q for q in [path, *path.parents][::-1] if not q.exists()), None)  # the first folder made here
     try:
         path.mkdir(parents=True, exist_ok=True)
+        if top is not None:
+            _CREATED.append(top)
         with tempfile.NamedTemporaryFile(dir=path, prefix=".hirl-write-test."):
             pass
     except OSError as exc:
@@ -103,12 +127,36 @@ def parse(argv: Sequence[str]) -> tuple[str, Any]:
     desc = (cls.__doc__ or "").strip()
     if name == "discover":
         desc += "\n\nAlso: --config FILE (TOML/JSON with these keys) gives the defaults."
-    cfg = tyro.cli(cls, args=rest, default=default, prog=f"hirl {name}", description=desc)
+    told = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(told):
+            cfg = tyro.cli(cls, args=rest, default=default, prog=f"hirl {name}", description=desc)
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            sys.stderr.write(told.getvalue())
+            raise
+        raise HirlError(f"{_first_line(told.getvalue())}; `hirl {name} --help` lists the options") from None
+    sys.stderr.write(told.getvalue())
     return name, cfg
 
 
+def _first_line(panel: str) -> str:
+    """The message of a tyro error panel as one line. The panel is a titled box (Unicode on a terminal, ASCII
+    elsewhere): the title, the message, a rule, then help hints; rules are rows of box characters only."""
+    rows = [r.strip().strip("│|╭╮╰╯").strip() for r in panel.splitlines()]
+    is_rule = [not r.strip("─-+ ") for r in rows]
+    texts = [i for i, r in enumerate(rows) if r and not is_rule[i]]
+    if len(texts) < 2:
+        return "could not parse the command line"
+    body: list[str] = []
+    for i in range(texts[1], len(rows)):  # from the first row under the title to the next rule
+        if is_rule[i]:
+            break
+        body.append(rows[i])
+    return " ".join(body)
+
+
 def cmd_experts(cfg: ExpertsConfig) -> Path:
-    import gymnasium as gym
     import torch
 
     from hirl.config import parse_env_kwargs
@@ -116,7 +164,7 @@ def cmd_experts(cfg: ExpertsConfig) -> Path:
 
     torch.set_num_threads(1)
     kw = parse_env_kwargs(cfg.env_kwargs)
-    names = skill_info(gym.make(cfg.env, **kw)).skill_names
+    names = skill_info(make_env(cfg.env, **kw)).skill_names
     for k in cfg.skills:
         if not 0 <= k < len(names):
             raise HirlError(f"--skills: {k} out of range; {cfg.env} has skills {list(names)}")
@@ -181,8 +229,10 @@ def cmd_demos(cfg: DemosConfig) -> None:
     from hirl.demos import collect_demos, load_demos, write_demos
 
     kw = parse_env_kwargs(cfg.env_kwargs)
+    if cfg.out.is_dir():
+        raise HirlError(f"--out {cfg.out}: a directory; name the demo file to write, e.g. {cfg.out / 'demos.hdf5'}")
     if cfg.out.exists() and not cfg.force:
-        raise HirlError(f"{cfg.out} exists; pass --force to overwrite it")
+        raise HirlError(f"--out {cfg.out} exists; pass --force to overwrite it")
     writable_dir(cfg.out.parent, "--out: the folder of")
     demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
                           skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
@@ -196,7 +246,6 @@ def cmd_demos(cfg: DemosConfig) -> None:
 
 
 def cmd_discover(cfg: DiscoverConfig) -> Path:
-    import gymnasium as gym
 
     from hirl.demos import load_demos
     from hirl.evaluate import score
@@ -212,7 +261,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     env_id = cfg.env or demos0.env_id
     kw = cfg.env_kwargs_dict()
     kw = demos0.env_kwargs if kw is None else kw
-    probe = gym.make(env_id, **kw)
+    probe = make_env(env_id, **kw)
     demos = load_demos(cfg.demos, env=probe)
     probe.close()
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -282,7 +331,6 @@ def _evaluate_agent(cfg: EvaluateConfig, agent_dir: Path) -> dict[str, Any]:
 
 
 def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
-    from hirl.demos import load_demos
     from hirl.evaluate import format_table, score
     from hirl.hierarchy import Agent
     from hirl.options.library import OptionLibrary
@@ -294,16 +342,33 @@ def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         raise HirlError("--video renders an agent made by `hirl compose`; for an option library use `hirl report`")
     lib_dir = cfg.library / "library" if (cfg.library / "library" / "library.json").exists() else cfg.library
     lib = OptionLibrary.load(lib_dir)
-    demos = None
-    demo_path = lib.config.get("demos")
-    if demo_path and Path(demo_path).exists():
-        demos = load_demos(demo_path, env=lib.make_env())
+    demos = _library_demos(lib)
     m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos, progress=True)
     if cfg.json:
         print(json.dumps(m))
     else:
         print(format_table(m))
     return m
+
+
+def _library_demos(lib: Any) -> Any:
+    """The demos a library was trained on, for the segmentation scores; None (and a note saying why) where
+    the file is gone or no longer holds what training read."""
+    from hirl.demos import load_demos
+
+    path = lib.config.get("demos")
+    if not path:
+        return None
+    p = Path(path)  # absolute (older libraries: relative to where discover ran)
+    if not p.exists():
+        _say(f"note: segmentation not scored: the demos this library was trained on ({path}) are not there")
+        return None
+    demos = load_demos(p, env=lib.make_env())
+    want = lib.config.get("demos_sha256")
+    if want is not None and demos.sha256() != want:
+        _say(f"note: segmentation not scored: {p} changed since the library was trained on it")
+        return None
+    return demos
 
 
 def cmd_report(cfg: ReportConfig) -> Path:
@@ -395,9 +460,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except (HirlError, FileExistsError) as exc:
         _err(str(exc))
+        _remove_unused_outputs()
         return 2
     except OSError as exc:  # a file the user named cannot be read or written
         _err(f"{exc.filename or ''}: {exc.strerror or exc}" if exc.filename else str(exc))
+        _remove_unused_outputs()
         return 2
     except KeyboardInterrupt:
         _err("interrupted; --resume continues from the last checkpoint")

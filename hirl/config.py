@@ -7,8 +7,12 @@ out of range are a :class:`~hirl.errors.ConfigError` naming the key.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import math
 import tomllib
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -16,6 +20,57 @@ from typing import Any, Literal
 import tyro
 
 from hirl.errors import ConfigError
+
+
+def _fits(value: Any, hint: Any) -> bool:
+    """Whether ``value`` is of the (resolved) type ``hint``: int, float (an int too), bool, str, Path,
+    Literal, ``X | None``, ``tuple[X, ...]``; other hints are not checked."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        return any(_fits(value, a) for a in args)
+    if origin is Literal:
+        return value in args
+    if origin is tuple:
+        return isinstance(value, tuple) and all(_fits(v, args[0]) for v in value)
+    if origin is not None and typing.get_origin(hint) is typing.Annotated:
+        return _fits(value, args[0])
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint in (str, Path):
+        return isinstance(value, hint)
+    return True
+
+
+@functools.cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls, include_extras=False)
+
+
+def _type_name(hint: Any) -> str:
+    if typing.get_origin(hint) is Literal:
+        return " or ".join(repr(a) for a in typing.get_args(hint))
+    return getattr(hint, "__name__", None) or str(hint).replace("pathlib.", "").replace("typing.", "")
+
+
+def check_fields(cfg: Any) -> None:
+    """The rules every config obeys, whatever the command: each value of its declared type, every number
+    finite, a seed >= 0. Raises a :class:`ConfigError` naming the first key that breaks one."""
+    hints = _hints(type(cfg))  # type: ignore[arg-type]
+    for f in dataclasses.fields(cfg):
+        value, hint = getattr(cfg, f.name), hints[f.name]
+        if not _fits(value, hint):
+            raise ConfigError(f"{f.name}: must be {_type_name(hint)}, got {value!r}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"{f.name}: must be a finite number, got {value}")
+        if f.name == "seed" and value < 0:
+            raise ConfigError(f"seed: must be >= 0, got {value}")
+
 
 Generator = Literal["ppo", "trpo", "sac"]
 RewardForm = Literal["gail", "logd", "logit"]
@@ -171,6 +226,8 @@ class DiscoverConfig:
         self.validate()
 
     def validate(self) -> None:
+        check_fields(self)
+
         def need(cond: bool, key: str, msg: str) -> None:
             if not cond:
                 raise ConfigError(f"{key}: {msg}")
@@ -249,6 +306,14 @@ class DiscoverConfig:
         return d
 
 
+def _need_all(cfg: Any, **least: float) -> None:
+    """Each named key at least its given value; the first that is not is a :class:`ConfigError` naming it."""
+    for key, low in least.items():
+        value = getattr(cfg, key)
+        if value < low:
+            raise ConfigError(f"{key}: must be >= {low:g}, got {value}")
+
+
 def parse_env_kwargs(text: str | None) -> dict[str, Any]:
     if text is None or text == "":
         return {}
@@ -263,16 +328,20 @@ def parse_env_kwargs(text: str | None) -> dict[str, Any]:
 
 
 def read_config_file(path: str | Path) -> dict[str, Any]:
-    """Read a TOML or JSON config file into a dict (keys as in the dataclass, '-' or '_')."""
+    """Read a TOML (``.toml``) or JSON (``.json``) config file into a dict (keys as in the dataclass, '-' or
+    '_'); the suffix says which, any other suffix is refused."""
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"config file {p} does not exist")
+    if not p.is_file():
+        raise ConfigError(f"config file {p}: no such file")
+    kind = {".toml": "TOML", ".json": "JSON"}.get(p.suffix.lower())
+    if kind is None:
+        raise ConfigError(f"config file {p}: the suffix says the format, .toml or .json; rename it")
     try:
-        raw = tomllib.loads(p.read_text()) if p.suffix.lower() == ".toml" else json.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{p}: cannot parse ({exc})") from None
+        raw = tomllib.loads(p.read_text()) if kind == "TOML" else json.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"config file {p}: not valid {kind} ({exc})") from None
     if not isinstance(raw, dict):
-        raise ConfigError(f"{p}: the config must be a table/object of keys")
+        raise ConfigError(f"config file {p}: the config must be a table/object of keys")
     return {str(k).replace("-", "_"): v for k, v in raw.items()}
 
 
@@ -328,6 +397,7 @@ class DemosConfig:
     """Show a progress bar."""
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.episodes < 1:
             raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
         if self.after_success < 0:
@@ -354,6 +424,7 @@ class EvaluateConfig:
     """A hierarchical or flat agent (made by `hirl compose`): also write one full-task episode as a GIF here."""
 
     def __post_init__(self) -> None:
+        check_fields(self)
         if self.episodes < 1:
             raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
 
@@ -399,9 +470,8 @@ class ExpertsConfig:
     git) to this directory; a later run continues from it with --init-from."""
 
     def __post_init__(self) -> None:
-        if self.steps <= 0 or self.checkpoint_every < 1 or self.learning_starts < 0 or self.eval_episodes < 0:
-            raise ConfigError("steps > 0, checkpoint_every >= 1, learning_starts >= 0 and eval_episodes >= 0 "
-                              "are required")
+        check_fields(self)
+        _need_all(self, steps=1, checkpoint_every=1, learning_starts=0, eval_episodes=0)
         if self.eval_only and (self.eval_episodes < 1 or self.init_from is not None or self.ship is not None
                                or self.resume or self.force):
             raise ConfigError("--eval-only measures the experts in --out: it needs --eval-episodes >= 1 and takes "
@@ -466,6 +536,8 @@ class ComposeConfig:
     """Overwrite an existing agent in --out."""
 
     def __post_init__(self) -> None:
+        check_fields(self)
+
         def need(cond: bool, key: str, msg: str) -> None:
             if not cond:
                 raise ConfigError(f"{key}: {msg}")
@@ -502,6 +574,10 @@ class ReportConfig:
     """A `hirl compose` output directory to report beside (its summary and a video of its agent)."""
     seed: int = 20_000
     """Seed of the first rollout episode."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        _need_all(self, episodes=1, switch_episodes=1)
 
 
 MAIN_JOB_KWARGS: dict[str, dict[str, Any]] = {
@@ -570,8 +646,7 @@ class RunConfig:
     """Overwrite existing outputs."""
 
     def __post_init__(self) -> None:
-        if self.steps <= 0 or self.episodes < 1 or self.intentions < 1 or self.lambda_i < 0:
-            raise ConfigError("steps > 0, episodes >= 1, intentions >= 1 and lambda_i >= 0 are required")
-        if self.compose_steps <= 0 or self.option_steps < 1 or self.bc_steps < 0:
-            raise ConfigError("compose_steps > 0, option_steps >= 1 and bc_steps >= 0 are required")
+        check_fields(self)
+        _need_all(self, steps=1, episodes=1, intentions=1, lambda_i=0, compose_steps=1, option_steps=1, bc_steps=0,
+                  eval_episodes=0, after_success=0)
         parse_env_kwargs(self.env_kwargs)

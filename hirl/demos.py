@@ -38,7 +38,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from hirl.checkpoint import atomic_target
-from hirl.envs import robosuite_alias
+from hirl.envs import make_env, robosuite_alias
 from hirl.envs.base import check_skill, skill_info
 from hirl.errors import DemoFileError, HirlError
 from hirl.spaces import describe_space, space_str, spaces_match
@@ -83,6 +83,15 @@ class DemoSet:
         """All (s, a) pairs in a random order: what the discovery stage trains on."""
         idx = rng.permutation(len(self))
         return self.obs[idx], self.actions[idx]
+
+    def sha256(self) -> str:
+        """A hash of the pairs and their episode structure (what training read; labels and metadata left out)."""
+        import hashlib
+
+        h = hashlib.sha256(np.ascontiguousarray(self.obs).tobytes())
+        h.update(np.ascontiguousarray(self.actions).tobytes())
+        h.update(np.ascontiguousarray(self.episode).tobytes())
+        return h.hexdigest()
 
     def check_env(self, env: gym.Env) -> None:
         """Raise a :class:`DemoFileError` unless the demos fit ``env``'s spaces."""
@@ -139,7 +148,7 @@ def collect_demos(
     if chain:
         return _collect_chains(env_id, episodes=episodes, env_kwargs=env_kwargs, seed=seed,
                                only_successful=only_successful, progress=progress)
-    env = gym.make(env_id, **(env_kwargs or {}))
+    env = make_env(env_id, **(env_kwargs or {}))
     base = skill_info(env)
     names = base.skill_names
     skills = list(range(len(names))) if skills is None else [int(s) for s in skills]
@@ -206,7 +215,7 @@ def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | 
     task = full_task_of(env_id)
     if task is None:
         raise HirlError(f"{env_id} has no chained full task (FULL_TASK on the env class): --chain needs one")
-    env = gym.make(env_id, **{**(env_kwargs or {}), **task, "terminate_on_success": True})
+    env = make_env(env_id, **{**(env_kwargs or {}), **task, "terminate_on_success": True})
     base = skill_info(env)
     names = base.skill_names
     rng = np.random.default_rng(seed)
@@ -258,7 +267,7 @@ def write_demos(
     if path.exists() and not force:
         raise FileExistsError(f"{path} exists; pass --force (force=True) to overwrite it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    env = gym.make(env_id, **(env_kwargs or {}))
+    env = make_env(env_id, **(env_kwargs or {}))
     names = skill_info(env).skill_names
     with atomic_target(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs["hirl_format"] = FORMAT_VERSION
@@ -289,6 +298,35 @@ def write_demos(
     return path
 
 
+def _refuse_links(path: str, group: h5py.Group, where: str = "") -> None:
+    """Refuse soft and external links anywhere in the file: a demo file's data is the file's own (an external
+    link would train on another file's data, named nowhere on the command line)."""
+    for name in group:
+        link = group.get(name, getlink=True)
+        key = f"{where}/{name}" if where else name
+        if isinstance(link, (h5py.SoftLink, h5py.ExternalLink)):
+            kind = "an external link to " + link.filename if isinstance(link, h5py.ExternalLink) else "a soft link"
+            raise DemoFileError(path, f"{kind}: demo files hold their own datasets, not links", key=key,
+                                fix="write the data into the file itself (h5py: copy the dataset)")
+        node = group.get(name)
+        if isinstance(node, h5py.Group):
+            _refuse_links(path, node, key)
+
+
+def _json_attr(path: str, node: h5py.Group | h5py.File, key: str, kind: type, default: Any) -> Any:
+    """A JSON attribute of ``kind`` (list, dict), ``default`` where absent; malformed is a DemoFileError."""
+    if key not in node.attrs:
+        return default
+    try:
+        value = json.loads(node.attrs[key])
+    except (TypeError, ValueError) as exc:
+        raise DemoFileError(path, f"attribute is not valid JSON ({exc})", key=f"attrs['{key}']") from None
+    if not isinstance(value, kind):
+        raise DemoFileError(path, f"attribute must be a JSON {kind.__name__}, got {type(value).__name__}",
+                            key=f"attrs['{key}']")
+    return value
+
+
 def _read_obs(path: str, demo: str, g: h5py.Group, obs_keys: list[str] | tuple[str, ...] | None) -> np.ndarray:
     if "obs" not in g:
         raise DemoFileError(path, "missing dataset", demo=demo, key="obs",
@@ -315,6 +353,8 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
     p = str(path)
     if not os.path.exists(p):
         raise DemoFileError(p, "no such file", fix="make one with `hirl demos --env ID --episodes N --out FILE`")
+    if os.path.isdir(p):
+        raise DemoFileError(p, "a directory, not a demo file", fix="name the .hdf5 file `hirl demos` wrote")
     try:
         f = h5py.File(p, "r")
     except OSError as exc:
@@ -323,6 +363,7 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
     with f:
         if "data" not in f:
             raise DemoFileError(p, "no 'data' group", key="data", fix="demo files hold data/demo_k groups")
+        _refuse_links(p, f)
         data = f["data"]
         if "env_args" not in data.attrs:
             raise DemoFileError(p, "missing env metadata", key="data.attrs['env_args']",
@@ -342,12 +383,16 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
             except ValueError as exc:
                 raise DemoFileError(p, str(exc), key="data.attrs['env_args']",
                                     fix="collect the demos with the settings hirl's env uses") from None
-        version = int(f.attrs.get("hirl_format", FORMAT_VERSION))
+        try:
+            version = int(f.attrs.get("hirl_format", FORMAT_VERSION))
+        except (TypeError, ValueError):
+            raise DemoFileError(p, f"format version {f.attrs['hirl_format']!r} is not an integer",
+                                key="hirl_format") from None
         if version > FORMAT_VERSION:
             raise DemoFileError(p, f"format version {version} is newer than this hirl reads ({FORMAT_VERSION})",
                                 key="hirl_format", fix="upgrade hirl")
-        names: tuple[str, ...] = tuple(json.loads(f.attrs["skill_names"])) if "skill_names" in f.attrs else ()
-        obs_keys = json.loads(data.attrs["obs_keys"]) if "obs_keys" in data.attrs else robomimic_keys
+        names = tuple(str(n) for n in _json_attr(p, f, "skill_names", list, []))
+        obs_keys = _json_attr(p, data, "obs_keys", list, None) or robomimic_keys
         demo_names = sorted((k for k in data.keys() if k.startswith("demo_")), key=lambda s: int(s.split("_")[1]))
         if not demo_names:
             raise DemoFileError(p, "the file holds no demos", key="data",
@@ -378,7 +423,11 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
             if obs_l and (obs.shape[1] != obs_l[0].shape[1] or act.shape[1] != act_l[0].shape[1]):
                 raise DemoFileError(p, f"shape {obs.shape[1:]}/{act.shape[1:]} differs from the first demo's "
                                     f"{obs_l[0].shape[1:]}/{act_l[0].shape[1:]}", demo=name, key="obs")
-            skill = int(g.attrs.get("skill", -1))
+            try:
+                skill = int(g.attrs.get("skill", -1))
+            except (TypeError, ValueError):
+                raise DemoFileError(p, f"skill label {g.attrs['skill']!r} is not an integer", demo=name,
+                                    key="attrs['skill']") from None
             if names and not -1 <= skill < len(names):
                 raise DemoFileError(p, f"skill label {skill} outside 0..{len(names) - 1}", demo=name,
                                     key="attrs['skill']")
@@ -400,14 +449,14 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
             counts = np.bincount(labels, minlength=len(names))
             declared = "demo_skills" in f.attrs  # files before demo_skills hold demos of every skill
             key = "demo_skills" if declared else "skill_names"
-            shown = json.loads(f.attrs["demo_skills"]) if declared else list(range(len(names)))
+            shown = _json_attr(p, f, "demo_skills", list, list(range(len(names))))
             empty = [names[k] for k in shown if 0 <= k < len(names) and counts[k] == 0]
             if empty:
                 raise DemoFileError(p, f"declares demos of skills {[names[k] for k in shown]} but holds none of "
                                     f"{empty}", key=key, fix=f"collect demos of every skill, or drop it from {key}")
         for key in ("observation_space", "action_space"):
             if env is not None and key in f.attrs:
-                desc = json.loads(f.attrs[key])
+                desc = _json_attr(p, f, key, dict, None)
                 space = env.observation_space if key == "observation_space" else env.action_space
                 if not spaces_match(desc, space):
                     raise DemoFileError(p, f"made for {key} {space_str(desc)}, but the env has {space}",

@@ -27,7 +27,7 @@ from scipy.optimize import linear_sum_assignment
 from sklearn.metrics import normalized_mutual_info_score
 from tqdm.auto import tqdm
 
-from hirl.envs import full_task_of
+from hirl.envs import full_task_of, make_env
 from hirl.envs.base import skill_info
 from hirl.options.library import OptionLibrary
 
@@ -149,7 +149,7 @@ def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = 1
 def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int, seed: int,
                       progress: str | None = None) -> dict[str, list[float]]:
     """Mean return of each skill's expert and of uniform random actions, on the evaluation seeds."""
-    env = gym.make(env_id, **env_kwargs)
+    env = make_env(env_id, **env_kwargs)
     base = skill_info(env)
     k = len(base.skill_names)
     rng = np.random.default_rng(seed)
@@ -165,9 +165,9 @@ def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int,
         return np.stack([rng.uniform(act_space.low, act_space.high).astype(np.float32) for _ in obs])
 
     eye = [np.eye(k, dtype=np.float32)[s] for s in range(k)]
-    ex = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), expert_fn, eye, episodes, seed,
+    ex = run_per_skill_start(lambda: make_env(env_id, **env_kwargs), expert_fn, eye, episodes, seed,
                              progress=None if progress is None else f"{progress}: experts")
-    rnd = run_per_skill_start(lambda: gym.make(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed,
+    rnd = run_per_skill_start(lambda: make_env(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed,
                               progress=None if progress is None else f"{progress}: random actions")
     return {
         "expert": [float(ex.returns[s, :, s].mean()) for s in range(k)],

@@ -33,6 +33,7 @@ from hirl.checkpoint import (
     set_learner_parameters,
     stop_on_signal,
 )
+from hirl.envs import make_env
 from hirl.envs.base import SkillTaskWrapper, skill_info
 from hirl.errors import CheckpointError
 from hirl.spaces import describe_space, space_str, spaces_match
@@ -104,7 +105,7 @@ class ExpertRun:
                  checkpoint_every: int = 20_000, learning_starts: int = 10_000, net_arch: tuple[int, ...] = (256, 256)):
         self.env_id, self.env_kwargs, self.skill, self.out = env_id, dict(env_kwargs), int(skill), Path(out)
         self.steps, self.seed, self.checkpoint_every = int(steps), int(seed), int(checkpoint_every)
-        env = gym.make(env_id, **{k: v for k, v in env_kwargs.items() if k != "experts"})
+        env = make_env(env_id, **{k: v for k, v in env_kwargs.items() if k != "experts"})
         self.skill_name = skill_info(env).skill_names[self.skill]
         self.env = SkillTaskWrapper(env, self.skill, label_in_obs=False)
         self.net_arch = list(net_arch)
@@ -264,7 +265,7 @@ def expert_returns(env_id: str, env_kwargs: dict[str, Any], *, skills: list[int]
     as demos use it (the env's ``make_expert``): mean return, success, episode length, the fraction of
     episodes that ended in a fall (terminated before the time limit) and, where the env reports it, the
     mean x velocity."""
-    env = gym.make(env_id, **env_kwargs)
+    env = make_env(env_id, **env_kwargs)
     base = skill_info(env)
     out: dict[str, dict[str, float]] = {}
     for k in range(len(base.skill_names)) if skills is None else skills:

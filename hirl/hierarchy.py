@@ -45,7 +45,7 @@ from hirl.checkpoint import (
     set_learner_parameters,
 )
 from hirl.config import ComposeConfig, parse_env_kwargs
-from hirl.envs import full_task_of
+from hirl.envs import full_task_of, make_env
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
 from hirl.options.library import OptionLibrary
 from hirl.spaces import describe_space, space_from_description
@@ -77,7 +77,7 @@ def task_kwargs(env_id: str, overrides: dict[str, Any] | None = None) -> dict[st
 
 def full_task_env(env_id: str, env_kwargs: dict[str, Any], *, reward: str = "sparse", **extra: Any) -> gym.Env:
     """The full task (``env_kwargs`` as :func:`task_kwargs` gives them), with the chosen reward."""
-    env = gym.make(env_id, **{**env_kwargs, **extra})
+    env = make_env(env_id, **{**env_kwargs, **extra})
     if reward == "shaped":
         env = TaskReward(env)
     elif reward != "sparse":
@@ -508,7 +508,7 @@ def load_library_for(cfg: ComposeConfig) -> tuple[OptionLibrary, str, dict[str, 
         raise HirlError(f"option library {lib_dir} was discovered on {lib.env_id}, not {env_id}: options only "
                         f"compose on their own env (discover options on {env_id} first)")
     kw = {**lib.env_kwargs, **task_kwargs(env_id), **parse_env_kwargs(cfg.env_kwargs)}
-    probe = gym.make(env_id, **kw)
+    probe = make_env(env_id, **kw)
     try:
         lib.check_env(probe)
     finally:

@@ -57,7 +57,7 @@ def test_demos_discover_evaluate_report(tmp_path):
     (["discover", "--demos", "x.hdf5", "--lambda-i", "-1"], "lambda_i"),
     (["discover", "--demos", "x.hdf5", "--intentions", "0"], "intentions"),
     (["evaluate", "/nonexistent/lib"], "not an option library"),
-    (["discover", "--config", "/nonexistent.toml"], "does not exist"),
+    (["discover", "--config", "/nonexistent.toml"], "no such file"),
     (["demos", "--env-kwargs", "{oops", "--out", "/tmp/x.hdf5"], "env_kwargs"),
     (["demos", "--env", "hirl/PointMass-v0", "--out", "/proc/hirl-nope/d.hdf5"], "cannot write there"),
     (["report", "/nonexistent/lib", "--out", "/proc/hirl-nope"], "cannot write there"),

@@ -15,6 +15,7 @@ Every env carries its skills' ground truth in ``info`` (see :mod:`hirl.envs.base
 
 from __future__ import annotations
 
+import json
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -57,13 +58,36 @@ def robosuite_alias(name: str) -> tuple[str, tuple[str, ...], Callable[[dict[str
         return "hirl/GripperPusher-v0", OBS_KEYS, from_robosuite_kwargs
     return None
 
+def make_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """``gym.make`` for an env id and kwargs a user gave: an id gymnasium does not know, or kwargs the env's
+    constructor refuses (its TypeError / ValueError), become one :class:`~hirl.errors.ConfigError` naming
+    ``--env`` or ``--env-kwargs`` and the env's own message."""
+    from hirl.errors import ConfigError
+
+    try:
+        spec = gym.spec(env_id)
+    except gym.error.Error as exc:
+        raise ConfigError(f"--env {env_id}: {exc} (hirl's envs: {', '.join(ENV_IDS)})") from None
+    try:
+        return gym.make(spec, **kwargs)
+    except (TypeError, ValueError) as exc:
+        msg = str(exc).split(" was raised from the environment creator")[0]
+        shown = json.dumps(kwargs, default=str)
+        raise ConfigError(f"--env-kwargs {shown}: {env_id} refused them: {msg}") from None
+
+
 def full_task_of(env_id: str) -> dict[str, Any] | None:
     """The env kwargs of an env's chained full task (``FULL_TASK`` on its class: the gripper-pusher's grasp
     then push from the table, the point mass's goal 0 then goal 1), or None where skills are not chained."""
     from gymnasium.envs.registration import load_env_creator
 
+    from hirl.errors import ConfigError
+
     # read off the env class: building a robosuite env only to look at a class attribute costs ~0.5 s
-    entry = gym.spec(env_id).entry_point
+    try:
+        entry = gym.spec(env_id).entry_point
+    except gym.error.Error as exc:
+        raise ConfigError(f"--env {env_id}: {exc} (hirl's envs: {', '.join(ENV_IDS)})") from None
     cls = load_env_creator(entry) if isinstance(entry, str) else entry
     task = getattr(cls, "FULL_TASK", None)
     return None if task is None else dict(task)
@@ -72,5 +96,5 @@ def full_task_of(env_id: str) -> dict[str, Any] | None:
 if "robosuite" in sys.modules:  # robosuite already loaded: make robosuite.make("GripperPusher") work too
     import hirl.envs.gripper_pusher  # noqa: F401
 
-__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "full_task_of", "register_envs", "robosuite_alias",
-           "skill_info"]
+__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "full_task_of", "make_env", "register_envs",
+           "robosuite_alias", "skill_info"]

@@ -42,13 +42,17 @@ class MultiSkillEnv(Protocol):
 
 
 def skill_info(env: gym.Env) -> MultiSkillEnv:
-    """The unwrapped env as a :class:`MultiSkillEnv`, or a ``TypeError`` saying what is missing."""
+    """The unwrapped env as a :class:`MultiSkillEnv`, or a :class:`~hirl.errors.ConfigError` naming the env and
+    what it lacks."""
+    from hirl.errors import ConfigError
+
     base = env.unwrapped
     if not isinstance(base, MultiSkillEnv):
-        raise TypeError(
-            f"{type(base).__name__} is not a hirl multi-skill env: it needs `skill_names` and "
-            "`make_expert(skill, rng)` (see hirl.envs.base.MultiSkillEnv)."
-        )
+        spec = getattr(env, "spec", None)
+        name = spec.id if spec is not None else type(base).__name__
+        raise ConfigError(
+            f"--env {name}: {type(base).__name__} is not a hirl multi-skill env (it needs `skill_names` and "
+            "`make_expert(skill, rng)`, see hirl.envs.base.MultiSkillEnv); use one of hirl's envs")
     return base
 
 

@@ -26,7 +26,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.sac.policies import SACPolicy
 
 from hirl.checkpoint import atomic_write_bytes, load_checkpoint, read_json_meta, save_checkpoint
-from hirl.errors import CheckpointError
+from hirl.envs import make_env
+from hirl.errors import CheckpointError, ConfigError
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
@@ -96,7 +97,10 @@ class OptionLibrary:
                    policy_kwargs=pk, policy=policy, discriminator=disc, posterior=post,
                    observation_space=gan.env_observation_space, action_space=gan.env_action_space,
                    skill_names=gan.demos.skill_names,
-                   config={**gan.config.to_dict(), "segment": gan.config.segment_mode},
+                   config={**gan.config.to_dict(), "segment": gan.config.segment_mode,
+                           # where the demos are, from anywhere, and what they held (evaluate checks both)
+                           "demos": os.path.abspath(gan.demos.path) if gan.demos.path != "<memory>" else None,
+                           "demos_sha256": gan.demos.sha256()},
                    history={**gan.history.to_dict(), "wall_time": gan.wall_time,
                             "env_steps": int(gan.learner.num_timesteps), "segment_stats": gan.segment_stats})
 
@@ -131,8 +135,21 @@ class OptionLibrary:
         return np.asarray(action)
 
     def make_env(self, **env_kwargs: Any) -> gym.Env:
-        """The library's env (its recorded kwargs, overridable), unwrapped by intentions."""
-        return gym.make(self.env_id, **{**self.env_kwargs, **env_kwargs})
+        """The library's env (its recorded kwargs, overridable), unwrapped by intentions. An env id or kwargs
+        this machine's hirl does not know are a :class:`CheckpointError` naming the library's file."""
+        where = Path(self.path) / "library.json" if self.path else "the option library"
+        try:
+            env = make_env(self.env_id, **{**self.env_kwargs, **env_kwargs})
+        except ConfigError as exc:
+            raise CheckpointError(f"{where}: its env cannot be made here ({exc})") from None
+        for what, mine, its in (("observation", self.observation_space, env.observation_space),
+                                ("action", self.action_space, env.action_space)):
+            if getattr(mine, "shape", None) != getattr(its, "shape", None):
+                env.close()
+                raise CheckpointError(f"{where}: the options were trained on {what} space {mine}, but its env "
+                                      f"({self.env_id} {json.dumps(self.env_kwargs)}) has {its}; fix env_id / "
+                                      "env_kwargs there or re-train with `hirl discover`")
+        return env
 
     def prior_probs(self, obs: np.ndarray) -> np.ndarray:
         """g(.|s) for env observation(s) ``obs`` (uniform for a library without a prior)."""
@@ -206,6 +223,15 @@ class OptionLibrary:
         meta = read_json_meta(meta_path, kind=WEIGHTS_KIND, version=FORMAT_VERSION, what="option library",
                               missing=f"{d}: not an option library (no library.json); make one with `hirl discover`")
         try:
+            for key, kind in (("env_id", str), ("env_kwargs", dict), ("intention", dict), ("generator", str),
+                              ("policy_kwargs", dict), ("observation_space", dict), ("action_space", dict),
+                              ("skill_names", list), ("config", dict)):
+                if key == "env_kwargs" and key not in meta:
+                    continue
+                if not isinstance(meta[key], kind):
+                    raise TypeError(f"{key!r} must be a JSON {kind.__name__}, got {type(meta[key]).__name__}")
+            if meta["generator"] not in ("ppo", "trpo", "sac"):
+                raise ValueError(f"'generator' must be ppo, trpo or sac, got {meta['generator']!r}")
             intention = IntentionSpace(**meta["intention"])
             obs_space = space_from_description(meta["observation_space"])
             act_space = space_from_description(meta["action_space"])

@@ -22,7 +22,7 @@ import random
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -44,11 +44,13 @@ from hirl.checkpoint import (
 )
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
+from hirl.envs import make_env
 from hirl.errors import CheckpointError, ConfigError, HirlError, NonFiniteError
 from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
+from hirl.options.resume import check_resume_config
 from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
 
 CHECKPOINT_KIND = "hirl-discover-checkpoint"
@@ -61,7 +63,7 @@ def intention_space_of(config: DiscoverConfig) -> IntentionSpace:
 
 
 def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: IntentionSpace) -> gym.Env:
-    return IntentionWrapper(gym.make(env_id, **env_kwargs), space)
+    return IntentionWrapper(make_env(env_id, **env_kwargs), space)
 
 
 def build_learner(config: DiscoverConfig, venv: VecEnv, tb_dir: str | None, obs_dim: int) -> BaseAlgorithm:
@@ -134,7 +136,7 @@ class IntentionGAN:
         torch.set_num_threads(config.torch_threads)
         self._seed_everything(config.seed)
 
-        probe = gym.make(self.env_id, **self.env_kwargs)
+        probe = make_env(self.env_id, **self.env_kwargs)
         demos.check_env(probe)
         obs_space, act_space = probe.observation_space, probe.action_space
         assert isinstance(obs_space, gym.spaces.Box) and isinstance(act_space, gym.spaces.Box)
@@ -649,37 +651,8 @@ class IntentionGAN:
         save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
         return path
 
-    RESUMABLE_KEYS = ("demos", "out", "steps", "progress", "progress_position", "eval_episodes", "checkpoint_every",
-                      "torch_threads", "vec_env")
-    """Settings a resume may change: where things go and how long to train, not what is trained."""
-    UNCHECKED_KEYS = ("resume", "force", "env", "env_kwargs")
-    """Not compared here: the run's mode, and the env (checked against the checkpoint's env id and kwargs)."""
-    LEGACY_VALUES: ClassVar[dict[str, Any]] = {"prior": "uniform", "termination": 0.1, "explore": 0.0,
-                                               "switch_cost": 20.0, "option_networks": None}
-    """What a checkpoint from before a setting existed ran with (the paper's configuration)."""
-
-    def _check_resume_config(self, path: Path, saved: dict[str, Any]) -> None:
-        """Refuse a resume that would change what the run trains (any setting but :attr:`RESUMABLE_KEYS`)."""
-        mine = self.config.to_dict()
-        for key, value in mine.items():
-            if key in self.RESUMABLE_KEYS or key in self.UNCHECKED_KEYS:
-                continue
-            old = saved.get(key, self.LEGACY_VALUES.get(key, value))
-            if isinstance(old, list):
-                old = list(old)
-            if old != value:
-                raise CheckpointError(
-                    f"{path}: the checkpoint was trained with {key}={old!r}, this run asks {value!r}; a resume "
-                    f"continues the same run: pass --{key.replace('_', '-')} {old}, or use a fresh --out (settings "
-                    f"a resume may change: {', '.join(self.RESUMABLE_KEYS)})")
-
     def _demos_sha256(self) -> str:
-        import hashlib
-
-        h = hashlib.sha256(np.ascontiguousarray(self.demos.obs).tobytes())
-        h.update(np.ascontiguousarray(self.demos.actions).tobytes())
-        h.update(np.ascontiguousarray(self.demos.episode).tobytes())
-        return h.hexdigest()
+        return self.demos.sha256()
 
     def load_checkpoint(self, path: Path) -> None:
         ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
@@ -687,7 +660,7 @@ class IntentionGAN:
             raise CheckpointError(
                 f"{path}: made for env {ck['env_id']} {ck['env_kwargs']}, not {self.env_id} "
                 f"{json.dumps(self.env_kwargs)}; use a fresh --out or the same --env/--env-kwargs")
-        self._check_resume_config(path, json.loads(ck["config"]))
+        check_resume_config(self.config, json.loads(ck["config"]), path)
         if "demos_sha256" in ck and ck["demos_sha256"] != self._demos_sha256():
             raise CheckpointError(f"{path}: was trained on other demonstrations than {self.demos.path} (their "
                                   "pairs differ); resume with the demos it was trained on, or use a fresh --out")
