@@ -266,6 +266,10 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     probe.close()
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+    rollout = cfg.n_steps * cfg.n_envs
+    if cfg.generator in ("ppo", "trpo") and cfg.steps % rollout:
+        _say(f"note: --steps {cfg.steps} runs to {-(-cfg.steps // rollout) * rollout} env steps: {cfg.generator} "
+             f"learns in whole rollouts of --n-steps {cfg.n_steps} x --n-envs {cfg.n_envs}")
     gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)
     gan.learn(resume=cfg.resume)
     if gan.stopped:

@@ -299,7 +299,8 @@ def test_bc_term_is_part_of_every_actor_step(tmp_path, pm_demos, generator):
 
 def test_folded_bc_gives_the_gradient_of_the_ppo_loss_plus_the_bc_term(tmp_path, pm_demos):
     """PPO's BC term rides in PPO's own minibatch pass: the gradient of any loss of (values, log_prob,
-    entropy) from the folded evaluate_actions equals that loss's gradient plus weight * grad(BC)."""
+    entropy) from the policy's evaluate_actions (FoldedBCPolicy, given the run's BC term) equals that loss's
+    gradient plus weight * grad(BC); SB3's own evaluate_actions on the same policy is the plain loss."""
     gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, bc_coef=0.5, steps=512), demos=load_demos(pm_demos))
     policy = gan.learner.policy
     obs = torch.randn(32, gan.obs_dim + gan.space.code_dim)
@@ -316,7 +317,7 @@ def test_folded_bc_gives_the_gradient_of_the_ppo_loss_plus_the_bc_term(tmp_path,
 
     state = gan.rng.bit_generator.state
     policy.zero_grad()
-    folded_loss = loss_of(*gan._folded_evaluate_actions(obs, act))
+    folded_loss = loss_of(*policy.evaluate_actions(obs, act))  # the policy class folds the BC term in
     folded_loss.backward()
     folded = grads()
     gan.rng.bit_generator.state = state  # the same expert minibatch

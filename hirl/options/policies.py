@@ -13,13 +13,18 @@ part of the features, combined by the one-hot code (the latent is the K blocks s
 option's filled, the others 0, so the action layer's weights are per option too); the critic is one MLP
 on state and code, as before.
 
+Both policy classes carry hirl's folded behaviour-cloning term (:class:`FoldedBCPolicy`): given a
+:class:`BCTerm`, their ``evaluate_actions`` (which PPO calls in ``train()`` only) runs the actor once on the
+rollout minibatch and a batch of expert rows together and joins the BC loss to PPO's, so SB3's single
+backward, gradient clip and optimizer step cover both. Without one they are SB3's classes unchanged.
+
 :func:`policy_kwargs_of` gives a run's policy kwargs as JSON (an option library records them) and
 :func:`sb3_policy_kwargs` / :func:`policy_class_of` turn them back into what SB3 takes.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -28,6 +33,65 @@ from torch import nn
 from hirl.config import DiscoverConfig
 from hirl.errors import HirlError
 from hirl.options.features import DemoNormalizedExtractor
+
+
+class BCTerm(Protocol):
+    """What a :class:`FoldedBCPolicy` asks at each minibatch of PPO's update."""
+
+    def draw(self) -> tuple[torch.Tensor, torch.Tensor, int, float] | None:
+        """Expert rows for this minibatch: (policy observations, actions, rows per expert pair, weight); None:
+        no BC term in this minibatch."""
+        ...
+
+    def loss(self, per_row: torch.Tensor, rows_per_pair: int) -> torch.Tensor:
+        """The BC loss (a scalar) from the per-row negative log-likelihoods; it may record it."""
+        ...
+
+
+class _JoinLoss(torch.autograd.Function):
+    """``y = x`` in the forward pass; in the backward pass ``x`` gets ``y``'s gradient and the scalar
+    ``extra`` gets 1: as if ``extra`` were added to whatever loss ``y`` enters."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return grad, torch.ones((), dtype=grad.dtype)
+
+
+class FoldedBCPolicy(ActorCriticPolicy):
+    """SB3's actor-critic policy, plus an optional BC term folded into ``evaluate_actions`` (see the module
+    docstring). The BC loss joins PPO's through the value output (an identity whose backward also sends
+    gradient 1 into the BC loss): one forward and backward per minibatch, where a separate BC pass cost 16 %
+    of the loop's throughput."""
+
+    bc_term: BCTerm | None = None
+
+    def evaluate_actions(self, obs: torch.Tensor | dict[str, torch.Tensor], actions: torch.Tensor
+                         ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        drawn = self.bc_term.draw() if self.bc_term is not None else None
+        if drawn is None:
+            return super().evaluate_actions(obs, actions)
+        assert isinstance(obs, torch.Tensor)  # (hirl's observations are flat)
+        assert self.bc_term is not None and not self.use_sde and self.share_features_extractor
+        e_obs, e_act, rows_per_pair, weight = drawn
+        n = len(obs)
+        # SB3's evaluate_actions on the rollout rows and the expert rows at once (one pass of each net)
+        features = self.extract_features(torch.cat([obs, e_obs]))
+        assert isinstance(features, torch.Tensor)  # (a shared features extractor)
+        latent_pi = self.mlp_extractor.forward_actor(features)
+        latent_vf = self.mlp_extractor.forward_critic(features[:n])  # the critic on the rollout rows only
+        dist = self._get_action_dist_from_latent(latent_pi)
+        normal = dist.distribution
+        assert isinstance(normal, torch.distributions.Normal)
+        log_prob = dist.log_prob(torch.cat([actions, e_act]))[:n]
+        entropy = dist.entropy()
+        z = (e_act - normal.mean[n:]) / normal.stddev[n:].detach()
+        nll = self.bc_term.loss(0.5 * z.pow(2).sum(-1), rows_per_pair)
+        values = _JoinLoss.apply(self.value_net(latent_vf), weight * nll)
+        return values, log_prob, None if entropy is None else entropy[:n]
 
 
 class OptionMlpExtractor(nn.Module):
@@ -67,7 +131,7 @@ class OptionMlpExtractor(nn.Module):
         return self.critic(features)
 
 
-class OptionActorCriticPolicy(ActorCriticPolicy):
+class OptionActorCriticPolicy(FoldedBCPolicy):
     """SB3's actor-critic policy with one actor network per option (see the module docstring)."""
 
     def __init__(self, *args: Any, option_obs_dim: int, num_options: int, **kwargs: Any):
@@ -102,7 +166,7 @@ def policy_kwargs_of(config: DiscoverConfig, obs_dim: int | None = None) -> dict
 
 def policy_class_of(kw: dict[str, Any]) -> Any:
     """The SB3 actor-critic policy class for JSON-able policy kwargs (one actor per option, or SB3's MLP)."""
-    return OptionActorCriticPolicy if "option_networks" in kw else ActorCriticPolicy
+    return OptionActorCriticPolicy if "option_networks" in kw else FoldedBCPolicy
 
 
 def sb3_policy_kwargs(kw: dict[str, Any]) -> dict[str, Any]:

@@ -49,7 +49,7 @@ from hirl.errors import CheckpointError, ConfigError, HirlError, NonFiniteError
 from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.networks import Discriminator, IntentionPosterior
-from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
+from hirl.options.policies import FoldedBCPolicy, policy_class_of, policy_kwargs_of, sb3_policy_kwargs
 from hirl.options.resume import check_resume_config
 from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
 
@@ -393,16 +393,12 @@ class IntentionGAN:
     def _install_bc(self) -> None:
         """Add the BC term to every gradient step of the generator's actor (one loss: RL + bc_coef * BC).
 
-        PPO: folded into PPO's own minibatch pass -- during ``train()`` the policy's ``evaluate_actions``
-        runs the actor once on the rollout minibatch and the expert rows together, and the BC loss joins
-        the PPO loss through the value output (an identity whose backward also sends gradient 1 into the
-        BC loss), so SB3's single backward, gradient clip and optimizer step cover both. An extra
-        forward/backward per minibatch cost 16 % of the loop's throughput; folded, the term costs the
-        extra rows. SAC: a pre-step hook on the actor's optimizer adds bc_weight * grad(BC) after SB3's
-        backward and clips the sum to SB3's norm. (Interleaving separate BC steps between updates was
-        measured to fail: the rollouts then come from a policy the RL update keeps pulling away from,
-        and the final policy -- the one without the last BC nudge -- was far worse than the training
-        curves.)
+        PPO: folded into PPO's own minibatch pass by the policy class (:class:`FoldedBCPolicy`, given a
+        :class:`~hirl.options.policies.BCTerm` that draws the expert rows and the weight). SAC: a pre-step hook
+        on the actor's optimizer adds bc_weight * grad(BC) after SB3's backward and clips the sum to SB3's norm.
+        (Interleaving separate BC steps between updates was measured to fail: the rollouts then come from a
+        policy the RL update keeps pulling away from, and the final policy -- the one without the last BC nudge
+        -- was far worse than the training curves.)
         """
         learner = self.learner  # (DiscoverConfig refuses the BC term with trpo)
         every = self.config.bc_every
@@ -430,42 +426,23 @@ class IntentionGAN:
             opt.register_step_pre_hook(hook)
             return
         policy = learner.policy
-        assert isinstance(policy, ActorCriticPolicy) and not policy.use_sde and policy.share_features_extractor
+        assert isinstance(policy, FoldedBCPolicy)
+        gan = self
 
-        def evaluate_actions(obs: torch.Tensor, actions: torch.Tensor):
-            weight = weight_now()
-            if weight <= 0:
-                return ActorCriticPolicy.evaluate_actions(policy, obs, actions)
-            e_obs, e_act, m = self.bc_batch()
-            n = len(obs)
-            # SB3's evaluate_actions on the rollout rows and the expert rows at once (one pass of each net)
-            features = policy.extract_features(torch.cat([obs, e_obs]))
-            assert isinstance(features, torch.Tensor)  # (a shared features extractor)
-            latent_pi = policy.mlp_extractor.forward_actor(features)
-            latent_vf = policy.mlp_extractor.forward_critic(features[:n])  # the critic on the rollout rows only
-            dist = policy._get_action_dist_from_latent(latent_pi)
-            normal = dist.distribution
-            assert isinstance(normal, torch.distributions.Normal)
-            log_prob = dist.log_prob(torch.cat([actions, e_act]))[:n]
-            entropy = dist.entropy()
-            z = (e_act - normal.mean[n:]) / normal.stddev[n:].detach()
-            nll = self.bc_reduce(0.5 * z.pow(2).sum(-1), m)
-            self._bc_pending.append(nll.detach())
-            values = _JoinLoss.apply(policy.value_net(latent_vf), weight * nll)
-            return values, log_prob, None if entropy is None else entropy[:n]
+        class Term:  # the BCTerm the policy asks at each of PPO's minibatches
+            def draw(self) -> tuple[torch.Tensor, torch.Tensor, int, float] | None:
+                weight = weight_now()
+                if weight <= 0:
+                    return None
+                e_obs, e_act, m = gan.bc_batch()
+                return e_obs, e_act, m, weight
 
-        self._folded_evaluate_actions = evaluate_actions  # (tests compare it with the loss written out)
-        assert isinstance(learner, OnPolicyAlgorithm)
-        train = learner.train
+            def loss(self, per_row: torch.Tensor, rows_per_pair: int) -> torch.Tensor:
+                nll = gan.bc_reduce(per_row, rows_per_pair)
+                gan._bc_pending.append(nll.detach())
+                return nll
 
-        def train_with_bc() -> None:
-            policy.evaluate_actions = evaluate_actions  # type: ignore[method-assign,assignment]
-            try:
-                train()
-            finally:
-                del policy.evaluate_actions  # back to the class's method
-
-        learner.train = train_with_bc  # type: ignore[method-assign]
+        policy.bc_term = Term()
 
     def bc_stats(self) -> dict[str, float]:
         """Mean BC loss since the last call, and the current weight (empty when BC is off); the losses are
@@ -720,19 +697,6 @@ class IntentionGAN:
         from hirl.options.library import OptionLibrary
 
         return OptionLibrary.from_trainer(self)
-
-
-class _JoinLoss(torch.autograd.Function):
-    """``y = x`` in the forward pass; in the backward pass ``x`` gets ``y``'s gradient and the scalar
-    ``extra`` gets 1: as if ``extra`` were added to whatever loss ``y`` enters."""
-
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, extra: torch.Tensor) -> torch.Tensor:
-        return x.view_as(x)
-
-    @staticmethod
-    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return grad, torch.ones((), dtype=grad.dtype)
 
 
 class _GANCallback(BaseCallback):
