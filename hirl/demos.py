@@ -30,6 +30,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -155,38 +156,23 @@ def collect_demos(
     for s in end_on_success:
         check_skill(s, names)
     rng = np.random.default_rng(seed)
-    demos: list[dict[str, Any]] = []
-    attempt = 0
-    bar = tqdm(total=episodes, desc=f"demos {env_id}", disable=not progress, unit="ep")
     tries = dict.fromkeys(skills, 0)
-    while len(demos) < episodes:
-        if attempt > 10 * episodes + 100:
-            passed = {k: sum(d["skill"] == k for d in demos) for k in skills}
-            counts = ", ".join(f"{names[k]} {passed[k]} of {tries[k]}" for k in skills)
-            raise HirlError(
-                f"{env_id}: the experts keep failing their own skill's test ({counts} episodes passed): "
-                f"{len(demos)} of {episodes} demos after {attempt} episodes. Train the experts further (`hirl "
-                f"experts --resume`), or keep failed episodes too with --keep-failed")
-        skill = skills[len(demos) % len(skills)]
+    reset_options = getattr(base, "skill_reset_options", None)
+
+    def one(index: int, ep_seed: int) -> dict[str, Any]:
+        skill = skills[index % len(skills)]
         tries[skill] += 1
-        ep_seed = seed + attempt
-        attempt += 1
         expert = base.make_expert(skill, rng)
-        reset_options = getattr(base, "skill_reset_options", None)
         obs, _ = env.reset(seed=ep_seed, options=reset_options(skill) if reset_options else None)
-        rec: dict[str, list[Any]] = {"obs": [], "next_obs": [], "actions": [], "rewards": [], "dones": []}
+        rec = _Record()
+        left: int | None = None  # steps to go once the skill's test held (end_on_success)
         done = False
         info: dict[str, Any] = {}
-        left: int | None = None  # steps to go once the skill's test held (end_on_success)
         while not done:
             action = expert(obs)
             nxt, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
-            rec["obs"].append(obs)
-            rec["next_obs"].append(nxt)
-            rec["actions"].append(action)
-            rec["rewards"].append(float(info["skill_rewards"][skill]))
-            rec["dones"].append(bool(terminated))
+            rec.add(obs, nxt, action, float(info["skill_rewards"][skill]), bool(terminated))
             obs = nxt
             if left is None and skill in end_on_success and bool(info["skill_success"][skill]):
                 left = int(after_success)
@@ -194,16 +180,59 @@ def collect_demos(
                 if left <= 0:
                     break
                 left -= 1
-        success = bool(info["skill_success"][skill])
-        if only_successful and not success:
+        return {**rec.arrays(), "skill": skill, "skill_name": names[skill], "seed": ep_seed,
+                "success": bool(info["skill_success"][skill])}
+
+    def give_up(demos: list[dict[str, Any]], attempt: int) -> str:
+        passed = {k: sum(d["skill"] == k for d in demos) for k in skills}
+        counts = ", ".join(f"{names[k]} {passed[k]} of {tries[k]}" for k in skills)
+        return (f"{env_id}: the experts keep failing their own skill's test ({counts} episodes passed): "
+                f"{len(demos)} of {episodes} demos after {attempt} episodes. Train the experts further (`hirl "
+                f"experts --resume`), or keep failed episodes too with --keep-failed")
+
+    try:
+        return _collect(one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
+                        desc=f"demos {env_id}", progress=progress)
+    finally:
+        env.close()
+
+
+class _Record:
+    """One demo's arrays as they are recorded, step by step (with the hidden per-step skill, for chains)."""
+
+    def __init__(self) -> None:
+        self.rows: dict[str, list[Any]] = {"obs": [], "next_obs": [], "actions": [], "rewards": [], "dones": []}
+
+    def add(self, obs: np.ndarray, nxt: np.ndarray, action: np.ndarray, reward: float, terminated: bool,
+            label: int | None = None) -> None:
+        for key, v in (("obs", obs), ("next_obs", nxt), ("actions", action), ("rewards", reward),
+                       ("dones", terminated)):
+            self.rows[key].append(v)
+        if label is not None:
+            self.rows.setdefault("labels", []).append(label)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) for k, v in self.rows.items()}
+
+
+def _collect(one: Callable[[int, int], dict[str, Any]], give_up: Callable[[list[dict[str, Any]], int], str], *,
+             episodes: int, seed: int, only_successful: bool, desc: str, progress: bool) -> list[dict[str, Any]]:
+    """Episodes ``one(index, seed + attempt)`` until ``episodes`` demos are kept (with ``only_successful``,
+    those that passed); a :class:`HirlError` with ``give_up``'s message after 10 x episodes + 100 attempts."""
+    demos: list[dict[str, Any]] = []
+    attempt = 0
+    bar = tqdm(total=episodes, desc=desc, disable=not progress, unit="ep")
+    while len(demos) < episodes:
+        if attempt > 10 * episodes + 100:
+            bar.close()
+            raise HirlError(give_up(demos, attempt))
+        demo = one(len(demos), seed + attempt)
+        attempt += 1
+        if only_successful and not demo["success"]:
             continue
-        demos.append({
-            **{k: np.asarray(v) for k, v in rec.items()},
-            "skill": skill, "skill_name": names[skill], "seed": ep_seed, "success": success,
-        })
+        demos.append(demo)
         bar.update(1)
     bar.close()
-    env.close()
     return demos
 
 
@@ -219,39 +248,33 @@ def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | 
     base = skill_info(env)
     names = base.skill_names
     rng = np.random.default_rng(seed)
-    demos: list[dict[str, Any]] = []
-    attempt = 0
-    bar = tqdm(total=episodes, desc=f"chained demos {env_id}", disable=not progress, unit="ep")
-    while len(demos) < episodes:
-        if attempt > 10 * episodes + 100:
-            raise HirlError(f"{env_id}: the chained experts keep failing the full task ({len(demos)} of {episodes} "
-                            f"demos after {attempt} episodes); keep failed episodes too with --keep-failed")
-        ep_seed = seed + attempt
-        attempt += 1
+
+    def one(index: int, ep_seed: int) -> dict[str, Any]:
         experts = [base.make_expert(k, rng) for k in range(len(names))]
         obs, _ = env.reset(seed=ep_seed)
-        rec: dict[str, list[Any]] = {"obs": [], "next_obs": [], "actions": [], "rewards": [], "dones": [], "labels": []}
+        rec = _Record()
         done, phase = False, 0
         info: dict[str, Any] = {}
         while not done:
             action = experts[phase](obs)
             nxt, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated
-            for key, v in (("obs", obs), ("next_obs", nxt), ("actions", action), ("rewards", float(reward)),
-                           ("dones", bool(terminated)), ("labels", phase)):
-                rec[key].append(v)
+            rec.add(obs, nxt, action, float(reward), bool(terminated), label=phase)
             obs = nxt
             if phase < len(names) - 1 and bool(info["skill_success"][phase]):
                 phase += 1
-        success = bool(info.get("is_success", False))
-        if only_successful and not success:
-            continue
-        demos.append({**{k: np.asarray(v) for k, v in rec.items()}, "skill": -1, "skill_name": "chain",
-                      "seed": ep_seed, "success": success})
-        bar.update(1)
-    bar.close()
-    env.close()
-    return demos
+        return {**rec.arrays(), "skill": -1, "skill_name": "chain", "seed": ep_seed,
+                "success": bool(info.get("is_success", False))}
+
+    def give_up(demos: list[dict[str, Any]], attempt: int) -> str:
+        return (f"{env_id}: the chained experts keep failing the full task ({len(demos)} of {episodes} demos after "
+                f"{attempt} episodes); keep failed episodes too with --keep-failed")
+
+    try:
+        return _collect(one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
+                        desc=f"chained demos {env_id}", progress=progress)
+    finally:
+        env.close()
 
 
 def write_demos(
