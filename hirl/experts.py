@@ -22,7 +22,6 @@ import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.sac.policies import SACPolicy
 from tqdm.auto import tqdm
 
 from hirl.checkpoint import (
@@ -35,35 +34,16 @@ from hirl.checkpoint import (
 )
 from hirl.envs import make_env
 from hirl.envs.base import SkillTaskWrapper, skill_info
+from hirl.envs.expert_policy import EXPERT_KIND
 from hirl.errors import CheckpointError
-from hirl.spaces import describe_space, space_str, spaces_match
+from hirl.spaces import describe_space
 
-EXPERT_KIND = "hirl-expert"
 CHECKPOINT_KIND = "hirl-expert-checkpoint"
 
 
 def _before_of(ck: dict[str, Any]) -> dict[str, Any]:
     """The env steps and wall seconds a checkpoint's run was warm-started with (none if it predates them)."""
     return json.loads(ck["before"]) if "before" in ck else {"env_steps": 0, "wall_time": 0.0}
-
-
-def load_expert(path: str | Path, observation_space: gym.Space, action_space: gym.Space) -> SACPolicy:
-    """The expert policy in ``path`` (made by :func:`train_expert`), refused if its spaces differ."""
-    ck = load_checkpoint(path, kind=EXPERT_KIND)
-    meta = json.loads(ck["meta"])
-    for what, mine, theirs in (("observation", meta["observation_space"], observation_space),
-                               ("action", meta["action_space"], action_space)):
-        if not spaces_match(mine, theirs):
-            raise CheckpointError(f"{path}: expert trained with {what} space {space_str(mine)}, this env has "
-                                  f"{theirs}; train experts for this env")
-    assert isinstance(observation_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box)
-    policy = SACPolicy(observation_space, action_space, lambda _: 0.0, net_arch=meta["net_arch"])
-    try:
-        policy.actor.load_state_dict(ck["actor"])
-    except (RuntimeError, KeyError) as exc:
-        raise CheckpointError(f"{path}: actor weights do not fit ({exc})") from None
-    policy.set_training_mode(False)
-    return policy
 
 
 class _ExpertCallback(BaseCallback):

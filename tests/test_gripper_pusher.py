@@ -12,7 +12,8 @@ import pytest
 robosuite = pytest.importorskip("robosuite")
 
 from hirl.envs.gripper_pusher import GripperPusher, osc_position_config  # noqa: E402
-from hirl.envs.gripper_pusher_gym import OBS_KEYS, GripperPusherEnv  # noqa: E402
+from hirl.envs.gripper_pusher_gym import GripperPusherEnv  # noqa: E402
+from hirl.envs.gripper_pusher_spec import OBS_KEYS  # noqa: E402
 
 
 def scripted(n: int = 100) -> np.ndarray:

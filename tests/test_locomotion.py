@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from hirl.demos import collect_demos
+from hirl.envs.expert_policy import load_expert
 from hirl.errors import CheckpointError
-from hirl.experts import ExpertRun, load_expert
+from hirl.experts import ExpertRun
 
 
 @pytest.mark.parametrize("env_id", ["hirl/MultiWalker-v0", "hirl/MultiHumanoid-v0"])
@@ -207,7 +208,7 @@ def test_humanoid_observes_its_state_by_default():
 def test_ship_writes_a_small_checkpoint_that_continues_with_init_from(tmp_path, capsys):
     from hirl.checkpoint import load_checkpoint
     from hirl.cli import main
-    from hirl.experts import load_expert
+    from hirl.envs.expert_policy import load_expert
 
     base = ["experts", "--skills", "0", "--learning-starts", "100", "--eval-episodes", "0", "--no-progress"]
     ship = tmp_path / "ship"

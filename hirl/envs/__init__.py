@@ -52,8 +52,11 @@ register_envs()
 def robosuite_alias(name: str) -> tuple[str, tuple[str, ...], Callable[[dict[str, Any]], dict[str, Any]]] | None:
     """For a robosuite env name hirl defines (as robomimic files record it): the gymnasium id, the
     observation keys in order, and the translation of robosuite env kwargs into gym ones."""
-    if name == "GripperPusher":
-        from hirl.envs.gripper_pusher_gym import OBS_KEYS, from_robosuite_kwargs
+    from hirl.envs.gripper_pusher_spec import ROBOSUITE_NAME
+
+    if name == ROBOSUITE_NAME:
+        from hirl.envs.gripper_pusher_gym import from_robosuite_kwargs
+        from hirl.envs.gripper_pusher_spec import OBS_KEYS
 
         return "hirl/GripperPusher-v0", OBS_KEYS, from_robosuite_kwargs
     return None

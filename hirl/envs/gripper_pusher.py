@@ -51,9 +51,7 @@ from robosuite.utils.mjcf_utils import CustomMaterial
 from robosuite.utils.observables import Observable, sensor
 from robosuite.utils.placement_samplers import UniformRandomSampler
 
-from hirl.envs.gripper_pusher_gym import OBS_KEYS
-
-START_MODES = ("table", "in_hand", "mixed")
+from hirl.envs.gripper_pusher_spec import OBS_KEYS, START_MODES
 
 # robosuite logs an INFO line for every env it builds ("Loading controller configuration ..."); scoring and
 # composition build many, and those lines bury the progress bars. Warnings and errors still show.

@@ -25,17 +25,10 @@ import gymnasium as gym
 import numpy as np
 
 from hirl.envs.base import Expert, check_skill
+from hirl.envs.gripper_pusher_spec import START_MODES, TASK_KWARGS
 
 SKILLS = ("grasp", "push")
 SKILL_START = {0: "table", 1: "in_hand"}
-OBS_KEYS = ("eef_pos", "eef_vel", "gripper_qpos", "block_pos", "block_minus_eef", "goal_xy", "goal_minus_block_xy")
-"""The observation's parts, in order (3+3+2+3+3+2+2 = 18 floats); also robosuite observables of the env, so
-a robomimic file of this env lists them under ``obs/``."""
-ROBOSUITE_NAME = "GripperPusher"
-TASK_KWARGS = ("block_range", "goal_range", "goal_min_distance", "goal_radius", "grasp_hold", "drift_steps",
-               "carry_steps", "carry_height", "table_full_size", "table_friction")
-
-
 def from_robosuite_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     """The gym env kwargs for a robosuite ``env_kwargs`` dict (as robomimic stores it), or ``ValueError``
     saying which setting this env cannot reproduce."""
@@ -65,7 +58,7 @@ class GripperPusherEnv(gym.Env):
     def __init__(self, *, start: str = "mixed", horizon: int = 80, fast_control: bool = True,
                  terminate_on_success: bool = False, render_mode: str | None = None,
                  render_size: tuple[int, int] = (256, 256), camera: str = "agentview", **robosuite_kwargs: Any):
-        from hirl.envs.gripper_pusher import START_MODES, GripperPusher
+        from hirl.envs.gripper_pusher import GripperPusher
 
         if start not in START_MODES:
             raise ValueError(f"start must be one of {START_MODES}, got {start!r}")

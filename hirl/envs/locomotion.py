@@ -101,7 +101,7 @@ class _MultiTask:
                 f"{env_id} has no scripted experts: train them with `hirl experts --env {env_id} --out DIR` "
                 f"and pass --env-kwargs '{{\"experts\": \"DIR\"}}'")
         if k not in self._loaded:
-            from hirl.experts import load_expert
+            from hirl.envs.expert_policy import load_expert
 
             path = Path(self.experts_dir) / f"{self.skill_names[k]}.pt"
             if not path.exists():

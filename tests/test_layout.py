@@ -1,0 +1,55 @@
+"""The package's layers: imports run one way. The envs need nothing above them, and no two modules import
+each other, directly or round a longer circle (imports inside functions count too)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import hirl
+
+ROOT = Path(hirl.__file__).parent
+BELOW_ENVS = ("hirl.envs", "hirl.errors", "hirl.checkpoint", "hirl.spaces")
+
+
+def _modules() -> dict[str, set[str]]:
+    """{module: the hirl modules it imports}."""
+    graph: dict[str, set[str]] = {}
+    for f in ROOT.rglob("*.py"):
+        name = ".".join(("hirl", *f.relative_to(ROOT).with_suffix("").parts)).removesuffix(".__init__")
+        deps: set[str] = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("hirl"):
+                deps.add(node.module)
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names if a.name.startswith("hirl"))
+        graph[name] = deps - {name}
+    return graph
+
+
+def test_the_envs_import_nothing_above_them():
+    graph = _modules()
+    wrong = {m: sorted(d for d in deps if not d.startswith(BELOW_ENVS))
+             for m, deps in graph.items() if m.startswith("hirl.envs")}
+    assert not any(wrong.values()), wrong
+
+
+def test_no_import_circles():
+    graph = _modules()
+    graph = {m: {d for d in deps if d in graph and d != "hirl"} for m, deps in graph.items()}  # 'hirl' re-exports
+    circles = []
+    state: dict[str, int] = {}
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for d in sorted(graph[m]):
+            if state.get(d) == 1:
+                circles.append(path[path.index(d):] + [d] if d in path else [m, d])
+            elif d not in state:
+                visit(d, [*path, d])
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [m])
+    assert not circles, circles
