@@ -1,5 +1,6 @@
 """The package's layers: imports run one way. The envs need nothing above them, and no two modules import
-each other, directly or round a longer circle (imports inside functions count too)."""
+each other, directly or round a longer circle (imports inside functions count too; those under
+``if TYPE_CHECKING:``, for annotations only, do not)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,11 @@ def _modules() -> dict[str, set[str]]:
     for f in ROOT.rglob("*.py"):
         name = ".".join(("hirl", *f.relative_to(ROOT).with_suffix("").parts)).removesuffix(".__init__")
         deps: set[str] = set()
-        for node in ast.walk(ast.parse(f.read_text())):
+        tree = ast.parse(f.read_text())
+        for node in ast.walk(tree):  # drop the annotation-only imports
+            if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
+                node.body = []
+        for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("hirl"):
                 deps.add(node.module)
             elif isinstance(node, ast.Import):
@@ -44,7 +49,7 @@ def test_no_import_circles():
         state[m] = 1
         for d in sorted(graph[m]):
             if state.get(d) == 1:
-                circles.append(path[path.index(d):] + [d] if d in path else [m, d])
+                circles.append([*path[path.index(d):], d] if d in path else [m, d])
             elif d not in state:
                 visit(d, [*path, d])
         state[m] = 2

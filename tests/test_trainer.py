@@ -42,8 +42,10 @@ def test_every_generator_trains_and_saves_a_library(tmp_path, pm_demos, generato
     assert back.generator == generator and back.skill_names == ("goal0", "goal1")
 
 
-def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos):
+def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos, monkeypatch):
     """After a rollout, the buffer's rewards equal the learned reward of its (obs, clipped action)."""
+    import hirl.options.callback as callback_mod
+
     cfg = _cfg(tmp_path, pm_demos, steps=256 * 2, n_steps=256, lambda_i=0.7)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
     seen = {}
@@ -54,25 +56,15 @@ def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos):
         seen["obs"], seen["act"], seen["r"] = obs.clone(), act.clone(), out.clone()
         return out
 
-    gan.reward_fn.__call__ = spy  # type: ignore[method-assign]
-    import hirl.options.reward as reward_mod
-
-    real = reward_mod.relabel_rollout
+    real = callback_mod.relabel_rollout
 
     def capture(buf, fn, values, dones, off_prior=None):
         before = buf.rewards.copy()
         real(buf, spy, values, dones)
         seen["delta"] = buf.rewards - before
 
-    reward_mod.relabel_rollout = capture
-    import hirl.options.trainer as trainer_mod
-
-    trainer_mod.relabel_rollout = capture
-    try:
-        gan.learn()
-    finally:
-        reward_mod.relabel_rollout = real
-        trainer_mod.relabel_rollout = real
+    monkeypatch.setattr(callback_mod, "relabel_rollout", capture)  # where the callback calls it
+    gan.learn()
     np.testing.assert_allclose(seen["delta"].reshape(-1), seen["r"].numpy(), rtol=1e-5, atol=1e-6)
     n = gan.obs_dim
     s, code = seen["obs"][:, :n], seen["obs"][:, n:]

@@ -1,0 +1,159 @@
+"""The SB3 callback that runs the GAN inside the learner's loop: D and the posterior trained on each
+rollout (on-policy) or every ``disc_every`` steps (off-policy), rewards relabelled, the paper's two
+instability signs logged (discriminator accuracy, posterior loss), the per-intention ground-truth returns
+kept for the figures (scoring only), progress shown and atomic checkpoints written."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+from tqdm.auto import tqdm
+
+from hirl.errors import NonFiniteError
+from hirl.options.reward import relabel_rollout
+
+if TYPE_CHECKING:
+    from hirl.options.trainer import IntentionGAN
+
+
+class GANCallback(BaseCallback):
+    """Hooks D/posterior training, reward relabelling, monitoring, progress and checkpoints into SB3."""
+
+    def __init__(self, gan: IntentionGAN, *, progress: bool):
+        super().__init__()
+        self.gan = gan
+        self.progress = progress
+        self.bar: tqdm | None = None
+        self.last_ckpt = 0
+        self.last_disc = 0
+        self.ep_returns: np.ndarray | None = None
+        self.off_prior: np.ndarray | None = None  # (n_steps, n_envs): rollout steps run outside g's choice
+        self._on_policy = False
+        self.halted = False
+        """A stop was requested: the checkpoint was written at a rollout start and SB3's loop ends."""
+
+    def _on_training_start(self) -> None:
+        c = self.gan.config
+        self.last_ckpt = self.model.num_timesteps
+        self.last_disc = self.model.num_timesteps
+        if self.progress:
+            self.bar = tqdm(total=c.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
+                            position=c.progress_position,
+                            desc=f"discover {c.generator} λ_I={c.lambda_i:g}", smoothing=0.05)
+
+    def close_bar(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def _init_callback(self) -> None:
+        self._on_policy = isinstance(self.model, OnPolicyAlgorithm)
+
+    def _on_step(self) -> bool:
+        gan = self.gan
+        infos = self.locals["infos"]
+        dones = self.locals["dones"]
+        ep = self.ep_returns
+        if ep is None and "skill_rewards" in infos[0]:
+            ep = self.ep_returns = np.zeros((len(infos), len(infos[0]["skill_rewards"])))
+        if ep is not None:
+            for e, info in enumerate(infos):
+                ep[e] += info["skill_rewards"]
+            if dones.any():
+                obs_before = self.model._last_obs
+                assert isinstance(obs_before, np.ndarray)
+                h = gan.history
+                for e in np.flatnonzero(dones):
+                    h.episode_steps.append(int(self.model.num_timesteps))
+                    h.episode_code.append(np.asarray(obs_before[e, gan.obs_dim:], float).round(4).tolist())
+                    h.episode_returns.append(ep[e].round(4).tolist())
+                    h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
+                    ep[e] = 0
+        if self._on_policy and gan.prior is not None and gan.config.explore > 0:
+            buf = self.model.rollout_buffer  # type: ignore[attr-defined]
+            if self.off_prior is None or self.off_prior.shape != buf.rewards.shape:
+                self.off_prior = np.zeros(buf.rewards.shape, np.float32)
+            if buf.pos < len(self.off_prior):
+                self.off_prior[buf.pos] = [float(bool(info.get("off_prior"))) for info in infos]
+        new_obs = self.locals.get("new_obs")
+        if new_obs is not None and not np.isfinite(new_obs).all():
+            raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
+        if not self._on_policy:
+            obs_before = self.model._last_obs
+            if obs_before is not None and not np.isfinite(obs_before).all():  # type: ignore[union-attr,arg-type]
+                raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
+            step = self.model.num_timesteps
+            rb = self.model.replay_buffer  # type: ignore[attr-defined]
+            if step >= gan.config.learning_starts and step - self.last_disc >= gan.config.disc_every:
+                self.last_disc = step
+                obs, act = rb.recent(max(gan.config.disc_batch, gan.config.disc_every * gan.config.n_envs), gan.rng)
+                low, high = gan.env_action_space.low, gan.env_action_space.high
+                stats = gan.update_networks(obs, low + 0.5 * (act + 1.0) * (high - low), step)
+                stats.update(gan.bc_stats())
+                self._log(stats)
+        if self.bar is not None:
+            self.bar.update(min(self.model.num_timesteps, self.bar.total) - self.bar.n)
+        return not self.halted
+
+    def _on_rollout_start(self) -> None:
+        gan = self.gan
+        self._check_generator()
+        if gan.stop_requested and self.model.num_timesteps < gan.config.steps:
+            self.halted = True  # _on_step ends the loop before this rollout's first transition is kept
+            gan.stopped_at = int(self.model.num_timesteps)
+        if self.halted or self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
+            self.last_ckpt = self.model.num_timesteps
+            gan.save_checkpoint()
+
+    def _on_rollout_end(self) -> None:
+        if not self._on_policy:
+            return
+        gan = self.gan
+        buf = self.model.rollout_buffer  # type: ignore[attr-defined]
+        obs = buf.observations.reshape(-1, buf.observations.shape[-1])
+        if not np.isfinite(obs).all():
+            step = int(np.flatnonzero(~np.isfinite(obs).all(1))[0] // buf.n_envs)
+            raise NonFiniteError(f"non-finite observation from the env, {step} steps into the rollout that ended "
+                                 f"at env step {self.model.num_timesteps}")
+        act = buf.actions.reshape(-1, buf.actions.shape[-1])
+        stats = gan.update_networks(obs, act, self.model.num_timesteps)
+        try:
+            off = self.off_prior
+            mask = off if gan.prior is not None and off is not None and off.any() else None
+            relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"], mask)
+            if self.off_prior is not None:
+                self.off_prior[:] = 0.0
+        except NonFiniteError as exc:
+            raise NonFiniteError(f"{exc} for the rollout that ended at env step {self.model.num_timesteps}") from None
+        stats.update(gan.reward_fn.last_stats)
+        stats.update(gan.bc_stats())
+        self._log(stats)
+
+    def _check_generator(self) -> None:
+        for name, p in self.model.policy.named_parameters():
+            if not torch.isfinite(p).all():
+                raise NonFiniteError(
+                    f"generator ({self.gan.config.generator}) parameter {name!r} is non-finite after its update "
+                    f"before env step {self.model.num_timesteps}: the RL loss diverged (lower --learning-rate)")
+
+    def _log(self, stats: dict[str, float]) -> None:
+        gan = self.gan
+        self._check_generator()
+        stats = {**stats, **gan.reward_fn.last_stats}
+        for k, v in stats.items():
+            self.logger.record(k, v)
+        h = gan.history
+        if h.episode_returns:
+            recent = h.episode_success[-20:]
+            self.logger.record("score/any_skill_success", float(np.mean([any(s) for s in recent])))
+        gan.record(self.model.num_timesteps, stats)
+        if self.bar is not None:
+            post = {"D_acc": f"{stats.get('disc/accuracy', float('nan')):.2f}",
+                    "post_loss": f"{stats.get('posterior/loss', float('nan')):.2f}"}
+            if "posterior/accuracy" in stats:
+                post["post_acc"] = f"{stats['posterior/accuracy']:.2f}"
+            self.bar.set_postfix(post, refresh=False)

@@ -1,0 +1,174 @@
+"""A discover run's checkpoint, a part of :class:`IntentionGAN`: everything a resume needs to go on as if
+never stopped (the learner, D, the posterior, their optimizers, the history, every RNG, the E-step's
+labels and g, SAC's replay buffer), written atomically; a resume that would change the run is refused."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
+
+from hirl.checkpoint import global_rng_state, load_checkpoint, save_checkpoint, set_global_rng_state
+from hirl.config import DiscoverConfig
+from hirl.demos import DemoSet
+from hirl.errors import CheckpointError
+from hirl.options.intention import IntentionSpace
+from hirl.options.learners import TrainingHistory
+from hirl.options.networks import Discriminator, IntentionPosterior
+from hirl.options.resume import check_resume_config
+from hirl.options.reward import RelabelingReplayBuffer
+
+CHECKPOINT_KIND = "hirl-discover-checkpoint"
+
+
+class RunCheckpoint:
+    """Checkpoint writing and reading of :class:`~hirl.options.trainer.IntentionGAN` (a mixin: the attributes
+    below are the run's, set by its constructor)."""
+
+    config: DiscoverConfig
+    demos: DemoSet
+    env_id: str
+    env_kwargs: dict[str, Any]
+    learner: BaseAlgorithm
+    venv: VecEnv
+    space: IntentionSpace
+    discriminator: Discriminator
+    posterior: IntentionPosterior
+    disc_opt: torch.optim.Optimizer
+    post_opt: torch.optim.Optimizer
+    history: TrainingHistory
+    updates: int
+    wall_time: float
+    rng: np.random.Generator
+    obs_dim: int
+    out: Path
+    segment_labels: np.ndarray | None
+    segment_stats: dict[str, float]
+    prior: Any
+    _learn_t0: float | None
+    _callback: Any
+    _structured: bool
+    _segment_onehot: torch.Tensor | None
+    _posterior_version: int
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out / "checkpoint.pt"
+
+    _push_prior: Callable[[], None]  # (DemoStructure's)
+
+    def save_checkpoint(self, path: Path | None = None) -> Path:
+        path = path or self.checkpoint_path
+        params = self.learner.get_parameters()
+        payload: dict[str, Any] = {
+            "config": json.dumps(self.config.to_dict()),
+            "demos_sha256": self._demos_sha256(),
+            "env_id": self.env_id,
+            "env_kwargs": json.dumps(self.env_kwargs),
+            "num_timesteps": int(self.learner.num_timesteps),
+            "n_updates": int(getattr(self.learner, "_n_updates", 0)),
+            "episode_num": int(getattr(self.learner, "_episode_num", 0)),
+            "learner": params,
+            "discriminator": self.discriminator.state_dict(),
+            "posterior": self.posterior.state_dict(),
+            "disc_opt": self.disc_opt.state_dict(),
+            "post_opt": self.post_opt.state_dict(),
+            "history": json.dumps(self.history.to_dict()),
+            "updates": self.updates,
+            # the time of this learn() call so far too: a resumed run's total stays right
+            "wall_time": self.wall_time + (time.time() - self._learn_t0 if self._learn_t0 is not None else 0.0),
+            "rng": {
+                **global_rng_state(),
+                "gan": json.dumps(self.rng.bit_generator.state),
+                "intention_wrappers": json.dumps(self.venv.env_method("get_rng_state")),
+            },
+        }
+        if self.segment_labels is not None:
+            payload["segment_labels"] = torch.as_tensor(self.segment_labels)
+            payload["segment_stats"] = json.dumps(self.segment_stats)
+        if self.prior is not None:
+            payload["prior"] = self.prior.state_dict()
+        rb = getattr(self.learner, "replay_buffer", None)
+        if isinstance(rb, RelabelingReplayBuffer):
+            size = rb.buffer_size if rb.full else rb.pos
+            payload["replay"] = {
+                "observations": torch.from_numpy(rb.observations[:size].copy()),
+                "next_observations": torch.from_numpy(rb.next_observations[:size].copy()),
+                "actions": torch.from_numpy(rb.actions[:size].copy()),
+                "rewards": torch.from_numpy(rb.rewards[:size].copy()),
+                "dones": torch.from_numpy(rb.dones[:size].copy()),
+                "timeouts": torch.from_numpy(rb.timeouts[:size].copy()),
+                "pos": int(rb.pos), "full": bool(rb.full),
+            }
+        save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
+        return path
+
+    def _demos_sha256(self) -> str:
+        return self.demos.sha256()
+
+    def load_checkpoint(self, path: Path) -> None:
+        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+        if ck["env_id"] != self.env_id or json.loads(ck["env_kwargs"]) != self.env_kwargs:
+            raise CheckpointError(
+                f"{path}: made for env {ck['env_id']} {ck['env_kwargs']}, not {self.env_id} "
+                f"{json.dumps(self.env_kwargs)}; use a fresh --out or the same --env/--env-kwargs")
+        check_resume_config(self.config, json.loads(ck["config"]), path)
+        if "demos_sha256" in ck and ck["demos_sha256"] != self._demos_sha256():
+            raise CheckpointError(f"{path}: was trained on other demonstrations than {self.demos.path} (their "
+                                  "pairs differ); resume with the demos it was trained on, or use a fresh --out")
+        try:
+            self.learner.set_parameters(ck["learner"], exact_match=True)
+            self.discriminator.load_state_dict(ck["discriminator"])
+            self.posterior.load_state_dict(ck["posterior"])
+            self._posterior_version += 1
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
+        self.disc_opt.load_state_dict(ck["disc_opt"])
+        self.post_opt.load_state_dict(ck["post_opt"])
+        self.learner.num_timesteps = int(ck["num_timesteps"])
+        if hasattr(self.learner, "_n_updates"):
+            self.learner._n_updates = int(ck["n_updates"])
+        self.learner._episode_num = int(ck["episode_num"])
+        self.history = TrainingHistory.from_dict(json.loads(ck["history"]))
+        self.updates = int(ck["updates"])
+        self.wall_time = float(ck["wall_time"])
+        rng = ck["rng"]
+        set_global_rng_state(rng)
+        self.rng.bit_generator.state = json.loads(rng["gan"])
+        # fresh episodes, deterministically seeded from the checkpoint's step
+        self.venv.seed(self.config.seed + int(ck["num_timesteps"]))
+        self.learner._last_obs = self.venv.reset()  # type: ignore[assignment]
+        self._callback = None  # the episodes restart, so do the callback's per-episode sums
+        for i, st in enumerate(json.loads(rng["intention_wrappers"])):
+            self.venv.env_method("set_rng_state", st, indices=[i])
+        self._structured = True
+        if "segment_labels" in ck:
+            labels = ck["segment_labels"].numpy()
+            if len(labels) != len(self.demos):
+                raise CheckpointError(f"{path}: its demo labels cover {len(labels)} pairs, the demos "
+                                      f"{len(self.demos)}: resume with the same --demos")
+            self.segment_labels = labels
+            self.segment_stats = json.loads(ck["segment_stats"])
+            self._segment_onehot = None
+        if "prior" in ck:
+            from hirl.options.prior import IntentionPrior
+
+            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, self.config.posterior_hidden)
+            self.prior.load_state_dict(ck["prior"])
+            self._push_prior()
+        rb = getattr(self.learner, "replay_buffer", None)
+        if isinstance(rb, RelabelingReplayBuffer) and "replay" in ck:
+            r = ck["replay"]
+            n = len(r["observations"])
+            if n > rb.buffer_size:
+                raise CheckpointError(f"{path}: replay buffer of {n} rows exceeds buffer_size {rb.buffer_size}")
+            for key in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
+                getattr(rb, key)[:n] = r[key].numpy()
+            rb.pos, rb.full = int(r["pos"]), bool(r["full"])

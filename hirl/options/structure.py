@@ -1,0 +1,115 @@
+"""What a run learns of the demos before the GAN starts, a part of :class:`IntentionGAN`: their labels
+(the E-step of ``--segment``), the state-dependent prior g(i|s) fitted to them, and the BC warm start."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
+
+from hirl.config import DiscoverConfig
+from hirl.demos import DemoSet
+from hirl.options.intention import IntentionSpace
+from hirl.options.networks import IntentionPosterior
+
+
+class DemoStructure:
+    """The demo-side steps of :class:`~hirl.options.trainer.IntentionGAN` (a mixin: the attributes below are
+    the run's, set by its constructor)."""
+
+    config: DiscoverConfig
+    demos: DemoSet
+    learner: BaseAlgorithm
+    venv: VecEnv
+    space: IntentionSpace
+    posterior: IntentionPosterior
+    post_opt: torch.optim.Optimizer
+    expert_obs: torch.Tensor
+    expert_act: torch.Tensor
+    rng: np.random.Generator
+    obs_dim: int
+    segment_labels: np.ndarray | None
+    segment_stats: dict[str, float]
+    prior: Any
+    bc_curve: list[float]
+    _structured: bool
+    _posterior_version: int
+
+    _policy_actions: Callable[[torch.Tensor], torch.Tensor]  # (BCTerm's)
+
+    def infer_structure(self) -> dict[str, float]:
+        """Label the demo pairs (``--segment``: the E-step on the demo episodes, or a Gaussian mixture), fit the
+        state-dependent prior g(i|s) to the labels (``--prior state``) and hand it to the rollout envs. Called
+        once, before the warm start; a checkpoint keeps the result. Returns what it measured (the labels' NMI
+        with the demos' hidden labels is computed for the report only, never used)."""
+        c = self.config
+        mode = c.segment_mode
+        stats: dict[str, float] = {}
+        if mode in ("episodes", "switches"):
+            from hirl.options.segmentation import infer_intentions
+
+            seg = infer_intentions(self.demos.obs, self.demos.actions, self.demos.episode,
+                                   self.space.num_intentions, seed=c.seed, switches=mode == "switches",
+                                   switch_cost=c.switch_cost)
+            self.segment_labels = seg.labels
+            stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations)})
+        elif mode == "gmm":
+            from hirl.options.warmstart import gmm_segments
+
+            self.segment_labels = gmm_segments(self.demos.obs, self.demos.actions, self.space.num_intentions, c.seed)
+        if self.segment_labels is not None and (self.demos.labels >= 0).all():
+            from sklearn.metrics import normalized_mutual_info_score
+
+            stats["segment_nmi"] = float(normalized_mutual_info_score(self.demos.labels, self.segment_labels))
+        if c.state_prior and self.segment_labels is not None:
+            from hirl.options.prior import IntentionPrior
+
+            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, c.posterior_hidden)
+            stats.update(self.prior.fit(self.demos.obs, self.segment_labels, self.demos.episode, seed=c.seed))
+            self._push_prior()
+        self.segment_stats = stats
+        self._structured = True
+        return stats
+
+    def _push_prior(self) -> None:
+        fn = self.prior.numpy_fn() if self.prior is not None else None
+        self.venv.env_method("set_prior", fn, self.config.termination, self.config.explore)
+
+    def warm_start(self) -> list[float]:
+        """The unsupervised BC warm start (``config.bc_steps``): each pair cloned into its label's intention
+        where the demos are labelled (and the posterior pre-trained on the labels); else a mixture over the
+        intentions when lambda_I > 0, plain BC of every intention when lambda_I = 0."""
+        from hirl.options.warmstart import warm_start
+
+        c = self.config
+        if not self._structured:
+            self.infer_structure()
+        policy = self.learner.policy
+        params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
+        opt = torch.optim.Adam(params, lr=1e-3)
+        acts = self._policy_actions(self.expert_act).numpy()
+        labels = self.segment_labels
+        if labels is not None:
+            self.segment_stats.update(self.pretrain_posterior(labels))
+        self.bc_curve = warm_start(policy, opt, self.demos.obs, acts, self.space, labels=labels,
+                                   mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size, rng=self.rng)
+        return self.bc_curve
+
+    def pretrain_posterior(self, labels: np.ndarray) -> dict[str, float]:
+        """Fit p(i|s,a) to a labelling of the expert pairs (``bc_steps`` Adam steps)."""
+        c = self.config
+        code = torch.nn.functional.one_hot(torch.as_tensor(labels), self.space.num_intentions).float()
+        stats: dict[str, float] = {}
+        for _ in range(c.bc_steps):
+            idx = torch.as_tensor(self.rng.integers(0, len(labels), size=min(c.batch_size, len(labels))))
+            loss, stats = self.posterior.loss(self.expert_obs[idx], self.expert_act[idx], code[idx])
+            self.post_opt.zero_grad()
+            loss.backward()
+            self.post_opt.step()
+        self._posterior_version += 1
+        return stats
