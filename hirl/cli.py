@@ -266,15 +266,15 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     probe.close()
     cfg.out.mkdir(parents=True, exist_ok=True)
     (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-    rollout = cfg.n_steps * cfg.n_envs
-    if cfg.generator in ("ppo", "trpo") and cfg.steps % rollout:
-        _say(f"note: --steps {cfg.steps} runs to {-(-cfg.steps // rollout) * rollout} env steps: {cfg.generator} "
-             f"learns in whole rollouts of --n-steps {cfg.n_steps} x --n-envs {cfg.n_envs}")
     gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)
     gan.learn(resume=cfg.resume)
     if gan.stopped:
         raise Interrupted(f"discover {cfg.out}: stopped by a signal, checkpoint {gan.checkpoint_path} written at env "
                           f"step {gan.stopped_at} of {cfg.steps}; continue with --resume")
+    done = int(gan.learner.num_timesteps)
+    if done > cfg.steps:
+        _say(f"note: trained to {done} env steps for --steps {cfg.steps}: {cfg.generator} learns in whole rollouts "
+             f"(--n-steps {cfg.n_steps} x --n-envs {cfg.n_envs})")
     if gan.segment_stats:  # how the labelling of the demos (--segment) and g(i|s) came out
         st = gan.segment_stats
         (cfg.out / "segment.json").write_text(json.dumps(st, indent=1))

@@ -321,6 +321,10 @@ def write_demos(
     return path
 
 
+DEMO_MEMBERS = frozenset({"obs", "next_obs", "actions", "rewards", "dones", "labels", "states", "action_dict"})
+"""What a demo group may hold: hirl's datasets and robomimic's (``states``, ``action_dict``: read by neither)."""
+
+
 def _refuse_links(path: str, group: h5py.Group, where: str = "") -> None:
     """Refuse soft and external links anywhere in the file: a demo file's data is the file's own (an external
     link would train on another file's data, named nowhere on the command line)."""
@@ -426,6 +430,14 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
         ep_l: list[np.ndarray] = []
         for i, name in enumerate(demo_names):
             g = data[name]
+            if not isinstance(g, h5py.Group):
+                raise DemoFileError(p, "a demo must be a group of datasets", demo=name,
+                                    fix="store obs, actions, ... under data/demo_k/")
+            unknown = sorted(set(g.keys()) - DEMO_MEMBERS)
+            if unknown:
+                raise DemoFileError(p, f"unknown member(s) {unknown}", demo=name,
+                                    fix=f"a demo holds only {', '.join(sorted(DEMO_MEMBERS))} (hirl's and robomimic's "
+                                    "layout); drop the others")
             obs = _read_obs(p, name, g, obs_keys)
             if "actions" not in g:
                 raise DemoFileError(p, "missing dataset", demo=name, key="actions")

@@ -53,6 +53,7 @@ def bad(pm_demos, tmp_path_factory):
         f["data/demo_0/obs"] = h5py.SoftLink("/data/demo_1/obs")
 
     variant("soft.hdf5", soft)
+    variant("extra.hdf5", lambda f: f["data/demo_0"].create_dataset("mystery", data=np.zeros(3)))
     variant("env_args.hdf5", lambda f: f["data"].attrs.__setitem__("env_args", "{not json"))
     variant("skill_names.hdf5", lambda f: f.attrs.__setitem__("skill_names", "[broken"))
     variant("skill_label.hdf5", lambda f: f["data/demo_0"].attrs.__setitem__("skill", 7))
@@ -147,6 +148,7 @@ def _cases(f: dict[str, str], out: str) -> list[tuple[str, list[str], str]]:
         ("fewer actions than obs", [*disc, "--demos", f["short"]], "actions"),
         ("external link", [*disc, "--demos", f["external"]], "external link"),
         ("soft link", [*disc, "--demos", f["soft"]], "soft link"),
+        ("unknown dataset in a demo", [*disc, "--demos", f["extra"]], "mystery"),
         ("env_args not JSON", [*disc, "--demos", f["env_args"]], "env_args"),
         ("skill_names not JSON", [*disc, "--demos", f["skill_names"]], "skill_names"),
         ("skill label out of range", [*disc, "--demos", f["skill_label"]], "skill"),
