@@ -36,6 +36,7 @@ from hirl.envs import make_env
 from hirl.envs.base import SkillTaskWrapper, skill_info
 from hirl.envs.expert_policy import EXPERT_KIND
 from hirl.errors import CheckpointError
+from hirl.learner_state import learner_state, restore_learner_state
 from hirl.spaces import describe_space
 
 CHECKPOINT_KIND = "hirl-expert-checkpoint"
@@ -120,17 +121,10 @@ class ExpertRun:
         """Checkpoint to ``path`` (default :attr:`checkpoint_path`). ``replay=False`` leaves the replay buffer
         out (a few MB, small enough to ship): such a copy continues only through :meth:`warm_start`."""
         m = self.learner
-        rb = m.replay_buffer
-        assert rb is not None
-        size = (rb.buffer_size if rb.full else rb.pos) if replay else 0
         save_checkpoint(self.checkpoint_path if path is None else path, {
-            "env_id": self.env_id, "skill": self.skill, "params": m.get_parameters(),
-            "log_ent_coef": self._log_ent_coef().detach().clone(), "num_timesteps": int(m.num_timesteps),
-            "n_updates": int(m._n_updates), "wall_time": self.elapsed,
+            "env_id": self.env_id, "skill": self.skill, **learner_state(m, replay=replay),
+            "log_ent_coef": self._log_ent_coef().detach().clone(), "wall_time": self.elapsed,
             "returns": json.dumps([self.returns, self.return_steps]), "has_replay": bool(replay),
-            "replay": {k: torch.from_numpy(getattr(rb, k)[:size].copy())
-                       for k in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")},
-            "replay_pos": int(rb.pos) if replay else 0, "replay_full": bool(rb.full) and replay,
             "rng": global_rng_state(), "init_from": self.init_from or "",
             "before": json.dumps(self.before)}, kind=CHECKPOINT_KIND)
         if path is None:
@@ -155,19 +149,13 @@ class ExpertRun:
             raise CheckpointError(f"{p}: has no replay buffer (a --ship copy), so it cannot be resumed; start a "
                                   f"run from it with --init-from {p} and another --out")
         m = self.learner
-        m.num_timesteps, m._n_updates = int(ck["num_timesteps"]), int(ck["n_updates"])
         self.wall_time = float(ck["wall_time"])
         self.returns, self.return_steps = json.loads(ck["returns"])
         self.init_from = ck.get("init_from") or None
         self.before = _before_of(ck)
-        rb = m.replay_buffer
-        assert rb is not None
-        for k, v in ck["replay"].items():
-            getattr(rb, k)[: len(v)] = v.numpy()
-        rb.pos, rb.full = int(ck["replay_pos"]), bool(ck["replay_full"])
         set_global_rng_state(ck["rng"])
-        m.env.seed(self.seed + m.num_timesteps)  # type: ignore[union-attr]
-        m._last_obs = m.env.reset()  # type: ignore[union-attr,assignment]
+        assert m.env is not None
+        restore_learner_state(m, ck, p, venv=m.env, seed=self.seed, parameters=False)
         self.last_ckpt = m.num_timesteps
 
     def _load_networks(self, path: str | Path, ck: dict[str, Any], fix: str) -> None:
@@ -175,7 +163,7 @@ class ExpertRun:
         if ck["env_id"] != self.env_id or int(ck["skill"]) != self.skill:
             raise CheckpointError(f"{path}: a checkpoint of {ck['env_id']} skill {ck['skill']}, not {self.env_id} "
                                   f"skill {self.skill}; {fix}")
-        set_learner_parameters(self.learner, ck["params"], path)
+        set_learner_parameters(self.learner, ck["learner"] if "learner" in ck else ck["params"], path)
         with torch.no_grad():
             self._log_ent_coef().copy_(ck["log_ent_coef"])
 

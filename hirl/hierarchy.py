@@ -42,11 +42,11 @@ from hirl.checkpoint import (
     read_json_meta,
     save_checkpoint,
     set_global_rng_state,
-    set_learner_parameters,
 )
 from hirl.config import ComposeConfig, parse_env_kwargs
 from hirl.envs import full_task_of, make_env
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
+from hirl.learner_state import learner_state, restore_learner_state
 from hirl.options.library import OptionLibrary
 from hirl.spaces import describe_space, space_from_description
 
@@ -391,8 +391,7 @@ class _Run:
             "agent": self.kind, "env_id": self.env_id, "env_kwargs": json.dumps(self.env_kwargs),
             "config": json.dumps(self.cfg.to_dict()),
             "library_fingerprint": self.library.state_fingerprint() if self.library is not None else 0.0,
-            "learner": self.learner.get_parameters(), "num_timesteps": int(self.learner.num_timesteps),
-            "n_updates": int(getattr(self.learner, "_n_updates", 0)), "env_steps": int(self.env_steps),
+            **learner_state(self.learner), "env_steps": int(self.env_steps),
             "wall_time": wall, "history": json.dumps(self.history), "rng": global_rng_state()}, kind=CHECKPOINT_KIND)
 
     def load_checkpoint(self) -> None:
@@ -409,15 +408,12 @@ class _Run:
             if saved.get(key) != self.cfg.to_dict()[key]:
                 raise CheckpointError(f"{p}: checkpoint has {key}={saved.get(key)!r}, this run "
                                       f"{self.cfg.to_dict()[key]!r}; resume with the same settings or a fresh --out")
-        set_learner_parameters(self.learner, ck["learner"], p)
-        self.learner.num_timesteps = int(ck["num_timesteps"])
-        self.learner._n_updates = int(ck["n_updates"])
         self.env_steps, self.wall_time = int(ck["env_steps"]), float(ck["wall_time"])
         self.history = json.loads(ck["history"])
         set_global_rng_state(ck["rng"])
-        self.venv.seed(self.cfg.seed + self.env_steps)  # fresh episodes, seeded from the checkpoint's step
-        self.learner._last_obs = self.venv.reset()  # type: ignore[assignment]
-        self.learner._last_episode_starts = np.ones(self.cfg.n_envs, dtype=bool)
+        # fresh episodes, seeded from the checkpoint's env step (a high-level step is option_steps env steps)
+        restore_learner_state(self.learner, ck, p, venv=self.venv, seed=self.cfg.seed + self.env_steps
+                              - int(ck["num_timesteps"]))
 
     def warm_start_from_prior(self, episodes: int, steps: int = 500) -> dict[str, Any]:
         """Behaviour-clone the high-level policy towards argmax g(.|s) on the decision states of ``episodes``

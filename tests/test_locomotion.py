@@ -216,9 +216,9 @@ def test_ship_writes_a_small_checkpoint_that_continues_with_init_from(tmp_path, 
     small = ship / "forward.ckpt"
     full_ck = load_checkpoint(tmp_path / "a" / "forward.ckpt", kind="hirl-expert-checkpoint")
     small_ck = load_checkpoint(small, kind="hirl-expert-checkpoint")
-    assert len(full_ck["replay"]["observations"]) == 300 and len(small_ck["replay"]["observations"]) == 0
-    for name, t in full_ck["params"]["policy"].items():
-        assert torch.equal(t, small_ck["params"]["policy"][name])
+    assert len(full_ck["replay"]["observations"]) == 300 and "replay" not in small_ck
+    for name, t in full_ck["learner"]["policy"].items():
+        assert torch.equal(t, small_ck["learner"]["policy"][name])
     env = gym.make("hirl/MultiWalker-v0")
     load_expert(ship / "forward.pt", env.observation_space, env.action_space)
     (tmp_path / "b").mkdir()

@@ -15,15 +15,21 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
-from hirl.checkpoint import global_rng_state, load_checkpoint, save_checkpoint, set_global_rng_state
+from hirl.checkpoint import (
+    global_rng_state,
+    load_checkpoint,
+    save_checkpoint,
+    set_global_rng_state,
+    set_learner_parameters,
+)
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
 from hirl.errors import CheckpointError
+from hirl.learner_state import learner_state, restore_learner_state
 from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.resume import check_resume_config
-from hirl.options.reward import RelabelingReplayBuffer
 
 CHECKPOINT_KIND = "hirl-discover-checkpoint"
 
@@ -66,16 +72,12 @@ class RunCheckpoint:
 
     def save_checkpoint(self, path: Path | None = None) -> Path:
         path = path or self.checkpoint_path
-        params = self.learner.get_parameters()
         payload: dict[str, Any] = {
             "config": json.dumps(self.config.to_dict()),
             "demos_sha256": self._demos_sha256(),
             "env_id": self.env_id,
             "env_kwargs": json.dumps(self.env_kwargs),
-            "num_timesteps": int(self.learner.num_timesteps),
-            "n_updates": int(getattr(self.learner, "_n_updates", 0)),
-            "episode_num": int(getattr(self.learner, "_episode_num", 0)),
-            "learner": params,
+            **learner_state(self.learner),
             "discriminator": self.discriminator.state_dict(),
             "posterior": self.posterior.state_dict(),
             "disc_opt": self.disc_opt.state_dict(),
@@ -95,18 +97,6 @@ class RunCheckpoint:
             payload["segment_stats"] = json.dumps(self.segment_stats)
         if self.prior is not None:
             payload["prior"] = self.prior.state_dict()
-        rb = getattr(self.learner, "replay_buffer", None)
-        if isinstance(rb, RelabelingReplayBuffer):
-            size = rb.buffer_size if rb.full else rb.pos
-            payload["replay"] = {
-                "observations": torch.from_numpy(rb.observations[:size].copy()),
-                "next_observations": torch.from_numpy(rb.next_observations[:size].copy()),
-                "actions": torch.from_numpy(rb.actions[:size].copy()),
-                "rewards": torch.from_numpy(rb.rewards[:size].copy()),
-                "dones": torch.from_numpy(rb.dones[:size].copy()),
-                "timeouts": torch.from_numpy(rb.timeouts[:size].copy()),
-                "pos": int(rb.pos), "full": bool(rb.full),
-            }
         save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
         return path
 
@@ -123,8 +113,8 @@ class RunCheckpoint:
         if "demos_sha256" in ck and ck["demos_sha256"] != self._demos_sha256():
             raise CheckpointError(f"{path}: was trained on other demonstrations than {self.demos.path} (their "
                                   "pairs differ); resume with the demos it was trained on, or use a fresh --out")
+        set_learner_parameters(self.learner, ck["learner"], path)
         try:
-            self.learner.set_parameters(ck["learner"], exact_match=True)
             self.discriminator.load_state_dict(ck["discriminator"])
             self.posterior.load_state_dict(ck["posterior"])
             self._posterior_version += 1
@@ -132,19 +122,14 @@ class RunCheckpoint:
             raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
         self.disc_opt.load_state_dict(ck["disc_opt"])
         self.post_opt.load_state_dict(ck["post_opt"])
-        self.learner.num_timesteps = int(ck["num_timesteps"])
-        if hasattr(self.learner, "_n_updates"):
-            self.learner._n_updates = int(ck["n_updates"])
-        self.learner._episode_num = int(ck["episode_num"])
         self.history = TrainingHistory.from_dict(json.loads(ck["history"]))
         self.updates = int(ck["updates"])
         self.wall_time = float(ck["wall_time"])
         rng = ck["rng"]
         set_global_rng_state(rng)
         self.rng.bit_generator.state = json.loads(rng["gan"])
-        # fresh episodes, deterministically seeded from the checkpoint's step
-        self.venv.seed(self.config.seed + int(ck["num_timesteps"]))
-        self.learner._last_obs = self.venv.reset()  # type: ignore[assignment]
+        # the counters, SAC's replay buffer; fresh episodes, deterministically seeded from the checkpoint's step
+        restore_learner_state(self.learner, ck, path, venv=self.venv, seed=self.config.seed, parameters=False)
         self._callback = None  # the episodes restart, so do the callback's per-episode sums
         for i, st in enumerate(json.loads(rng["intention_wrappers"])):
             self.venv.env_method("set_rng_state", st, indices=[i])
@@ -163,12 +148,3 @@ class RunCheckpoint:
             self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, self.config.posterior_hidden)
             self.prior.load_state_dict(ck["prior"])
             self._push_prior()
-        rb = getattr(self.learner, "replay_buffer", None)
-        if isinstance(rb, RelabelingReplayBuffer) and "replay" in ck:
-            r = ck["replay"]
-            n = len(r["observations"])
-            if n > rb.buffer_size:
-                raise CheckpointError(f"{path}: replay buffer of {n} rows exceeds buffer_size {rb.buffer_size}")
-            for key in ("observations", "next_observations", "actions", "rewards", "dones", "timeouts"):
-                getattr(rb, key)[:n] = r[key].numpy()
-            rb.pos, rb.full = int(r["pos"]), bool(r["full"])
