@@ -22,7 +22,6 @@ import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
-from tqdm.auto import tqdm
 
 from hirl.checkpoint import (
     global_rng_state,
@@ -37,6 +36,7 @@ from hirl.envs.base import SkillTaskWrapper, skill_info
 from hirl.envs.expert_policy import EXPERT_KIND
 from hirl.errors import CheckpointError
 from hirl.learner_state import learner_state, restore_learner_state
+from hirl.progress import StepBar
 from hirl.spaces import describe_space
 
 CHECKPOINT_KIND = "hirl-expert-checkpoint"
@@ -50,14 +50,12 @@ def _before_of(ck: dict[str, Any]) -> dict[str, Any]:
 class _ExpertCallback(BaseCallback):
     def __init__(self, run: ExpertRun, progress: bool):
         super().__init__()
-        self.run, self.progress = run, progress
-        self.bar: tqdm | None = None
+        self.run = run
+        self.bar = StepBar(enabled=progress, desc=f"expert {run.skill_name}")
         self.ret = 0.0
 
     def _on_training_start(self) -> None:
-        if self.progress:
-            self.bar = tqdm(total=self.run.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
-                            desc=f"expert {self.run.skill_name}", smoothing=0.05)
+        self.bar.open(self.run.steps, self.model.num_timesteps)
 
     def _on_step(self) -> bool:
         self.ret += float(self.locals["rewards"][0])
@@ -68,15 +66,12 @@ class _ExpertCallback(BaseCallback):
             self.ret = 0.0
         if self.model.num_timesteps - self.run.last_ckpt >= self.run.checkpoint_every:
             self.run.save_checkpoint()
-        if self.bar is not None:
-            self.bar.update(self.model.num_timesteps - self.bar.n)
-            if self.run.returns:
-                self.bar.set_postfix({"return": f"{np.mean(self.run.returns[-10:]):.0f}"}, refresh=False)
+        recent = self.run.returns[-10:]
+        self.bar.advance_to(self.model.num_timesteps, **({"return": f"{np.mean(recent):.0f}"} if recent else {}))
         return not self.run.stop_requested
 
     def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
+        self.bar.close()
 
 
 class ExpertRun:

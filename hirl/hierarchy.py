@@ -48,6 +48,7 @@ from hirl.envs import full_task_of, make_env
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
 from hirl.learner_state import learner_state, restore_learner_state
 from hirl.options.library import OptionLibrary
+from hirl.progress import StepBar
 from hirl.spaces import describe_space, space_from_description
 
 AGENT_KIND = "hirl-agent"
@@ -307,20 +308,16 @@ class _ComposeCallback(BaseCallback):
 
     def __init__(self, run: _Run, *, progress: bool):
         super().__init__()
-        self.run, self.progress = run, progress
-        self.bar: tqdm | None = None
+        self.run = run
+        self.bar = StepBar(enabled=progress, desc=f"compose {run.kind}")
         self.last_ckpt = 0
 
     def _on_training_start(self) -> None:
         self.last_ckpt = self.run.env_steps
-        if self.progress:
-            self.bar = tqdm(total=self.run.budget, initial=min(self.run.env_steps, self.run.budget), unit="step",
-                            dynamic_ncols=True, desc=f"compose {self.run.kind}", smoothing=0.05)
+        self.bar.open(self.run.budget, self.run.env_steps)
 
     def close_bar(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
+        self.bar.close()
 
     def _on_step(self) -> bool:
         run = self.run
@@ -339,10 +336,7 @@ class _ComposeCallback(BaseCallback):
         if recent:
             self.logger.record("compose/success_rate_50", float(np.mean(recent)))
         self.logger.record("compose/env_steps", run.env_steps)
-        if self.bar is not None:
-            self.bar.update(min(run.env_steps, self.bar.total) - self.bar.n)
-            if recent:
-                self.bar.set_postfix({"success": f"{np.mean(recent):.2f}"}, refresh=False)
+        self.bar.advance_to(run.env_steps, **({"success": f"{np.mean(recent):.2f}"} if recent else {}))
         return run.env_steps < run.budget
 
     def _on_rollout_start(self) -> None:

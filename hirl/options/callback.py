@@ -11,10 +11,10 @@ import numpy as np
 import torch
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
-from tqdm.auto import tqdm
 
 from hirl.errors import NonFiniteError
 from hirl.options.reward import relabel_rollout
+from hirl.progress import StepBar
 
 if TYPE_CHECKING:
     from hirl.options.trainer import IntentionGAN
@@ -26,8 +26,9 @@ class GANCallback(BaseCallback):
     def __init__(self, gan: IntentionGAN, *, progress: bool):
         super().__init__()
         self.gan = gan
-        self.progress = progress
-        self.bar: tqdm | None = None
+        c = gan.config
+        self.bar = StepBar(enabled=progress, desc=f"discover {c.generator} λ_I={c.lambda_i:g}",
+                           position=c.progress_position)
         self.last_ckpt = 0
         self.last_disc = 0
         self.ep_returns: np.ndarray | None = None
@@ -40,15 +41,10 @@ class GANCallback(BaseCallback):
         c = self.gan.config
         self.last_ckpt = self.model.num_timesteps
         self.last_disc = self.model.num_timesteps
-        if self.progress:
-            self.bar = tqdm(total=c.steps, initial=self.model.num_timesteps, unit="step", dynamic_ncols=True,
-                            position=c.progress_position,
-                            desc=f"discover {c.generator} λ_I={c.lambda_i:g}", smoothing=0.05)
+        self.bar.open(c.steps, self.model.num_timesteps)
 
     def close_bar(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
+        self.bar.close()
 
     def _init_callback(self) -> None:
         self._on_policy = isinstance(self.model, OnPolicyAlgorithm)
@@ -95,8 +91,7 @@ class GANCallback(BaseCallback):
                 stats = gan.update_networks(obs, low + 0.5 * (act + 1.0) * (high - low), step)
                 stats.update(gan.bc_stats())
                 self._log(stats)
-        if self.bar is not None:
-            self.bar.update(min(self.model.num_timesteps, self.bar.total) - self.bar.n)
+        self.bar.advance_to(self.model.num_timesteps)
         return not self.halted
 
     def _on_rollout_start(self) -> None:
@@ -151,9 +146,8 @@ class GANCallback(BaseCallback):
             recent = h.episode_success[-20:]
             self.logger.record("score/any_skill_success", float(np.mean([any(s) for s in recent])))
         gan.record(self.model.num_timesteps, stats)
-        if self.bar is not None:
-            post = {"D_acc": f"{stats.get('disc/accuracy', float('nan')):.2f}",
-                    "post_loss": f"{stats.get('posterior/loss', float('nan')):.2f}"}
-            if "posterior/accuracy" in stats:
-                post["post_acc"] = f"{stats['posterior/accuracy']:.2f}"
-            self.bar.set_postfix(post, refresh=False)
+        post = {"D_acc": f"{stats.get('disc/accuracy', float('nan')):.2f}",
+                "post_loss": f"{stats.get('posterior/loss', float('nan')):.2f}"}
+        if "posterior/accuracy" in stats:
+            post["post_acc"] = f"{stats['posterior/accuracy']:.2f}"
+        self.bar.advance_to(self.model.num_timesteps, **post)

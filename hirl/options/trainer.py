@@ -242,7 +242,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             if self._callback is None:  # one per trainer: chunks share its per-episode sums
                 self._callback = GANCallback(self, progress=False)
             cb = self._callback
-            cb.progress = c.progress if progress is None else progress
+            cb.bar.enabled = c.progress if progress is None else progress
             self.stop_requested = cb.halted = False  # a call after a stopped one trains on
             self._learn_t0 = time.time()
             try:
