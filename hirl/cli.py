@@ -1,4 +1,5 @@
-"""The ``hirl`` command line: thin. It parses a typed config, calls the library, says where results went.
+"""The ``hirl`` command line: thin. It parses a typed config and calls the command (:mod:`hirl.commands`, the
+main job in :mod:`hirl.pipeline`); every user mistake ends here as one line on stderr and exit code 2.
 
     hirl experts   --env ID --out DIR [--skills K ...] [--steps N] [--resume]   (SAC experts per behaviour)
                    [--init-from CKPT] [--ship DIR]
@@ -19,18 +20,24 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
-import math
 import os
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import tyro
 
+from hirl.commands import (
+    _remove_unused_outputs,
+    cmd_compose,
+    cmd_demos,
+    cmd_discover,
+    cmd_evaluate,
+    cmd_experts,
+    cmd_report,
+)
 from hirl.config import (
     ComposeConfig,
     DemosConfig,
@@ -42,8 +49,8 @@ from hirl.config import (
     config_from_dict,
     read_config_file,
 )
-from hirl.envs import make_env
 from hirl.errors import HirlError, Interrupted
+from hirl.pipeline import run_main_job
 
 COMMANDS: dict[str, type] = {
     "experts": ExpertsConfig,
@@ -58,46 +65,6 @@ COMMANDS: dict[str, type] = {
 
 def _err(msg: str) -> None:
     print(f"hirl: error: {msg}", file=sys.stderr)
-
-
-def _say(msg: str) -> None:
-    print(msg, file=sys.stderr)
-
-
-_CREATED: list[Path] = []
-"""Folders this process created for its outputs; a refused run removes those it left holding no result."""
-
-
-def _remove_unused_outputs() -> None:
-    """After a refusal (exit 2): remove the folders this run created that hold nothing but its config.json
-    (and empty folders), so a refused run leaves nothing behind. Anything else in them is kept."""
-    import shutil
-
-    for top in reversed(_CREATED):
-        if not top.is_dir():
-            continue
-        files = [f for f in top.rglob("*") if f.is_file()]
-        if all(f.name == "config.json" for f in files):
-            shutil.rmtree(top, ignore_errors=True)
-    _CREATED.clear()
-
-
-def writable_dir(path: Path, what: str) -> Path:
-    """Create ``path`` (a directory) if needed and check a file can be written in it, before any work is
-    done, so a bad ``--out`` costs nothing; a :class:`HirlError` names the option, the path and the reason."""
-    import tempfile
-
-    top = next((q for q in [path, *path.parents][::-1] if not q.exists()), None)  # the first folder made here
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        if top is not None:
-            _CREATED.append(top)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".hirl-write-test."):
-            pass
-    except OSError as exc:
-        raise HirlError(f"{what} {path}: cannot write there ({exc.strerror or exc}); choose a writable "
-                        "directory") from None
-    return path
 
 
 def _usage() -> str:
@@ -156,300 +123,6 @@ def _first_line(panel: str) -> str:
     return " ".join(body)
 
 
-def cmd_experts(cfg: ExpertsConfig) -> Path:
-    import torch
-
-    from hirl.config import parse_env_kwargs
-    from hirl.envs.base import skill_info
-
-    torch.set_num_threads(1)
-    kw = parse_env_kwargs(cfg.env_kwargs)
-    names = skill_info(make_env(cfg.env, **kw)).skill_names
-    for k in cfg.skills:
-        if not 0 <= k < len(names):
-            raise HirlError(f"--skills: {k} out of range; {cfg.env} has skills {list(names)}")
-    if cfg.eval_only:
-        skills = list(cfg.skills) or [k for k, n in enumerate(names) if (cfg.out / f"{n}.pt").exists()]
-        missing = [names[k] for k in skills if not (cfg.out / f"{names[k]}.pt").exists()]
-        if not skills or missing:
-            raise HirlError(f"--eval-only: no expert {', '.join(missing or names)} in {cfg.out}; train them with "
-                            f"`hirl experts --env {cfg.env} --out {cfg.out}`")
-    else:
-        skills = list(cfg.skills) or list(range(len(names)))
-        _train_experts(cfg, kw, names, skills)
-    if cfg.eval_episodes:
-        from hirl.experts import expert_returns
-
-        for name, r in expert_returns(cfg.env, {**kw, "experts": str(cfg.out)}, skills=skills,
-                                      episodes=cfg.eval_episodes).items():
-            vx = "" if math.isnan(r["x_velocity"]) else f", mean x velocity {r['x_velocity']:.2f} m/s"
-            _say(f"  {name}: return {r['return']:.1f}, success {r['success']:.2f}, length {r['length']:.0f} steps "
-                 f"(max {r['max_length']:.0f}), falls {r['falls']:.2f}{vx} ({cfg.eval_episodes} episodes)")
-    _say(f"use them with --env-kwargs '{{\"experts\": \"{cfg.out}\"}}'")
-    return cfg.out
-
-
-def _train_experts(cfg: ExpertsConfig, kw: dict[str, Any], names: tuple[str, ...], skills: list[int]) -> None:
-    from hirl.experts import ExpertRun
-
-    writable_dir(cfg.out, "--out")
-    if cfg.ship is not None:
-        if cfg.ship.resolve() == cfg.out.resolve():
-            raise HirlError(f"--ship {cfg.ship} is --out: its copies would replace the checkpoints with their "
-                            f"replay buffers; ship to another directory")
-        writable_dir(cfg.ship, "--ship")
-    if cfg.init_from is not None and len(skills) != 1:
-        raise HirlError(f"--init-from {cfg.init_from}: a checkpoint is one skill's; pass one --skills")
-    for k in skills:
-        run = ExpertRun(env_id=cfg.env, env_kwargs=kw, skill=k, out=cfg.out, steps=cfg.steps, seed=cfg.seed,
-                        checkpoint_every=cfg.checkpoint_every, learning_starts=cfg.learning_starts)
-        if run.expert_path.exists() and not (cfg.force or cfg.resume):
-            raise HirlError(f"{run.expert_path} exists; pass --force to retrain it or --resume to continue")
-        if run.checkpoint_path.exists() and not (cfg.resume or cfg.force):
-            raise HirlError(f"{run.checkpoint_path} exists; pass --resume to continue it or --force to start over")
-        resume = cfg.resume and run.checkpoint_path.exists()
-        if cfg.init_from is not None and not resume:
-            if cfg.init_from.resolve() == run.checkpoint_path.resolve():
-                raise HirlError(f"--init-from {cfg.init_from} is the checkpoint this run writes; copy it elsewhere")
-            run.warm_start(cfg.init_from)
-        path = run.learn(resume=resume, progress=cfg.progress)
-        tot = run.totals()
-        _say(f"expert {names[k]}: {path} ({run.learner.num_timesteps} env steps, {run.wall_time:.0f} s; "
-             f"in all {tot['env_steps']} env steps, {tot['wall_time']:.0f} s)")
-        if cfg.ship is not None:
-            ckpt, _ = run.ship(cfg.ship)
-            _say(f"  shipped to {cfg.ship}; continue with --init-from {ckpt}")
-        if run.stopped:
-            raise Interrupted(f"expert {names[k]}: stopped by a signal at {run.learner.num_timesteps} of {cfg.steps} "
-                              f"env steps, checkpoint {run.checkpoint_path} written; continue with --resume")
-
-
-def cmd_demos(cfg: DemosConfig) -> None:
-    from hirl.config import parse_env_kwargs
-    from hirl.demos import collect_demos, load_demos, write_demos
-
-    kw = parse_env_kwargs(cfg.env_kwargs)
-    if cfg.out.is_dir():
-        raise HirlError(f"--out {cfg.out}: a directory; name the demo file to write, e.g. {cfg.out / 'demos.hdf5'}")
-    if cfg.out.exists() and not cfg.force:
-        raise HirlError(f"--out {cfg.out} exists; pass --force to overwrite it")
-    writable_dir(cfg.out.parent, "--out: the folder of")
-    demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
-                          skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
-                          after_success=cfg.after_success,
-                          only_successful=not cfg.keep_failed, chain=cfg.chain, progress=cfg.progress)
-    write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
-    d = load_demos(cfg.out)
-    passed = sum(bool(x["success"]) for x in demos)
-    _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}; {passed} passed "
-         f"their skill's test) to {cfg.out}")
-
-
-def cmd_discover(cfg: DiscoverConfig) -> Path:
-
-    from hirl.demos import load_demos
-    from hirl.evaluate import score
-    from hirl.options.trainer import IntentionGAN
-
-    lib_dir = cfg.out / "library"
-    if (lib_dir / "library.json").exists() and not (cfg.force or cfg.resume):
-        raise HirlError(f"{lib_dir} already holds an option library; pass --force to overwrite or --resume")
-    if cfg.out.exists() and (cfg.out / "checkpoint.pt").exists() and not (cfg.resume or cfg.force):
-        raise HirlError(f"{cfg.out} holds a checkpoint; pass --resume to continue it or --force to start over")
-    demos0 = load_demos(cfg.demos)
-    writable_dir(cfg.out, "--out")
-    env_id = cfg.env or demos0.env_id
-    kw = cfg.env_kwargs_dict()
-    kw = demos0.env_kwargs if kw is None else kw
-    probe = make_env(env_id, **kw)
-    demos = load_demos(cfg.demos, env=probe)
-    probe.close()
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-    gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)
-    gan.learn(resume=cfg.resume)
-    if gan.stopped:
-        raise Interrupted(f"discover {cfg.out}: stopped by a signal, checkpoint {gan.checkpoint_path} written at env "
-                          f"step {gan.stopped_at} of {cfg.steps}; continue with --resume")
-    done = int(gan.learner.num_timesteps)
-    if done > cfg.steps:
-        _say(f"note: trained to {done} env steps for --steps {cfg.steps}: {cfg.generator} learns in whole rollouts "
-             f"(--n-steps {cfg.n_steps} x --n-envs {cfg.n_envs})")
-    if gan.segment_stats:  # how the labelling of the demos (--segment) and g(i|s) came out
-        st = gan.segment_stats
-        (cfg.out / "segment.json").write_text(json.dumps(st, indent=1))
-        nmi = st.get("segment_nmi")
-        _say(f"labels of the demos ({cfg.segment_mode})"
-             + (f": NMI vs their hidden labels {nmi:.2f} (scoring only)" if nmi is not None else "")
-             + (f"; g(i|s) held-out accuracy {st['prior/heldout_accuracy']:.2f}, entropy at the demos' starts "
-                f"{st['prior/start_entropy']:.2f} (log K = {st['prior/log_k']:.2f})" if "prior/log_k" in st else ""))
-    lib = gan.to_library()
-    lib.save(lib_dir)
-    if cfg.eval_episodes:
-        lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos, progress=cfg.progress))
-    m = lib.metrics
-    if m:
-        _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "
-             f"segmentation NMI {m.get('segmentation_nmi', float('nan')):.2f}")
-    _say(f"option library: {lib_dir}   tensorboard: tensorboard --logdir {cfg.out / 'tb'}")
-    return lib_dir
-
-
-def cmd_compose(cfg: ComposeConfig) -> Path:
-    from hirl.hierarchy import compose, format_agent_table
-
-    writable_dir(cfg.out, "--out")
-    agents = compose(cfg)
-    for agent in agents.values():
-        t = agent.training
-        _say(f"{agent.kind}: {t['env_steps']} env steps ({t['decisions']} PPO steps) in {t['wall_time']:.0f} s")
-        if agent.metrics:
-            _say(format_agent_table(agent.metrics))
-    summary = json.loads((cfg.out / "summary.json").read_text())
-    sw = summary.get("manual_switch", {})
-    if "manual_switch_success" in sw:
-        _say(f"manual switch on the same episodes: success {sw['manual_switch_success']:.2f}")
-    ls = summary.get("learned_switch", {})
-    if "learned_switch_success" in ls:
-        _say(f"learned switch (argmax g(i|s), switching where the option ends) on the same episodes: success "
-             f"{ls['learned_switch_success']:.2f}, both options in {ls['both_options_in_successes'] or 0:.2f} "
-             "of its successes")
-    _say(f"agent: {cfg.out / 'agent'}   summary: {cfg.out / 'summary.json'}   "
-         f"tensorboard: tensorboard --logdir {cfg.out / 'tb'}")
-    return cfg.out / "agent"
-
-
-def _evaluate_agent(cfg: EvaluateConfig, agent_dir: Path) -> dict[str, Any]:
-    from hirl.hierarchy import Agent, evaluate_agent, format_agent_table
-
-    agent = Agent.load(agent_dir)
-    m = evaluate_agent(agent, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, progress=True)
-    if cfg.video is not None:
-        from hirl.report import agent_video
-
-        writable_dir(cfg.video.parent, "--video: the folder of")
-        agent_video(agent, cfg.video, seed=cfg.seed)
-        m["video"] = str(cfg.video)
-    print(json.dumps(m) if cfg.json else format_agent_table(m))
-    return m
-
-
-def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
-    from hirl.evaluate import format_table, score
-    from hirl.hierarchy import Agent
-    from hirl.options.library import OptionLibrary
-
-    for cand in (cfg.library, cfg.library / "agent"):
-        if Agent.is_agent_dir(cand):
-            return _evaluate_agent(cfg, cand)
-    if cfg.video is not None:
-        raise HirlError("--video renders an agent made by `hirl compose`; for an option library use `hirl report`")
-    lib_dir = cfg.library / "library" if (cfg.library / "library" / "library.json").exists() else cfg.library
-    lib = OptionLibrary.load(lib_dir)
-    demos = _library_demos(lib)
-    m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos, progress=True)
-    if cfg.json:
-        print(json.dumps(m))
-    else:
-        print(format_table(m))
-    return m
-
-
-def _library_demos(lib: Any) -> Any:
-    """The demos a library was trained on, for the segmentation scores; None (and a note saying why) where
-    the file is gone or no longer holds what training read."""
-    from hirl.demos import load_demos
-
-    path = lib.config.get("demos")
-    if not path:
-        return None
-    p = Path(path)  # absolute (older libraries: relative to where discover ran)
-    if not p.exists():
-        _say(f"note: segmentation not scored: the demos this library was trained on ({path}) are not there")
-        return None
-    demos = load_demos(p, env=lib.make_env())
-    want = lib.config.get("demos_sha256")
-    if want is not None and demos.sha256() != want:
-        _say(f"note: segmentation not scored: {p} changed since the library was trained on it")
-        return None
-    return demos
-
-
-def cmd_report(cfg: ReportConfig) -> Path:
-    from hirl.report import write_report
-
-    if not cfg.libraries:
-        raise HirlError("name at least one option library directory")
-    writable_dir(cfg.out, "--out")
-    path = write_report(list(cfg.libraries), cfg.out, episodes=cfg.episodes, seed=cfg.seed, compose=cfg.compose,
-                        switch_episodes=cfg.switch_episodes)
-    _say(f"report: {path}")
-    return path
-
-
-def cmd_run(cfg: RunConfig) -> Path:
-    from hirl.config import MAIN_JOB_KWARGS, parse_env_kwargs
-    from hirl.envs import full_task_of
-
-    out = writable_dir(cfg.out, "--out")
-    demos = out / "demos.hdf5"
-    kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
-    if not demos.exists() or cfg.force:
-        chained = full_task_of(cfg.env) is not None
-        cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
-                              seed=cfg.seed, end_on_success=tuple(cfg.end_on_success) if chained else (),
-                              after_success=cfg.after_success,
-                              force=True))
-    base = read_config_file(cfg.config) if cfg.config else {}
-    libs = []
-    todo: list[dict[str, Any]] = []
-    runs = [(cfg.prior, cfg.lambda_i, cfg.prior)] + {"paper": [("paper", cfg.lambda_i, "uniform")],
-                                                      "gail": [("gail", 0.0, "uniform")], "none": []}[cfg.baseline]
-    for pos, (tag, lam, prior) in enumerate(runs):
-        run_dir = out / f"discover_{tag}"
-        resume = cfg.resume and (run_dir / "checkpoint.pt").exists()
-        values = {**base, "demos": str(demos), "out": str(run_dir), "env": cfg.env, "env_kwargs": json.dumps(kw),
-                  "intentions": cfg.intentions, "lambda_i": lam, "prior": prior, "steps": cfg.steps, "seed": cfg.seed,
-                  "generator": cfg.generator, "eval_episodes": cfg.eval_episodes, "resume": resume,
-                  "bc_steps": cfg.bc_steps,
-                  "force": True if not resume else cfg.force, "progress_position": pos}
-        if cfg.generator == "trpo" and "bc_coef" not in base:
-            values["bc_coef"] = 0.0  # TRPO's actor moves by line search: no BC term
-        libs.append(run_dir / "library")
-        if (run_dir / "library" / "library.json").exists() and not (cfg.force or cfg.resume):
-            _say(f"{run_dir}/library exists; reusing it (--force retrains, --resume continues)")
-            continue
-        todo.append(values)
-    if cfg.parallel and len(todo) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=len(todo), mp_context=mp.get_context("spawn")) as pool:
-            for fut in [pool.submit(_discover_from_values, v) for v in todo]:
-                fut.result()
-    else:
-        for v in todo:
-            _discover_from_values(v)
-    compose_dir = None
-    if cfg.compose and full_task_of(cfg.env) is not None:
-        compose_dir = out / "compose"
-        done = (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume)
-        if done:
-            _say(f"{compose_dir} exists; reusing it (--force retrains, --resume continues)")
-        else:
-            cmd_compose(ComposeConfig(library=libs[0], out=compose_dir, steps=cfg.compose_steps,
-                                      option_steps=cfg.option_steps, seed=cfg.seed,
-                                      flat_baseline=cfg.flat_baseline, eval_episodes=cfg.eval_episodes,
-                                      resume=cfg.resume and (compose_dir / "checkpoint_hierarchical.pt").exists(),
-                                      force=True))
-    return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir))
-
-
-def _discover_from_values(values: dict[str, Any]) -> str:
-    """One discover run from plain values (picklable, for the process pool of ``hirl run``)."""
-    return str(cmd_discover(config_from_dict(DiscoverConfig, values, source="hirl run")))
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -457,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         handlers: dict[str, Any] = {"experts": cmd_experts, "demos": cmd_demos, "discover": cmd_discover,
                                     "compose": cmd_compose,
                                     "evaluate": cmd_evaluate,
-                                    "report": cmd_report, "run": cmd_run}
+                                    "report": cmd_report, "run": run_main_job}
         handlers[name](cfg)
     except Interrupted as exc:
         _err(str(exc))
@@ -466,6 +139,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _err(str(exc))
         _remove_unused_outputs()
         return 2
+    except BrokenPipeError:  # the reader went away (`hirl --help | head`): nothing more to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:  # a file the user named cannot be read or written
         _err(f"{exc.filename or ''}: {exc.strerror or exc}" if exc.filename else str(exc))
         _remove_unused_outputs()

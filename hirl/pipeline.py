@@ -1,0 +1,84 @@
+"""The main job (``hirl run``): the expert demos, discovery with the default beside the paper's
+configuration (two processes, one core each), composition on the env's full task, and the report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from hirl.commands import _say, cmd_compose, cmd_demos, cmd_discover, cmd_report, writable_dir
+from hirl.config import (
+    ComposeConfig,
+    DemosConfig,
+    DiscoverConfig,
+    ReportConfig,
+    RunConfig,
+    config_from_dict,
+    read_config_file,
+)
+
+
+def run_main_job(cfg: RunConfig) -> Path:
+    """``hirl run``: demos -> discover (the main run beside its baseline, side by side) -> compose -> report;
+    each step reused where its output exists (``--force`` redoes, ``--resume`` continues)."""
+    from hirl.config import MAIN_JOB_KWARGS, parse_env_kwargs
+    from hirl.envs import full_task_of
+
+    out = writable_dir(cfg.out, "--out")
+    demos = out / "demos.hdf5"
+    kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
+    if not demos.exists() or cfg.force:
+        chained = full_task_of(cfg.env) is not None
+        cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
+                              seed=cfg.seed, end_on_success=tuple(cfg.end_on_success) if chained else (),
+                              after_success=cfg.after_success,
+                              force=True))
+    base = read_config_file(cfg.config) if cfg.config else {}
+    libs = []
+    todo: list[dict[str, Any]] = []
+    runs = [(cfg.prior, cfg.lambda_i, cfg.prior)] + {"paper": [("paper", cfg.lambda_i, "uniform")],
+                                                      "gail": [("gail", 0.0, "uniform")], "none": []}[cfg.baseline]
+    for pos, (tag, lam, prior) in enumerate(runs):
+        run_dir = out / f"discover_{tag}"
+        resume = cfg.resume and (run_dir / "checkpoint.pt").exists()
+        values = {**base, "demos": str(demos), "out": str(run_dir), "env": cfg.env, "env_kwargs": json.dumps(kw),
+                  "intentions": cfg.intentions, "lambda_i": lam, "prior": prior, "steps": cfg.steps, "seed": cfg.seed,
+                  "generator": cfg.generator, "eval_episodes": cfg.eval_episodes, "resume": resume,
+                  "bc_steps": cfg.bc_steps,
+                  "force": True if not resume else cfg.force, "progress_position": pos}
+        if cfg.generator == "trpo" and "bc_coef" not in base:
+            values["bc_coef"] = 0.0  # TRPO's actor moves by line search: no BC term
+        libs.append(run_dir / "library")
+        if (run_dir / "library" / "library.json").exists() and not (cfg.force or cfg.resume):
+            _say(f"{run_dir}/library exists; reusing it (--force retrains, --resume continues)")
+            continue
+        todo.append(values)
+    if cfg.parallel and len(todo) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=len(todo), mp_context=mp.get_context("spawn")) as pool:
+            for fut in [pool.submit(_discover_from_values, v) for v in todo]:
+                fut.result()
+    else:
+        for v in todo:
+            _discover_from_values(v)
+    compose_dir = None
+    if cfg.compose and full_task_of(cfg.env) is not None:
+        compose_dir = out / "compose"
+        done = (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume)
+        if done:
+            _say(f"{compose_dir} exists; reusing it (--force retrains, --resume continues)")
+        else:
+            cmd_compose(ComposeConfig(library=libs[0], out=compose_dir, steps=cfg.compose_steps,
+                                      option_steps=cfg.option_steps, seed=cfg.seed,
+                                      flat_baseline=cfg.flat_baseline, eval_episodes=cfg.eval_episodes,
+                                      resume=cfg.resume and (compose_dir / "checkpoint_hierarchical.pt").exists(),
+                                      force=True))
+    return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir))
+
+
+def _discover_from_values(values: dict[str, Any]) -> str:
+    """One discover run from plain values (picklable, for the process pool of ``hirl run``)."""
+    return str(cmd_discover(config_from_dict(DiscoverConfig, values, source="hirl run")))
