@@ -11,9 +11,10 @@ import pytest
 
 robosuite = pytest.importorskip("robosuite")
 
-from hirl.envs.gripper_pusher import GripperPusher, osc_position_config  # noqa: E402
+from hirl.envs.gripper_pusher import GripperPusher  # noqa: E402
 from hirl.envs.gripper_pusher_gym import GripperPusherEnv  # noqa: E402
 from hirl.envs.gripper_pusher_spec import OBS_KEYS  # noqa: E402
+from hirl.envs.held_osc import osc_position_config  # noqa: E402
 
 
 def scripted(n: int = 100) -> np.ndarray:
@@ -110,7 +111,7 @@ def test_held_osc_law_is_the_stock_osc_torque():
     skip the stock controller's run."""
     import mujoco
 
-    from hirl.envs.gripper_pusher import HeldOSC
+    from hirl.envs.held_osc import HeldOSC
 
     env = GripperPusher(robots="Panda", start="table", fast_control=False, use_camera_obs=False,
                         has_offscreen_renderer=False, ignore_done=True)
