@@ -1,0 +1,22 @@
+"""Typed configurations. One dataclass per command; one docstring line per field (shown by ``--help``).
+
+A config file (TOML or JSON) gives defaults, command-line flags override them; unknown keys and values
+out of range are a :class:`~hirl.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+from hirl.config.commands import (
+    MAIN_JOB_KWARGS,
+    ComposeConfig,
+    DemosConfig,
+    EvaluateConfig,
+    ExpertsConfig,
+    ReportConfig,
+    RunConfig,
+)
+from hirl.config.discover import DiscoverConfig
+from hirl.config.rules import check_fields, config_from_dict, parse_env_kwargs, read_config_file
+
+__all__ = ["MAIN_JOB_KWARGS", "ComposeConfig", "DemosConfig", "DiscoverConfig", "EvaluateConfig", "ExpertsConfig",
+           "ReportConfig", "RunConfig", "check_fields", "config_from_dict", "parse_env_kwargs", "read_config_file"]

@@ -1,0 +1,301 @@
+"""The other commands' configurations (demos, evaluate, experts, compose, report, and the main job)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import tyro
+
+from hirl.config.discover import DiscoverConfig
+from hirl.config.rules import Generator, Prior, TaskReward, _need_all, check_fields, parse_env_kwargs
+from hirl.errors import ConfigError
+
+
+@dataclass
+class DemosConfig:
+    """Roll out the env's scripted experts, skills in turn, and write a mixed demonstration file."""
+
+    env: str = "hirl/MultiReacher-v0"
+    """Gymnasium env id (a hirl multi-skill env)."""
+    out: Path = Path("demos.hdf5")
+    """Output HDF5 file."""
+    episodes: int = 200
+    """Number of demonstrations (split evenly over the skills)."""
+    env_kwargs: str | None = None
+    """JSON object of env keyword arguments, e.g. '{"num_targets": 2}'."""
+    seed: int = 0
+    """Random seed (reset seeds and expert noise)."""
+    skills: tuple[int, ...] = ()
+    """Skills to include (default: all)."""
+    end_on_success: tuple[int, ...] = ()
+    """Skills whose demos stop once their success test holds (e.g. the gripper-pusher's grasp: 0)."""
+    after_success: int = 0
+    """--end-on-success skills: steps their demos go on after the test first holds (0: stop there)."""
+    chain: bool = False
+    """Full-task demos: every demo chains the skills' experts on the env's full task (each until its success
+    test holds; the gripper-pusher's grasp then push from the table). Where it switched is recorded only in
+    hidden per-step labels, for scoring. Discover them with --segment switches."""
+    keep_failed: bool = False
+    """Keep expert episodes that fail their skill's test (each demo records its success); by default they
+    are replaced by new episodes. For experts still in training, e.g. the humanoid's."""
+    force: bool = False
+    """Overwrite an existing file."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.episodes < 1:
+            raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
+        if self.after_success < 0:
+            raise ConfigError(f"after_success: must be >= 0, got {self.after_success}")
+        parse_env_kwargs(self.env_kwargs)
+
+
+@dataclass
+class EvaluateConfig:
+    """Score an option library (what each intention does, coverage, per-skill success, NMI) or an agent made
+    by `hirl compose` (full-task success)."""
+
+    library: tyro.conf.Positional[Path] = field(default=Path("runs/discover"))
+    """Option library directory (made by `hirl discover`) or agent directory (made by `hirl compose`)."""
+    episodes: int = 50
+    """Evaluation episodes per intention."""
+    seed: int = 10_000
+    """Seed of the first evaluation episode (the same seeds for every intention)."""
+    json: bool = False
+    """Print the metrics as one JSON object on stdout."""
+    deterministic: bool = True
+    """Use the policy's mean action."""
+    video: Path | None = None
+    """A hierarchical or flat agent (made by `hirl compose`): also write one full-task episode as a GIF here."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.episodes < 1:
+            raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
+
+
+@dataclass
+class ExpertsConfig:
+    """Train one expert per behaviour with SB3 SAC on the labelled task (envs without scripted experts)."""
+
+    env: str = "hirl/MultiWalker-v0"
+    """Gymnasium env id (hirl/MultiWalker-v0, hirl/MultiHumanoid-v0)."""
+    env_kwargs: str | None = None
+    """JSON env kwargs."""
+    out: Path = Path("experts/walker")
+    """Directory of the experts (<skill>.pt) and their checkpoints (<skill>.ckpt); pass it to the env as
+    --env-kwargs '{"experts": "DIR"}'."""
+    skills: tuple[int, ...] = ()
+    """Skills to train (default: all, one after the other; run several processes for several cores)."""
+    steps: int = 300_000
+    """Env steps of SAC per skill."""
+    seed: int = 0
+    """Random seed."""
+    learning_starts: int = 10_000
+    """SAC: env steps of random actions before learning."""
+    checkpoint_every: int = 20_000
+    """Env steps between checkpoints (atomic; --resume continues)."""
+    eval_episodes: int = 10
+    """Episodes to measure each expert after training (0 = skip): return, success, length, falls (the
+    expert as demos use it: its mean action plus noise 0.05; seeds 50000, ...)."""
+    eval_only: bool = False
+    """Train nothing: only measure the experts already in --out (those of --skills, default all present)."""
+    progress: bool = True
+    """Show a progress bar."""
+    resume: bool = False
+    """Continue from the checkpoints in --out."""
+    force: bool = False
+    """Overwrite existing experts."""
+    init_from: Path | None = None
+    """Start a new run from the networks of another run's checkpoint (<skill>.ckpt) of the same env and
+    skill, e.g. after changing the skill's reward or from a --ship copy (fresh replay buffer and step count;
+    the source's steps and wall time are carried into the expert's totals; one skill only)."""
+    ship: Path | None = None
+    """After training, also write <skill>.pt and <skill>.ckpt without its replay buffer (small enough for
+    git) to this directory; a later run continues from it with --init-from."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        _need_all(self, steps=1, checkpoint_every=1, learning_starts=0, eval_episodes=0)
+        if self.eval_only and (self.eval_episodes < 1 or self.init_from is not None or self.ship is not None
+                               or self.resume or self.force):
+            raise ConfigError("--eval-only measures the experts in --out: it needs --eval-episodes >= 1 and takes "
+                              "none of --init-from, --ship, --resume, --force")
+        parse_env_kwargs(self.env_kwargs)
+
+
+@dataclass
+class ComposeConfig:
+    """Learn a PPO high-level policy that picks the frozen options of a library, on the env's full task."""
+
+    library: tyro.conf.Positional[Path] = field(default=Path("runs/discover"))
+    """Option library directory (made by `hirl discover`; a discover --out directory works too)."""
+    out: Path = Path("runs/compose")
+    """Output directory: the hierarchical agent, checkpoints, tensorboard logs."""
+    env: str | None = None
+    """Gymnasium env id of the full task; default: the library's (another env is refused)."""
+    env_kwargs: str | None = None
+    """JSON env kwargs on top of the library's and the env's full task (FULL_TASK on the env class)."""
+    steps: int = 100_000
+    """Budget in low-level env steps (each option runs up to --option-steps of them per decision)."""
+    option_steps: int = 10
+    """Env steps an option runs per high-level decision (fewer when the episode ends first)."""
+    reward: TaskReward = "sparse"
+    """Task reward: sparse (1 when the task succeeds; the episode then ends) or shaped (the env's dense one)."""
+    seed: int = 0
+    """Random seed (envs, networks)."""
+    n_envs: int = 2
+    """Parallel full-task environments (in this process)."""
+    learning_rate: float = 3e-4
+    """PPO learning rate."""
+    n_steps: int = 128
+    """PPO rollout length per env (high-level decisions; flat: env steps x --option-steps)."""
+    batch_size: int = 64
+    """PPO minibatch size."""
+    n_epochs: int = 10
+    """PPO epochs per rollout."""
+    gamma: float = 0.99
+    """Discount per decision (flat PPO: per env step, gamma ** (1 / option_steps))."""
+    ent_coef: float = 0.01
+    """PPO entropy coefficient."""
+    policy_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the high-level (and flat) policy and value networks."""
+    prior_init: int = 20
+    """Options with a state-dependent prior g(i|s): episodes of the task run by g's own choice (argmax g at each
+    decision) whose decision states warm-start the high-level policy (behaviour cloning towards argmax g)
+    before PPO, where g's choices solve the task in at least half of them; their env steps count in --steps.
+    0 = off (PPO from scratch)."""
+    flat_baseline: bool = False
+    """Also train flat PPO from scratch on the same task with the same env-step budget (in --out/flat)."""
+    eval_episodes: int = 100
+    """Full-task evaluation episodes written into the agent (0 = skip); the manual switch is scored beside."""
+    checkpoint_every: int = 20_000
+    """Low-level env steps between checkpoints (atomic; --resume continues from the last one)."""
+    torch_threads: int = 1
+    """torch intra-op threads."""
+    progress: bool = True
+    """Show a progress bar."""
+    resume: bool = False
+    """Continue from the last checkpoint in --out."""
+    force: bool = False
+    """Overwrite an existing agent in --out."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+        def need(cond: bool, key: str, msg: str) -> None:
+            if not cond:
+                raise ConfigError(f"{key}: {msg}")
+
+        need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
+        need(self.prior_init >= 0, "prior_init", f"must be >= 0, got {self.prior_init}")
+        need(self.option_steps >= 1, "option_steps", f"must be >= 1, got {self.option_steps}")
+        need(self.reward in ("sparse", "shaped"), "reward", f"sparse or shaped, got {self.reward!r}")
+        for key in ("n_envs", "n_steps", "batch_size", "n_epochs", "checkpoint_every", "torch_threads"):
+            need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
+        need(self.learning_rate > 0, "learning_rate", f"must be > 0, got {self.learning_rate}")
+        need(0 < self.gamma <= 1, "gamma", f"must be in (0, 1], got {self.gamma}")
+        need(self.ent_coef >= 0, "ent_coef", f"must be >= 0, got {self.ent_coef}")
+        need(self.eval_episodes >= 0, "eval_episodes", f"must be >= 0, got {self.eval_episodes}")
+        parse_env_kwargs(self.env_kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        return DiscoverConfig.to_dict(self)  # type: ignore[arg-type]
+
+
+@dataclass
+class ReportConfig:
+    """Figures that mirror the paper's from one or more option libraries (e.g. with and without λ_I)."""
+
+    libraries: tyro.conf.Positional[tuple[Path, ...]] = ()
+    """Option library directories; the first is the main one, the others are compared beside it."""
+    out: Path = Path("runs/report")
+    """Directory for the figures and report.md."""
+    episodes: int = 10
+    """Episodes per intention for the rollout figures."""
+    switch_episodes: int = 100
+    """Episodes of the manual switch (chained tasks such as the gripper-pusher)."""
+    compose: Path | None = None
+    """A `hirl compose` output directory to report beside (its summary and a video of its agent)."""
+    seed: int = 20_000
+    """Seed of the first rollout episode."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        _need_all(self, episodes=1, switch_episodes=1)
+
+
+MAIN_JOB_KWARGS: dict[str, dict[str, Any]] = {
+    "hirl/GripperPusher-v0": {"carry_height": [0.01, 0.11], "carry_steps": 30},
+}
+"""The main job's env kwargs when none are given: the gripper-pusher's push demos then start as low as 1 cm
+over the table, where a grasp leaves the block (with the env's default 5-11 cm the learnt push fails after
+some grasps; docs/results.md)."""
+
+
+@dataclass
+class RunConfig:
+    """The main job: demos -> discover (options with state-dependent intentions, beside the paper's
+    configuration) -> compose -> report."""
+
+    env: str = "hirl/GripperPusher-v0"
+    """Gymnasium env id (the Reacher job: --env hirl/MultiReacher-v0 --env-kwargs '{"num_targets": 2}')."""
+    env_kwargs: str | None = None
+    """JSON env kwargs (default for the gripper-pusher: in-hand starts 1-11 cm over the table, see MAIN_JOB_KWARGS;
+    other envs: none)."""
+    out: Path = Path("runs/main")
+    """Output directory (demos, libraries, agents, report)."""
+    episodes: int = 200
+    """Expert demonstrations."""
+    intentions: int = 2
+    """Categorical intentions K."""
+    lambda_i: float = 0.5
+    """Intention-cost weight of the main run and of the paper-configuration baseline (GAIL uses 0)."""
+    prior: Prior = "state"
+    """How the main run draws its intentions (see `hirl discover --help`): state (g(i|s) fitted to the E-step's
+    labels of the demo episodes) or uniform (the paper's)."""
+    steps: int = 150_000
+    """Env steps per discover run."""
+    bc_steps: int = 3_000
+    """Unsupervised BC warm-start steps of each discover run (0 = off)."""
+    end_on_success: tuple[int, ...] = (0,)
+    """Skills whose demos stop once done (default: the first skill of a chained task, the gripper-pusher's grasp;
+    ignored for envs without a FULL_TASK)."""
+    after_success: int = 10
+    """Steps those demos go on after their test first holds (the grasp expert keeps the block lifted, so the
+    grasp option sees the hold that its own success test asks for at the episode's end)."""
+    generator: Generator = "ppo"
+    """RL learner of the policy."""
+    seed: int = 0
+    """Random seed."""
+    baseline: Literal["paper", "gail", "none"] = "paper"
+    """The discover run beside the main one, same demos, seed and budget: paper = the paper's configuration
+    (intention uniform once per episode over shuffled pairs, same λ_I); gail = λ_I 0; none."""
+    parallel: bool = True
+    """Run the two discover runs side by side in two processes (one core each)."""
+    eval_episodes: int = 100
+    """Evaluation episodes per intention (and of the composed agent)."""
+    compose: bool = True
+    """Compose the main run's options on the env's full task (envs with a FULL_TASK, e.g. the gripper-pusher)."""
+    compose_steps: int = 60_000
+    """Env steps of the high-level PPO (and of the flat PPO baseline)."""
+    option_steps: int = 10
+    """Env steps per high-level decision."""
+    flat_baseline: bool = True
+    """Also train flat PPO on the full task with the same env steps."""
+    config: Path | None = None
+    """Optional discover config file (TOML/JSON) for the other settings."""
+    resume: bool = False
+    """Resume interrupted runs."""
+    force: bool = False
+    """Overwrite existing outputs."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        _need_all(self, steps=1, episodes=1, intentions=1, lambda_i=0, compose_steps=1, option_steps=1, bc_steps=0,
+                  eval_episodes=0, after_success=0)
+        parse_env_kwargs(self.env_kwargs)

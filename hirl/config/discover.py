@@ -1,0 +1,245 @@
+"""``hirl discover``'s configuration: the method's settings, each with one docstring line (``--help``)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hirl.config.rules import (
+    BCCodes,
+    Generator,
+    OptionNets,
+    Prior,
+    RewardForm,
+    Segment,
+    VecEnvKind,
+    check_fields,
+    parse_env_kwargs,
+)
+from hirl.errors import ConfigError
+
+
+@dataclass
+class DiscoverConfig:
+    """Discover options from unlabelled demonstrations with the multi-modal imitation GAN."""
+
+    demos: Path = Path("demos.hdf5")
+    """Demonstration file (HDF5, made by `hirl demos` or robomimic-style)."""
+    out: Path = Path("runs/discover")
+    """Output directory: the option library, checkpoints, tensorboard logs."""
+    env: str | None = None
+    """Gymnasium env id; default: the one recorded in the demo file."""
+    env_kwargs: str | None = None
+    """JSON object of env keyword arguments; default: the demo file's."""
+    intentions: int = 2
+    """Number of categorical intentions K (ignored with --continuous)."""
+    continuous: bool = False
+    """Use one continuous intention, uniform on [-1, 1], instead of K categories."""
+    lambda_i: float = 0.2
+    """Weight of the latent intention cost log p(i|s,a); 0 is the plain GAIL baseline."""
+    steps: int = 300_000
+    """Environment steps of generator training."""
+    seed: int = 0
+    """Random seed (envs, networks, sampling)."""
+    generator: Generator = "ppo"
+    """RL learner of the policy: ppo, trpo (sb3-contrib, as in the paper) or sac (off-policy, relabelled)."""
+    n_envs: int = 2
+    """Parallel environments."""
+    vec_env: VecEnvKind = "dummy"
+    """dummy: all envs in this process (best for fast envs); subproc: one process per env (pays for slow
+    simulators such as robosuite: the learner's update and the envs' stepping overlap)."""
+    reward_form: RewardForm = "gail"
+    """GAIL reward from D: gail = -log(1-D), logd = log D, logit = log D - log(1-D)."""
+    policy_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the policy (and value/critic) networks."""
+    disc_hidden: tuple[int, ...] = (128, 128)
+    """Hidden layer sizes of the discriminator D(s,a)."""
+    posterior_hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the intention posterior p(i|s,a)."""
+    disc_lr: float = 3e-4
+    """Adam learning rate of the discriminator."""
+    posterior_lr: float = 1e-3
+    """Adam learning rate of the posterior."""
+    disc_batch: int = 256
+    """Pairs of each kind (expert, policy) per discriminator/posterior minibatch."""
+    disc_updates: int = 8
+    """Discriminator minibatch steps per update (per rollout for ppo/trpo, per --disc-every steps for sac)."""
+    posterior_updates: int = 8
+    """Posterior minibatch steps per update."""
+    disc_every: int = 256
+    """sac only: env steps between discriminator/posterior updates."""
+    noise_start: float = 1.0
+    """Instance-noise std (normalised input units) added to D's inputs at the start of training."""
+    noise_end: float = 0.0
+    """Instance-noise std at the end of the annealing."""
+    noise_anneal: float = 0.5
+    """Fraction of training over which the noise anneals linearly from start to end."""
+    grad_penalty: float = 0.0
+    """Gradient-penalty weight on D (0 = off)."""
+    learning_rate: float = 3e-4
+    """Learning rate of the RL learner."""
+    n_steps: int = 1024
+    """ppo/trpo: rollout length per env."""
+    batch_size: int = 256
+    """ppo/sac minibatch size."""
+    n_epochs: int = 10
+    """ppo: epochs per rollout."""
+    gamma: float = 0.9
+    """Discount factor (0.9: short-horizon credit, which precise reaching needs; see docs/results.md)."""
+    normalize_obs: bool = True
+    """Normalise the policy's env observation with fixed statistics of the demonstrations."""
+    gae_lambda: float = 0.95
+    """ppo/trpo: GAE lambda."""
+    ent_coef: float = 0.0
+    """ppo: entropy coefficient (the paper's lambda_H)."""
+    log_std_init: float = -1.0
+    """ppo/trpo: initial log std of the Gaussian policy."""
+    buffer_size: int = 300_000
+    """sac: replay buffer size."""
+    learning_starts: int = 2_000
+    """sac: env steps before learning starts."""
+    bc_steps: int = 0
+    """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off). With lambda_I > 0
+    it fits a mixture over the intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart)."""
+    prior: Prior = "state"
+    """How the intention is drawn in the policy's rollouts (categorical, lambda_I > 0): state = from a learned
+    g(i|s) at each reset and again where the running option ends (g(i|s) < --termination), g fitted to the
+    intentions the E-step infers on the demo episodes (hirl.options.prior); uniform = the paper's: uniform,
+    once per episode, independent of the state, over shuffled pairs. lambda_I = 0 (GAIL) is always uniform."""
+    segment: Segment | None = None
+    """Labels of the demo pairs behind the warm start, the posterior's pre-training, g and the BC term (no
+    hidden labels read; categorical, lambda_I > 0). episodes = hard EM with one intention per demo episode
+    (demos of one skill each); switches = hard EM with Viterbi segments inside each demo (demos that chain
+    skills); gmm = a Gaussian mixture over the standardised (s, a) pairs; none = no labels (the warm start
+    fits a mixture over the intentions). Default: episodes with --prior state, none with --prior uniform."""
+    option_networks: OptionNets | None = None
+    """ppo/trpo, categorical: separate = one actor network per intention (each option fitted on its own pairs
+    only: what it does outside its region owes nothing to the others' data); shared = SB3's one MLP with the
+    code as an input (the paper's). Default: separate with --prior state, shared otherwise."""
+    termination: float = 0.1
+    """--prior state: an option ends where g(its intention | s) drops below this (0 = never ends)."""
+    explore: float = 0.0
+    """--prior state: share of training episodes whose intention is drawn uniformly and kept to the end, so
+    every option also acts outside the region g gives it; there the discriminator's term is off and only the
+    intention cost (a posterior that also learns the demos' labels) rewards it, meant to teach an option not to do
+    another option's skill. 0 = off (the default: on the gripper-pusher 0.2 did not keep the push option from
+    grasping; see docs/results.md)."""
+    switch_cost: float = 20.0
+    """--segment switches: nats a switch of intention costs inside one demo in the Viterbi E-step."""
+    bc_coef: float = 0.5
+    """Weight of a behaviour-cloning term in the generator's actor loss (0 = off: the paper's method). Every
+    gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
+    argmax p(i|s_E,a_E) (no labels); with lambda_I = 0 every intention clones the whole mixture instead.
+    ppo and sac only (pass 0 with trpo)."""
+    bc_batch: int = 256
+    """Expert pairs per BC minibatch (one per generator gradient step)."""
+    bc_every: int = 1
+    """Add the BC term at every k-th generator gradient step only, with k times the weight (fewer BC calls:
+    the term's cost is per call)."""
+    bc_codes: BCCodes | None = None
+    """Which intention a BC pair trains (lambda_I > 0; default: segment where --segment labels the demos,
+    else posterior for categorical intentions and policy for continuous ones): segment = the pair's label
+    from --segment; posterior = argmax p(i|s,a) (continuous: the posterior mean); policy = the intention whose
+    current policy explains the expert action best, argmax_i pi(a|s,i) (hard EM; continuous: the best of 5
+    code values per dimension)."""
+    bc_coef_end: float | None = None
+    """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
+    checkpoint_every: int = 50_000
+    """Env steps between checkpoints (atomic; --resume continues from the last one)."""
+    eval_episodes: int = 20
+    """Episodes per intention for the evaluation written into the library (0 = skip)."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 is fastest for these small nets on 2 cores)."""
+    progress: bool = True
+    """Show a progress bar."""
+    progress_position: int = 0
+    """Line of the progress bar (for runs side by side)."""
+    resume: bool = False
+    """Continue from the last checkpoint in --out."""
+    force: bool = False
+    """Overwrite an existing option library in --out."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        check_fields(self)
+
+        def need(cond: bool, key: str, msg: str) -> None:
+            if not cond:
+                raise ConfigError(f"{key}: {msg}")
+
+        need(self.intentions >= 1, "intentions", f"K must be >= 1, got {self.intentions}")
+        need(self.lambda_i >= 0, "lambda_i", f"must be >= 0 (0 is the GAIL baseline), got {self.lambda_i}")
+        need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
+        need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
+        need(self.vec_env in ("dummy", "subproc"), "vec_env", f"dummy or subproc, got {self.vec_env!r}")
+        need(self.prior in ("state", "uniform"), "prior", f"state or uniform, got {self.prior!r}")
+        need(self.segment in (None, "episodes", "switches", "none", "gmm"), "segment",
+             f"episodes, switches, none or gmm, got {self.segment!r}")
+        need(self.segment in (None, "none") or not self.continuous, "segment",
+             f"{self.segment} segments into K categories; use it without --continuous (or --segment none)")
+        need(self.bc_codes in (None, "posterior", "policy", "segment"), "bc_codes",
+             f"posterior, policy or segment, got {self.bc_codes!r}")
+        need(self.bc_codes != "segment" or self.segment_mode not in ("none",), "bc_codes",
+             "segment codes need labels of the demos: pass --segment episodes, switches or gmm")
+        need(0 <= self.termination < 1, "termination", f"must be in [0, 1), got {self.termination}")
+        need(0 <= self.explore < 1, "explore", f"must be in [0, 1), got {self.explore}")
+        need(self.option_networks != "separate" or (not self.continuous and self.generator != "sac"),
+             "option_networks", "separate networks need categorical intentions and ppo or trpo")
+        need(self.switch_cost >= 0, "switch_cost", f"must be >= 0, got {self.switch_cost}")
+        need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
+        need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
+             f"{self.reward_form!r}")
+        for key in ("disc_lr", "posterior_lr", "learning_rate"):
+            need(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
+        for key in ("disc_batch", "bc_batch", "bc_every", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
+                    "buffer_size", "disc_every", "torch_threads"):
+            need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
+        for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts", "bc_steps"):
+            need(getattr(self, key) >= 0, key, f"must be >= 0, got {getattr(self, key)}")
+        need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
+        need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
+        need(self.bc_coef >= 0, "bc_coef", f"must be >= 0 (0 = off), got {self.bc_coef}")
+        need(self.generator != "trpo" or self.bc_coef == (self.bc_coef_end or 0) == 0, "bc_coef",
+             "the BC term needs ppo or sac (TRPO's actor moves by line search): pass --bc-coef 0 with trpo")
+        need(self.bc_coef_end is None or self.bc_coef_end >= 0, "bc_coef_end",
+             f"must be >= 0, got {self.bc_coef_end}")
+        need(0 < self.gamma <= 1, "gamma", f"must be in (0, 1], got {self.gamma}")
+        if self.env_kwargs is not None:
+            parse_env_kwargs(self.env_kwargs)
+
+    def env_kwargs_dict(self) -> dict[str, Any] | None:
+        return None if self.env_kwargs is None else parse_env_kwargs(self.env_kwargs)
+
+    @property
+    def segment_mode(self) -> str:
+        """--segment as it applies: its default resolved, none where the run has no latent structure."""
+        if self.continuous or self.lambda_i <= 0:  # no latent structure beyond GAIL
+            return "none"
+        if self.segment is None:
+            return "episodes" if self.prior == "state" else "none"
+        return self.segment
+
+    @property
+    def separate_networks(self) -> bool:
+        """Whether the policy has one actor network per intention (--option-networks, default resolved)."""
+        if self.continuous or self.generator == "sac":
+            return False
+        return (self.option_networks or ("separate" if self.state_prior else "shared")) == "separate"
+
+    @property
+    def state_prior(self) -> bool:
+        """Whether rollouts draw the intention from a learned g(i|s) (needs demo labels to fit g on)."""
+        return self.prior == "state" and self.segment_mode != "none"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        for k, v in d.items():
+            if isinstance(v, Path):
+                d[k] = str(v)
+            elif isinstance(v, tuple):
+                d[k] = list(v)
+        return d
