@@ -304,7 +304,7 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
         summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
                                                          progress=cfg.progress)
         if lib.prior is not None:
-            from hirl.evaluate import learned_switch
+            from hirl.switching import learned_switch
 
             summary["learned_switch"] = learned_switch(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
                                                        progress=cfg.progress)
@@ -315,7 +315,7 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
 def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict[str, Any],
                           seed: int = 10_000, progress: bool = False) -> dict[str, Any]:
     """The paper's manual switch scored on the composition's task and seeds (ends on success), or why not."""
-    from hirl.evaluate import manual_switch
+    from hirl.switching import manual_switch
 
     try:
         return manual_switch(lib, episodes=episodes, seed=seed, env_kwargs=env_kwargs, progress=progress)

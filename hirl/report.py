@@ -196,7 +196,7 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
         ("Effector heatmap per intention (paper Fig. 4 right)", heatmap(libs[0], out / "heatmap.png", seed=seed)),
         ("Instability signs", training_curves(libs, out / "training.png")),
     ]
-    from hirl.evaluate import full_task_kwargs, manual_switch
+    from hirl.switching import full_task_kwargs, manual_switch
 
     switch: dict[str, Any] | None = None
     if full_task_kwargs(libs[0]) is not None and libs[0].metrics:
@@ -274,7 +274,7 @@ def switch_episode_frames(lib: OptionLibrary, *, seed: int = 30_000, size: tuple
                           every: int = 2) -> tuple[list[np.ndarray], list[int], int]:
     """Frames of one manual-switch episode on the full task (every ``every`` steps), the step of each frame,
     and the step where the switch happened (-1: never)."""
-    from hirl.evaluate import full_task_kwargs, matched_intentions
+    from hirl.switching import full_task_kwargs, matched_intentions
 
     task = full_task_kwargs(lib)
     assert task is not None

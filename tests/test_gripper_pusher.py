@@ -295,7 +295,7 @@ def tiny_gp_library(tmp_path_factory):
 
 
 def test_manual_switch_runs_the_chain(tiny_gp_library):
-    from hirl.evaluate import manual_switch
+    from hirl.switching import manual_switch
 
     m = manual_switch(tiny_gp_library, episodes=3, seed=5)
     assert m["manual_switch_episodes"] == 3 and 0.0 <= m["manual_switch_success"] <= 1.0

@@ -17,8 +17,9 @@ import pytest
 from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
 from hirl.envs.pointmass import PointMassEnv
-from hirl.evaluate import learned_switch, score
+from hirl.evaluate import score
 from hirl.options.trainer import IntentionGAN
+from hirl.switching import learned_switch
 
 
 @pytest.fixture(scope="module")
