@@ -16,8 +16,8 @@ __version__ = "0.1.0"
 
 _EXPORTS = {
     "IntentionGAN": "hirl.options.trainer", "OptionLibrary": "hirl.options.library",
-    "infer_intentions": "hirl.options.segmentation", "Agent": "hirl.hierarchy", "compose": "hirl.hierarchy",
-    "score": "hirl.evaluate", "load_demos": "hirl.demos", "collect_demos": "hirl.demos",
+    "infer_intentions": "hirl.options.segmentation", "Agent": "hirl.agent", "compose": "hirl.hierarchy",
+    "score": "hirl.evaluate", "load_demos": "hirl.demos", "collect_demos": "hirl.collect",
     "write_demos": "hirl.demos", "DiscoverConfig": "hirl.config", "ComposeConfig": "hirl.config",
 }
 __all__ = sorted(_EXPORTS)

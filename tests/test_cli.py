@@ -146,3 +146,18 @@ def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path, sigt
     assert r.returncode == 0, r.stderr
     assert int(torch.load(out / "checkpoint.pt", weights_only=True)["num_timesteps"]) == n + 1024
     assert (out / "library" / "library.json").exists()
+
+
+def test_the_readme_python_snippet_runs(tmp_path, monkeypatch, capsys):
+    """The README's Python section, as written, on a smaller budget (the same calls)."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    code = re.search(r"## Python.*?```python\n(.*?)```", readme, re.S).group(1)
+    small = code.replace("steps=30_000", "steps=1024").replace("episodes=100", "episodes=20").replace(
+        "bc_steps=1000", "bc_steps=50").replace("episodes=20, demos", "episodes=2, demos")
+    assert small != code  # the budget is still set where the test expects it
+    monkeypatch.chdir(tmp_path)
+    exec(compile(small, "README.md", "exec"), {})
+    assert "coverage" in capsys.readouterr().out

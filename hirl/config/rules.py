@@ -54,11 +54,15 @@ def _type_name(hint: Any) -> str:
 
 
 def check_fields(cfg: Any) -> None:
-    """The rules every config obeys, whatever the command: each value of its declared type, every number
-    finite, a seed >= 0. Raises a :class:`ConfigError` naming the first key that breaks one."""
+    """The rules every config obeys, whatever the command: each value of its declared type (a path may be
+    given as text), every number finite, a seed >= 0. Raises a :class:`ConfigError` naming the first key
+    that breaks one."""
     hints = _hints(type(cfg))  # type: ignore[arg-type]
     for f in dataclasses.fields(cfg):
         value, hint = getattr(cfg, f.name), hints[f.name]
+        if isinstance(value, str) and _fits(Path(value), hint) and not _fits(value, hint):  # a path given as text
+            value = Path(value)
+            setattr(cfg, f.name, value)
         if not _fits(value, hint):
             raise ConfigError(f"{f.name}: must be {_type_name(hint)}, got {value!r}")
         if isinstance(value, float) and not math.isfinite(value):
