@@ -39,16 +39,23 @@ def _run(demos, tmp_path, lam):
 
 
 @pytest.mark.timeout(1800)  # a hang guard only: over 10 min on a slow 2-core machine beside two trainings
-def test_intention_cost_separates_and_gail_collapses(demos, tmp_path):
+def test_intention_cost_separates_the_modes(demos, tmp_path):
     m_info, gan_info = _run(demos, tmp_path, 0.2)
-    m_gail, gan_gail = _run(demos, tmp_path, 0.0)
     assert m_info["coverage"] == 2, m_info["success_matrix"]
     assert min(m_info["per_skill_success"]) >= 0.9, m_info["success_matrix"]
     assert m_info["generation_nmi"] > 0.8
     assert m_info["segmentation_nmi"] > 0.8
+    # the posterior tells its intentions apart (measured 0.002 at this seed and budget; GAIL's stays at log 2)
+    assert gan_info.history.posterior_loss[-1] < 0.1
+
+
+@pytest.mark.timeout(1800)
+def test_gail_collapses_with_the_same_code_and_budget(demos, tmp_path):
+    m_gail, gan_gail = _run(demos, tmp_path, 0.0)
     assert m_gail["coverage"] < 2, m_gail["success_matrix"]
-    # the paper's collapse sign: the baseline's posterior cannot tell its intentions apart
-    assert gan_gail.history.posterior_loss[-1] > 3 * gan_info.history.posterior_loss[-1]
+    # the paper's collapse sign: the baseline's posterior cannot tell its intentions apart (log 2 = 0.69;
+    # measured 0.70 at this seed and budget)
+    assert gan_gail.history.posterior_loss[-1] > 0.5
 
 
 @pytest.fixture(scope="module")
@@ -72,8 +79,7 @@ def _run_staged(demos, tmp_path, prior):
 def test_state_dependent_intentions_split_skills_the_state_decides(staged_demos, tmp_path):
     """Point mass whose two skills start apart (home -> goal 0, goal 0 -> goal 1), as the gripper-pusher's
     grasp and push do. The E-step on the demo episodes and g(i|s) split them into two options, each of which
-    does its own skill only; the paper's uniform per-episode intention, same demos, seed and budget, does not
-    label the demos by skill. Fails if the E-step or the prior is broken."""
+    does its own skill only. Fails if the E-step or the prior is broken."""
     lib, m_state = _run_staged(staged_demos, tmp_path, "state")
     S = np.asarray(m_state["success_matrix"])
     p = m_state["matched_intention"]
@@ -84,5 +90,11 @@ def test_state_dependent_intentions_split_skills_the_state_decides(staged_demos,
     lib.save_metrics(m_state)
     chain = learned_switch(lib, episodes=20, env_kwargs={**lib.env_kwargs, **PointMassEnv.FULL_TASK})
     assert chain["learned_switch_success"] >= 0.9 and chain["both_options_in_successes"] == 1.0, chain
+
+
+@pytest.mark.timeout(900)
+def test_the_papers_uniform_intention_does_not_label_skills_the_state_decides(staged_demos, tmp_path):
+    """The same demos, seed and budget with the paper's uniform per-episode intention: the posterior does not
+    label the demos by skill."""
     _, m_paper = _run_staged(staged_demos, tmp_path, "uniform")
     assert m_paper["segmentation_nmi"] < 0.7, m_paper
