@@ -16,7 +16,15 @@ def run_cli(*args, cwd=None):
                           cwd=cwd, timeout=600)
 
 
-def test_demos_discover_evaluate_report(tmp_path):
+def test_demos_discover_evaluate_report(tmp_path, capsys):
+    """The documented commands end to end: the first as a real process (the installed entry point's path),
+    the rest through the same main() in this process (no interpreter start-up per command)."""
+
+    def cli(*args):
+        rc = main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        return rc, out, err
+
     demos = tmp_path / "d.hdf5"
     r = run_cli("demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes", 6,
                 "--out", demos, "--no-progress")
@@ -25,29 +33,29 @@ def test_demos_discover_evaluate_report(tmp_path):
     cfg = tmp_path / "cfg.toml"
     cfg.write_text('n_steps = 256\nbatch_size = 64\neval_episodes = 2\nlambda_i = 0.3\n')
     out = tmp_path / "run"
-    r = run_cli("discover", "--demos", demos, "--intentions", 2, "--steps", 1024, "--out", out, "--config", cfg,
-                "--no-progress")
-    assert r.returncode == 0, r.stderr
+    rc, _, err = cli("discover", "--demos", demos, "--intentions", 2, "--steps", 1024, "--out", out, "--config", cfg,
+                     "--no-progress")
+    assert rc == 0, err
     assert (out / "library" / "library.json").exists() and (out / "tb").exists()
     assert json.loads((out / "config.json").read_text())["lambda_i"] == 0.3  # from the config file
-    r = run_cli("evaluate", out, "--episodes", 2, "--json")
-    assert r.returncode == 0, r.stderr
-    m = json.loads(r.stdout)
+    rc, stdout, err = cli("evaluate", out, "--episodes", 2, "--json")
+    assert rc == 0, err
+    m = json.loads(stdout.strip().splitlines()[-1])
     for key in ("coverage", "per_skill_success", "min_normalized_return", "segmentation_nmi",
                 "segmentation_accuracy", "generation_nmi"):
         assert key in m
-    r = run_cli("evaluate", out, "--episodes", 2)
-    assert "coverage" in r.stdout and "segmentation" in r.stdout
-    r = run_cli("report", out, "--out", tmp_path / "rep", "--episodes", 2)
-    assert r.returncode == 0, r.stderr
+    rc, stdout, _ = cli("evaluate", out, "--episodes", 2)
+    assert "coverage" in stdout and "segmentation" in stdout
+    rc, _, err = cli("report", out, "--out", tmp_path / "rep", "--episodes", 2)
+    assert rc == 0, err
     for f in ("final_positions.png", "rewards_per_intention.png", "heatmap.png", "training.png", "report.md"):
         assert (tmp_path / "rep" / f).stat().st_size > 0
     # a finished run is not overwritten without --force; --resume continues it
-    r = run_cli("discover", "--demos", demos, "--steps", 1024, "--out", out, "--no-progress")
-    assert r.returncode == 2 and "--force" in r.stderr and "Traceback" not in r.stderr
-    r = run_cli("discover", "--demos", demos, "--steps", 2048, "--out", out, "--config", cfg, "--resume",
-                "--no-progress")
-    assert r.returncode == 0, r.stderr
+    rc, _, err = cli("discover", "--demos", demos, "--steps", 1024, "--out", out, "--no-progress")
+    assert rc == 2 and "--force" in err and "Traceback" not in err
+    rc, _, err = cli("discover", "--demos", demos, "--steps", 2048, "--out", out, "--config", cfg, "--resume",
+                     "--no-progress")
+    assert rc == 0, err
     assert json.loads((out / "library" / "library.json").read_text())["config"]["steps"] == 2048
 
 

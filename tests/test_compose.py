@@ -24,6 +24,9 @@ from hirl.hierarchy import Agent, OptionEnv, compose, evaluate_agent, full_task_
 from hirl.options.library import OptionLibrary
 from hirl.options.trainer import IntentionGAN
 
+# one worker runs this module's tests (pytest-xdist --dist loadgroup), so the library below is trained once
+pytestmark = pytest.mark.xdist_group("compose_library")
+
 
 @pytest.fixture(scope="module")
 def pm_library(demo_file_factory, tmp_path_factory):

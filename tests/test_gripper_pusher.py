@@ -294,6 +294,7 @@ def tiny_gp_library(tmp_path_factory):
     return lib
 
 
+@pytest.mark.xdist_group("tiny_gp_library")  # trained once, on one worker
 def test_manual_switch_runs_the_chain(tiny_gp_library):
     from hirl.switching import manual_switch
 
@@ -302,6 +303,7 @@ def test_manual_switch_runs_the_chain(tiny_gp_library):
     assert m["manual_switch_plan"] == [0, 1] and m["manual_switch_task"]["start"] == "table"
 
 
+@pytest.mark.xdist_group("tiny_gp_library")  # trained once, on one worker
 def test_report_writes_time_lapse_and_video(tiny_gp_library, tmp_path):
     from PIL import Image
 
