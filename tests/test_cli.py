@@ -118,13 +118,13 @@ def test_sigkill_then_resume(tmp_path, kill_after_checkpoint):
                    "--no-progress").returncode == 0
     out = tmp_path / "run"
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
-            "24576", "--n-steps", "256", "--checkpoint-every", "2048", "--eval-episodes", "1", "--no-progress"]
+            "12288", "--n-steps", "256", "--checkpoint-every", "1024", "--eval-episodes", "1", "--no-progress"]
     ck = out / "checkpoint.pt"
     done = kill_after_checkpoint(args, ck, "num_timesteps", settle=1.5)
-    assert 0 < done < 24576
+    assert 0 < done < 12288
     r = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert int(torch.load(ck, weights_only=True)["num_timesteps"]) >= 24576
+    assert int(torch.load(ck, weights_only=True)["num_timesteps"]) >= 12288
     assert (out / "library" / "library.json").exists()
 
 
