@@ -34,7 +34,6 @@ class BCTerm:
     expert_obs: torch.Tensor
     expert_act: torch.Tensor
     rng: np.random.Generator
-    env_action_space: Any
     segment_labels: np.ndarray | None
     _bc_grid: torch.Tensor
     _bc_mode: str
@@ -44,12 +43,11 @@ class BCTerm:
     _posterior_version: int
 
     def _policy_actions(self, act: torch.Tensor) -> torch.Tensor:
-        """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1])."""
+        """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1] by SB3's own
+        ``scale_action``)."""
         if not isinstance(self.learner, SAC):
             return act
-        low = torch.as_tensor(self.env_action_space.low)
-        high = torch.as_tensor(self.env_action_space.high)
-        return 2.0 * (act - low) / (high - low) - 1.0
+        return torch.as_tensor(self.learner.policy.scale_action(act.numpy()), dtype=act.dtype)
 
     def bc_weight(self, step: int) -> float:
         c = self.config

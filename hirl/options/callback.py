@@ -87,8 +87,8 @@ class GANCallback(BaseCallback):
             if step >= gan.config.learning_starts and step - self.last_disc >= gan.config.disc_every:
                 self.last_disc = step
                 obs, act = rb.recent(max(gan.config.disc_batch, gan.config.disc_every * gan.config.n_envs), gan.rng)
-                low, high = gan.env_action_space.low, gan.env_action_space.high
-                stats = gan.update_networks(obs, low + 0.5 * (act + 1.0) * (high - low), step)
+                # the buffer holds SB3's scaled actions; D and the posterior see env actions
+                stats = gan.update_networks(obs, self.model.policy.unscale_action(act), step)
                 stats.update(gan.bc_stats())
                 self._log(stats)
         self.bar.advance_to(self.model.num_timesteps)

@@ -99,11 +99,11 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
                                        action_low=act_space.low, action_high=act_space.high)
         if isinstance(self.learner, SAC):
             assert isinstance(self.learner.replay_buffer, RelabelingReplayBuffer)
-            low, high = act_space.low, act_space.high
+            sac_policy = self.learner.policy
 
             def sac_reward(obs: torch.Tensor, scaled: torch.Tensor) -> torch.Tensor:
-                # SAC stores actions scaled to [-1, 1]; D and the posterior see env actions
-                act = torch.as_tensor(low) + 0.5 * (scaled + 1.0) * torch.as_tensor(high - low)
+                # SAC stores actions scaled to [-1, 1] (SB3's scale_action); D and the posterior see env actions
+                act = torch.as_tensor(sac_policy.unscale_action(scaled.numpy()), dtype=scaled.dtype)
                 return self.reward_fn(obs, act)
 
             self.learner.replay_buffer.reward_fn = sac_reward
