@@ -96,8 +96,9 @@ def main() -> None:
 
     import robosuite
 
-    from hirl.envs.gripper_pusher import GripperPusher, osc_position_config
+    from hirl.envs.gripper_pusher import GripperPusher
     from hirl.envs.gripper_pusher_gym import GripperPusherEnv
+    from hirl.envs.held_osc import osc_position_config
 
     common = {"robots": "Panda", "has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False,
               "hard_reset": False, "ignore_done": True, "control_freq": 20, "seed": 0}
