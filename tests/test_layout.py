@@ -58,3 +58,16 @@ def test_no_import_circles():
         if m not in state:
             visit(m, [m])
     assert not circles, circles
+
+
+def test_every_hirl_name_the_benchmarks_import_exists():
+    """The benchmark scripts are not run by the suite; the names they take from hirl must still be there."""
+    import importlib
+
+    missing = []
+    for f in sorted((ROOT.parent / "benchmarks").glob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("hirl"):
+                module = importlib.import_module(node.module)
+                missing += [f"{f.name}: {node.module}.{a.name}" for a in node.names if not hasattr(module, a.name)]
+    assert not missing, missing
