@@ -29,7 +29,7 @@ from sklearn.metrics import normalized_mutual_info_score as nmi
 
 from hirl.demos import load_demos
 from hirl.evaluate import boundary_error
-from hirl.options.segmentation import ChainEStep, EStep, LinearOptions
+from hirl.options.segmentation import ChainEStep, EStep
 
 
 def main() -> None:
@@ -67,16 +67,9 @@ def main() -> None:
 
 
 def chains(d, k: int, restarts: int) -> None:
-    for gaussian_only in (False, True):
-        es = ChainEStep(d.obs, d.actions, d.episode, k, seed=0, restarts=restarts)
-        if gaussian_only:  # every dimension Gaussian: the two-valued ones moved to the continuous set
-            opts = es.options
-            es.options = LinearOptions(d.obs, d.actions)
-            es.options.continuous_dims = sorted(opts.continuous_dims + opts.binary_dims)
-            es.options.binary_dims = []
-            es.options.ac = np.asarray(d.actions, np.float64)[:, es.options.continuous_dims]
-            es.options.high = np.zeros((len(d), 0), bool)
-            es.options.sigma_floor = 1e-3 * es.options.ac.std(0) + 1e-6
+    for two_valued in (True, False):
+        es = ChainEStep(d.obs, d.actions, d.episode, k, seed=0, restarts=restarts, two_valued=two_valued)
+        if not two_valued:
             print("  every action dimension Gaussian:")
         else:
             print(f"  two-valued action dimensions {es.options.binary_dims} logistic, the rest Gaussian:")

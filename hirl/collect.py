@@ -88,11 +88,8 @@ def collect_demos(
                 f"{len(demos)} of {episodes} demos after {attempt} episodes. Train the experts further (`hirl "
                 f"experts --resume`), or keep failed episodes too with --keep-failed")
 
-    try:
-        return _collect(one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
-                        desc=f"demos {env_id}", progress=progress)
-    finally:
-        env.close()
+    return _collect(env, one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
+                    desc=f"demos {env_id}", progress=progress)
 
 
 class _Record:
@@ -113,24 +110,28 @@ class _Record:
         return {k: np.asarray(v) for k, v in self.rows.items()}
 
 
-def _collect(one: Callable[[int, int], dict[str, Any]], give_up: Callable[[list[dict[str, Any]], int], str], *,
-             episodes: int, seed: int, only_successful: bool, desc: str, progress: bool) -> list[dict[str, Any]]:
+def _collect(env: Any, one: Callable[[int, int], dict[str, Any]],
+             give_up: Callable[[list[dict[str, Any]], int], str], *, episodes: int, seed: int,
+             only_successful: bool, desc: str, progress: bool) -> list[dict[str, Any]]:
     """Episodes ``one(index, seed + attempt)`` until ``episodes`` demos are kept (with ``only_successful``,
-    those that passed); a :class:`HirlError` with ``give_up``'s message after 10 x episodes + 100 attempts."""
+    those that passed); a :class:`HirlError` with ``give_up``'s message after 10 x episodes + 100 attempts.
+    ``env`` (the one ``one`` steps) is closed at the end, whatever happened."""
     demos: list[dict[str, Any]] = []
     attempt = 0
     bar = tqdm(total=episodes, desc=desc, disable=not progress, unit="ep")
-    while len(demos) < episodes:
-        if attempt > 10 * episodes + 100:
-            bar.close()
-            raise HirlError(give_up(demos, attempt))
-        demo = one(len(demos), seed + attempt)
-        attempt += 1
-        if only_successful and not demo["success"]:
-            continue
-        demos.append(demo)
-        bar.update(1)
-    bar.close()
+    try:
+        while len(demos) < episodes:
+            if attempt > 10 * episodes + 100:
+                raise HirlError(give_up(demos, attempt))
+            demo = one(len(demos), seed + attempt)
+            attempt += 1
+            if only_successful and not demo["success"]:
+                continue
+            demos.append(demo)
+            bar.update(1)
+    finally:
+        bar.close()
+        env.close()
     return demos
 
 
@@ -168,8 +169,5 @@ def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | 
         return (f"{env_id}: the chained experts keep failing the full task ({len(demos)} of {episodes} demos after "
                 f"{attempt} episodes); keep failed episodes too with --keep-failed")
 
-    try:
-        return _collect(one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
-                        desc=f"chained demos {env_id}", progress=progress)
-    finally:
-        env.close()
+    return _collect(env, one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
+                    desc=f"chained demos {env_id}", progress=progress)

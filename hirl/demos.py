@@ -26,6 +26,7 @@ skill labels stay in the :class:`DemoSet` for scoring. The paper's configuration
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import dataclass, field
@@ -84,14 +85,19 @@ class DemoSet:
         idx = rng.permutation(len(self))
         return self.obs[idx], self.actions[idx]
 
-    def sha256(self) -> str:
-        """A hash of the pairs and their episode structure (what training read; labels and metadata left out)."""
+    @functools.cached_property
+    def _sha256(self) -> str:
         import hashlib
 
         h = hashlib.sha256(np.ascontiguousarray(self.obs).tobytes())
         h.update(np.ascontiguousarray(self.actions).tobytes())
         h.update(np.ascontiguousarray(self.episode).tobytes())
         return h.hexdigest()
+
+    def sha256(self) -> str:
+        """A hash of the pairs and their episode structure (what training read; labels and metadata left out),
+        computed once per demo set (every checkpoint records it)."""
+        return self._sha256
 
     def check_env(self, env: gym.Env) -> None:
         """Raise a :class:`DemoFileError` unless the demos fit ``env``'s spaces."""

@@ -150,7 +150,7 @@ class ExpertRun:
         self.before = _before_of(ck)
         set_global_rng_state(ck["rng"])
         assert m.env is not None
-        restore_learner_state(m, ck, p, venv=m.env, seed=self.seed, parameters=False)
+        restore_learner_state(m, ck, p, venv=m.env, seed=self.seed + int(ck["num_timesteps"]), parameters=False)
         self.last_ckpt = m.num_timesteps
 
     def _load_networks(self, path: str | Path, ck: dict[str, Any], fix: str) -> None:

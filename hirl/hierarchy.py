@@ -165,8 +165,7 @@ class _Run:
         self.history = json.loads(ck["history"])
         set_global_rng_state(ck["rng"])
         # fresh episodes, seeded from the checkpoint's env step (a high-level step is option_steps env steps)
-        restore_learner_state(self.learner, ck, p, venv=self.venv, seed=self.cfg.seed + self.env_steps
-                              - int(ck["num_timesteps"]))
+        restore_learner_state(self.learner, ck, p, venv=self.venv, seed=self.cfg.seed + self.env_steps)
 
     def warm_start_from_prior(self, episodes: int, steps: int = 500) -> dict[str, Any]:
         """Behaviour-clone the high-level policy towards argmax g(.|s) on the decision states of ``episodes``

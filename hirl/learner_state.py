@@ -44,8 +44,8 @@ def restore_learner_state(learner: BaseAlgorithm, ck: dict[str, Any], path: str 
                           venv: VecEnv, seed: int, parameters: bool = True) -> None:
     """Put a :func:`learner_state` (the keys of checkpoint ``ck``, read from ``path``) back into ``learner``:
     the parameters (unless ``parameters=False``: the caller set them), the counters and the replay buffer;
-    then new episodes on ``venv`` seeded ``seed + num_timesteps``. Reads the layout experts' checkpoints
-    had before (replay position beside the buffer) too."""
+    then new episodes on ``venv``, seeded ``seed`` (callers pass their run's seed plus its step count).
+    Reads the layout experts' checkpoints had before (replay position beside the buffer) too."""
     if parameters:
         set_learner_parameters(learner, ck["learner"], path)
     learner.num_timesteps = int(ck["num_timesteps"])
@@ -62,6 +62,6 @@ def restore_learner_state(learner: BaseAlgorithm, ck: dict[str, Any], path: str 
             getattr(rb, key)[:n] = replay[key].numpy()
         pos, full = (replay["pos"], replay["full"]) if "pos" in replay else (ck["replay_pos"], ck["replay_full"])
         rb.pos, rb.full = int(pos), bool(full)
-    venv.seed(seed + int(ck["num_timesteps"]))
+    venv.seed(seed)
     learner._last_obs = venv.reset()  # type: ignore[assignment]
     learner._last_episode_starts = np.ones(venv.num_envs, dtype=bool)

@@ -27,8 +27,6 @@ def _fits(value: Any, hint: Any) -> bool:
         return value in args
     if origin is tuple:
         return isinstance(value, tuple) and all(_fits(v, args[0]) for v in value)
-    if origin is not None and typing.get_origin(hint) is typing.Annotated:
-        return _fits(value, args[0])
     if hint is type(None):
         return value is None
     if hint is bool:

@@ -33,6 +33,8 @@ class BCTerm:
     posterior: IntentionPosterior
     expert_obs: torch.Tensor
     expert_act: torch.Tensor
+    expert_act_learner: torch.Tensor
+    """The expert actions in the units the learner's distribution is over (see :meth:`_policy_actions`)."""
     rng: np.random.Generator
     segment_labels: np.ndarray | None
     _bc_grid: torch.Tensor
@@ -68,7 +70,7 @@ class BCTerm:
         """
         c = self.config
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
-        s, a = self.expert_obs[ei], self._policy_actions(self.expert_act[ei])
+        s, a = self.expert_obs[ei], self.expert_act_learner[ei]
         if c.lambda_i > 0 and self._bc_mode == "segment":
             return torch.cat([s, self._segment_codes()[ei]], 1), a, 1
         if c.lambda_i > 0 and self._bc_mode == "posterior":
@@ -108,7 +110,7 @@ class BCTerm:
         if mode != "policy":
             raise HirlError(f"demo_assignments: unknown codes {mode!r}; use 'posterior' or 'policy'")
         k = self.space.num_intentions
-        act = self._policy_actions(self.expert_act)
+        act = self.expert_act_learner
         best = np.empty(len(act), dtype=np.int64)
         with torch.no_grad():
             for lo in range(0, len(act), 8192):

@@ -74,7 +74,7 @@ class RunCheckpoint:
         path = path or self.checkpoint_path
         payload: dict[str, Any] = {
             "config": json.dumps(self.config.to_dict()),
-            "demos_sha256": self._demos_sha256(),
+            "demos_sha256": self.demos.sha256(),
             "env_id": self.env_id,
             "env_kwargs": json.dumps(self.env_kwargs),
             **learner_state(self.learner),
@@ -100,9 +100,6 @@ class RunCheckpoint:
         save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
         return path
 
-    def _demos_sha256(self) -> str:
-        return self.demos.sha256()
-
     def load_checkpoint(self, path: Path) -> None:
         ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
         if ck["env_id"] != self.env_id or json.loads(ck["env_kwargs"]) != self.env_kwargs:
@@ -110,7 +107,7 @@ class RunCheckpoint:
                 f"{path}: made for env {ck['env_id']} {ck['env_kwargs']}, not {self.env_id} "
                 f"{json.dumps(self.env_kwargs)}; use a fresh --out or the same --env/--env-kwargs")
         check_resume_config(self.config, json.loads(ck["config"]), path)
-        if "demos_sha256" in ck and ck["demos_sha256"] != self._demos_sha256():
+        if "demos_sha256" in ck and ck["demos_sha256"] != self.demos.sha256():
             raise CheckpointError(f"{path}: was trained on other demonstrations than {self.demos.path} (their "
                                   "pairs differ); resume with the demos it was trained on, or use a fresh --out")
         set_learner_parameters(self.learner, ck["learner"], path)
@@ -129,7 +126,8 @@ class RunCheckpoint:
         set_global_rng_state(rng)
         self.rng.bit_generator.state = json.loads(rng["gan"])
         # the counters, SAC's replay buffer; fresh episodes, deterministically seeded from the checkpoint's step
-        restore_learner_state(self.learner, ck, path, venv=self.venv, seed=self.config.seed, parameters=False)
+        restore_learner_state(self.learner, ck, path, venv=self.venv, seed=self.config.seed + int(ck["num_timesteps"]),
+                              parameters=False)
         self._callback = None  # the episodes restart, so do the callback's per-episode sums
         for i, st in enumerate(json.loads(rng["intention_wrappers"])):
             self.venv.env_method("set_rng_state", st, indices=[i])

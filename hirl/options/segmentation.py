@@ -47,7 +47,8 @@ class Segmentation:
     iterations: int
     """Hard-EM iterations of the chosen restart."""
     restart_scores: list[float] = field(default_factory=list)
-    """Fresh-fit log-likelihood of every restart (the first: the k-means start); the best was kept."""
+    """The score of every start, the best kept: fresh-fit log-likelihood (one intention per episode, the first
+    the k-means start) or the Viterbi objective (segments with switches, the first the equal parts)."""
 
     def __post_init__(self) -> None:
         if self.labels.ndim != 1:
@@ -236,15 +237,16 @@ class _LinearFit:
 class LinearOptions:
     """Option policies linear in the standardised state, fitted in closed form: least squares with a Gaussian
     residual per continuous action dimension, logistic regression for a dimension that takes two values only.
-    A dimension that takes one value says nothing about the option and is left out."""
+    A dimension that takes one value says nothing about the option and is left out. ``two_valued=False``
+    models two-valued dimensions as Gaussian too (what that choice does: ``benchmarks/estep_symmetry.py``)."""
 
-    def __init__(self, obs: np.ndarray, actions: np.ndarray, *, ridge: float = 1e-3):
+    def __init__(self, obs: np.ndarray, actions: np.ndarray, *, ridge: float = 1e-3, two_valued: bool = True):
         self.x = (obs - obs.mean(0)) / (obs.std(0) + 1e-3)
         self.x1 = np.hstack([self.x, np.ones((len(self.x), 1))])
         a = np.asarray(actions, np.float64)
         values = [np.unique(a[:, j]) for j in range(a.shape[1])]
-        self.binary_dims = [j for j, v in enumerate(values) if len(v) == 2]
-        self.continuous_dims = [j for j, v in enumerate(values) if len(v) > 2]
+        self.binary_dims = [j for j, v in enumerate(values) if len(v) == 2 and two_valued]
+        self.continuous_dims = [j for j, v in enumerate(values) if len(v) >= 2 and j not in self.binary_dims]
         self.ac = a[:, self.continuous_dims]
         self.high = np.stack([a[:, j] == values[j][1] for j in self.binary_dims], 1) if self.binary_dims else \
             np.zeros((len(a), 0), bool)
@@ -285,13 +287,13 @@ class ChainEStep:
     """Hard EM with a Viterbi path per demo, over closed-form linear options (see the module docstring)."""
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
-                 switch_cost: float = 20.0, max_iterations: int = 30, restarts: int = 12):
+                 switch_cost: float = 20.0, max_iterations: int = 30, restarts: int = 12, two_valued: bool = True):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         self.k, self.seed, self.switch_cost = int(k), int(seed), float(switch_cost)
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.bounds = episode_bounds(np.asarray(episode))
-        self.options = LinearOptions(obs, actions)
+        self.options = LinearOptions(obs, actions, two_valued=two_valued)
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
     def cut_labels(self, fractions: Sequence[float] | np.ndarray) -> np.ndarray:

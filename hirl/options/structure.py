@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -40,7 +39,7 @@ class DemoStructure:
     _structured: bool
     _posterior_version: int
 
-    _policy_actions: Callable[[torch.Tensor], torch.Tensor]  # (BCTerm's)
+    expert_act_learner: torch.Tensor
 
     def infer_structure(self) -> dict[str, float]:
         """Label the demo pairs (``--segment``: the E-step on the demo episodes, or a Gaussian mixture), fit the
@@ -92,7 +91,7 @@ class DemoStructure:
         policy = self.learner.policy
         params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
         opt = torch.optim.Adam(params, lr=1e-3)
-        acts = self._policy_actions(self.expert_act).numpy()
+        acts = self.expert_act_learner.numpy()
         labels = self.segment_labels
         if labels is not None:
             self.segment_stats.update(self.pretrain_posterior(labels))

@@ -109,6 +109,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             self.learner.replay_buffer.reward_fn = sac_reward
         self.expert_obs = torch.as_tensor(demos.obs)
         self.expert_act = torch.as_tensor(demos.actions)
+        self.expert_act_learner = self._policy_actions(self.expert_act)  # (fixed: computed once)
         self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0xD15C]))
         self.history = TrainingHistory()
         self.last_stats: dict[str, float] = {}
