@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,16 +71,61 @@ of 64 gripper-pushers each beside two trainings ran this 24 GiB machine out of m
 waves that reuse them."""
 
 
-def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int,
-                     *, same_scene: bool = False, options: dict[str, Any] | None = None,
+class EnvPool:
+    """Envs made by ``make_env`` on demand and reused by every batched rollout given the pool, closed once at
+    the end (a robosuite env costs ~0.2 s to build and ~0.2 s to close; a scoring runs a dozen batches).
+    Reuse is exact: every episode starts from a seeded reset."""
+
+    def __init__(self, make_env: Callable[[], gym.Env], max_envs: int = MAX_PARALLEL_ENVS):
+        self.make_env, self.max_envs = make_env, max_envs
+        self.envs: list[gym.Env] = []
+
+    def take(self, n: int) -> list[gym.Env]:
+        """``min(n, max_envs)`` envs (at least one), made now where the pool has fewer."""
+        want = max(1, min(n, self.max_envs))
+        while len(self.envs) < want:
+            self.envs.append(self.make_env())
+        return self.envs[:want]
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+        self.envs = []
+
+    def __enter__(self) -> EnvPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _pool(make_env: Callable[[], gym.Env] | EnvPool, max_envs: int) -> tuple[EnvPool, bool]:
+    """The pool to use and whether this call owns it (and must close it)."""
+    if isinstance(make_env, EnvPool):
+        return make_env, False
+    return EnvPool(make_env, max_envs), True
+
+
+def run_policy_batch(make_env: Callable[[], gym.Env] | EnvPool, policy_fn, codes: list[np.ndarray], episodes: int,
+                     seed: int, *, same_scene: bool = False, options: dict[str, Any] | None = None,
                      max_envs: int = MAX_PARALLEL_ENVS, progress: str | None = None) -> Rollouts:
     """Run ``policy_fn(obs_batch, code_batch) -> actions`` for every code on episodes seeded
     ``seed .. seed+episodes-1`` (the same scenes for every code; all ``seed`` with ``same_scene``),
-    in lockstep waves of at most ``max_envs`` envs; ``options`` go to every reset. ``progress``: the label of a
-    progress bar over the episodes (None: no bar)."""
+    in lockstep waves of at most ``max_envs`` envs (those of ``make_env`` when it is an :class:`EnvPool`);
+    ``options`` go to every reset. ``progress``: the label of a progress bar over the episodes (None: no bar)."""
+    pool, owned = _pool(make_env, max_envs)
+    try:
+        return _run_waves(pool, policy_fn, codes, episodes, seed, same_scene, options, max_envs, progress)
+    finally:
+        if owned:
+            pool.close()
+
+
+def _run_waves(pool: EnvPool, policy_fn, codes: list[np.ndarray], episodes: int, seed: int, same_scene: bool,
+               options: dict[str, Any] | None, max_envs: int, progress: str | None) -> Rollouts:
     jobs = [(p, e) for p in range(len(codes)) for e in range(episodes)]
     n_jobs = len(jobs)
-    envs = [make_env() for _ in range(min(n_jobs, max_envs))]
+    envs = pool.take(min(n_jobs, max_envs))
     k = len(skill_info(envs[0]).skill_names)
     returns = np.zeros((n_jobs, k))
     success = np.zeros((n_jobs, k), bool)
@@ -109,8 +155,6 @@ def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int
                     alive[w] = False
         bar.update(len(wave))
     bar.close()
-    for env in envs:
-        env.close()
     P = len(codes)
     t_max = max(len(p) for p in paths)
     effector = np.full((n_jobs, t_max, 2), np.nan)
@@ -121,17 +165,20 @@ def run_policy_batch(make_env, policy_fn, codes: list[np.ndarray], episodes: int
                     scenes=scenes)
 
 
-def run_per_skill_start(make_env, policy_fn, codes: list[np.ndarray], episodes: int, seed: int,
-                        progress: str | None = None) -> Rollouts:
+def run_per_skill_start(make_env: Callable[[], gym.Env] | EnvPool, policy_fn, codes: list[np.ndarray],
+                        episodes: int, seed: int, progress: str | None = None) -> Rollouts:
     """:func:`run_policy_batch`, where each skill's success and return come from episodes on that skill's own
     start (:func:`skill_starts`); the effector paths are those of the first skill's start."""
-    probe = make_env()
-    starts = skill_starts(probe)
-    probe.close()
-    if starts is None:
-        return run_policy_batch(make_env, policy_fn, codes, episodes, seed, progress=progress)
-    runs = [run_policy_batch(make_env, policy_fn, codes, episodes, seed, options=o,
-                             progress=None if progress is None else f"{progress}, start {o}") for o in starts]
+    pool, owned = _pool(make_env, MAX_PARALLEL_ENVS)
+    try:
+        starts = skill_starts(pool.take(1)[0])
+        if starts is None:
+            return run_policy_batch(pool, policy_fn, codes, episodes, seed, progress=progress)
+        runs = [run_policy_batch(pool, policy_fn, codes, episodes, seed, options=o,
+                                 progress=None if progress is None else f"{progress}, start {o}") for o in starts]
+    finally:
+        if owned:
+            pool.close()
     k = len(starts)
     success = np.stack([runs[s].success[..., s] for s in range(k)], -1)
     returns = np.stack([runs[s].returns[..., s] for s in range(k)], -1)
@@ -140,21 +187,34 @@ def run_per_skill_start(make_env, policy_fn, codes: list[np.ndarray], episodes: 
 
 
 def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
-                    per_dim: int = 11, progress: str | None = None) -> Rollouts:
+                    per_dim: int = 11, progress: str | None = None, pool: EnvPool | None = None) -> Rollouts:
+    """Every intention's rollouts (every category, or ``per_dim`` points per dimension of a continuous one);
+    ``pool``: envs of the library's env to reuse (default: made and closed here)."""
     codes = library.intention.evaluation_points(per_dim)
-    return run_per_skill_start(library.make_env, lambda o, c: library.act_codes(o, c, deterministic=deterministic),
-                               codes, episodes, seed, progress=progress)
+    def act(obs: np.ndarray, code: np.ndarray) -> np.ndarray:
+        return library.act_codes(obs, code, deterministic=deterministic)
+
+    return run_per_skill_start(pool or library.make_env, act, codes, episodes, seed, progress=progress)
 
 
 def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int, seed: int,
-                      progress: str | None = None) -> dict[str, list[float]]:
-    """Mean return of each skill's expert and of uniform random actions, on the evaluation seeds."""
-    env = make_env(env_id, **env_kwargs)
+                      progress: str | None = None, pool: EnvPool | None = None) -> dict[str, list[float]]:
+    """Mean return of each skill's expert and of uniform random actions, on the evaluation seeds (``pool``:
+    envs of that env id and kwargs to reuse; default: made and closed here)."""
+    pool, owned = (pool, False) if pool is not None else (EnvPool(lambda: make_env(env_id, **env_kwargs)), True)
+    try:
+        return _reference_returns(pool, episodes, seed, progress)
+    finally:
+        if owned:
+            pool.close()
+
+
+def _reference_returns(pool: EnvPool, episodes: int, seed: int, progress: str | None) -> dict[str, list[float]]:
+    env = pool.take(1)[0]
     base = skill_info(env)
     k = len(base.skill_names)
     rng = np.random.default_rng(seed)
     experts = [base.make_expert(s, rng) for s in range(k)]
-    env.close()
     act_space = env.action_space
     assert isinstance(act_space, gym.spaces.Box)
 
@@ -165,9 +225,9 @@ def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int,
         return np.stack([rng.uniform(act_space.low, act_space.high).astype(np.float32) for _ in obs])
 
     eye = [np.eye(k, dtype=np.float32)[s] for s in range(k)]
-    ex = run_per_skill_start(lambda: make_env(env_id, **env_kwargs), expert_fn, eye, episodes, seed,
+    ex = run_per_skill_start(pool, expert_fn, eye, episodes, seed,
                              progress=None if progress is None else f"{progress}: experts")
-    rnd = run_per_skill_start(lambda: make_env(env_id, **env_kwargs), random_fn, eye[:1], episodes, seed,
+    rnd = run_per_skill_start(pool, random_fn, eye[:1], episodes, seed,
                               progress=None if progress is None else f"{progress}: random actions")
     return {
         "expert": [float(ex.returns[s, :, s].mean()) for s in range(k)],
@@ -274,11 +334,14 @@ def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, det
           demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False) -> dict[str, Any]:
     """All the metrics of the module docstring, as one JSON-able dict (``progress``: bars over the episodes)."""
     label = f"score {library.env_id}" if progress else None
-    r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic, progress=label)
+    with EnvPool(library.make_env) as pool:
+        r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic,
+                                        progress=label, pool=pool)
+        ref = reference_returns(library.env_id, library.env_kwargs, episodes=min(episodes, 20), seed=seed,
+                                progress=label, pool=pool)
     P, E, K = r.success.shape
     S = r.success.mean(1)  # (P, K)
     R = r.returns.mean(1)
-    ref = reference_returns(library.env_id, library.env_kwargs, episodes=min(episodes, 20), seed=seed, progress=label)
     NR = normalized_returns(R, ref["expert"], ref["random"])
     matched = match_intentions(S, NR, episodes=E)
     per_skill_success, norm_ret = [], []

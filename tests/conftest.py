@@ -3,6 +3,11 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# one BLAS thread per test worker (set before numpy loads; the CLI's subprocesses inherit it): with two
+# workers on two cores, numpy's default of a thread per core made the least-squares E-step tests 5x slower
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import warnings
 

@@ -58,3 +58,29 @@ def test_behaviour_labels_need_no_success():
     # on scale: skill 1's expert earns 20x skill 0's, so 900 on it is less than 50 on skill 0
     np.testing.assert_array_equal(behaviour_labels(r, {"expert": [1000.0, 20000.0], "random": [0.0, 0.0]}),
                                   [[0], [0]])
+
+
+def test_a_shared_env_pool_gives_the_rollouts_of_fresh_envs_and_builds_each_env_once():
+    from hirl.evaluate import EnvPool, run_per_skill_start
+
+    made = []
+
+    def make():
+        made.append(1)
+        return gym.make("hirl/GripperPusher-v0", horizon=15)
+
+    codes = [np.eye(2, dtype=np.float32)[i] for i in range(2)]
+
+    def policy(obs, code):  # depends on the state and the code, so a stale env state would show
+        return np.tanh(np.concatenate([obs[:, :3] * 3.0, code[:, :1] - 0.5], 1)).astype(np.float32)
+
+    fresh = [run_per_skill_start(make, policy, codes, 2, 5) for _ in range(2)]
+    n_fresh = len(made)
+    made.clear()
+    with EnvPool(make) as pool:
+        shared = [run_per_skill_start(pool, policy, codes, 2, 5) for _ in range(2)]
+        assert len(made) == len(pool.envs) == 4 < n_fresh  # 2 codes x 2 episodes, made once for both calls
+    for a, b in zip(fresh, shared, strict=True):
+        np.testing.assert_array_equal(a.success, b.success)
+        np.testing.assert_array_equal(a.returns, b.returns)
+        np.testing.assert_array_equal(a.effector, b.effector)
