@@ -53,6 +53,8 @@ from hirl.checkpoint import (
     set_global_rng_state,
 )
 from hirl.config import ComposeConfig, parse_env_kwargs
+from hirl.config.compose import RUN_OPTIONS as COMPOSE_RUN_OPTIONS
+from hirl.config.rules import refuse_changed_settings
 from hirl.envs import make_env
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
 from hirl.learner_state import learner_state, restore_learner_state
@@ -156,11 +158,7 @@ class _Run:
         if self.library is not None and not np.isclose(float(ck["library_fingerprint"]),
                                                        self.library.state_fingerprint(), rtol=1e-9, atol=1e-9):
             raise CheckpointError(f"{p}: was trained over other options than {self.library.path}; use a fresh --out")
-        saved = json.loads(ck["config"])
-        for key in ("option_steps", "reward", "policy_hidden", "n_envs", "n_steps"):
-            if saved.get(key) != self.cfg.to_dict()[key]:
-                raise CheckpointError(f"{p}: checkpoint has {key}={saved.get(key)!r}, this run "
-                                      f"{self.cfg.to_dict()[key]!r}; resume with the same settings or a fresh --out")
+        refuse_changed_settings(self.cfg.settings.to_dict(), json.loads(ck["config"]), p, COMPOSE_RUN_OPTIONS)
         self.env_steps, self.wall_time = int(ck["env_steps"]), float(ck["wall_time"])
         self.history = json.loads(ck["history"])
         set_global_rng_state(ck["rng"])

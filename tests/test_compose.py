@@ -168,8 +168,13 @@ def test_compose_resumes_from_its_checkpoint(pm_library, tmp_path):
     agent = compose(ComposeConfig(steps=3_000, resume=True, **base))["hierarchical"]
     assert 3_000 <= agent.training["env_steps"] < 3_000 + 2 * 5
     assert agent.training["episode_env_steps"][0] < 1_500  # the history of the first part was kept
-    with pytest.raises(CheckpointError, match="option_steps"):
-        compose(ComposeConfig(steps=4_000, resume=True, **{**base, "option_steps": 6}))
+    for key, value in (("option_steps", 6), ("seed", 1), ("learning_rate", 1e-3), ("gamma", 0.9)):
+        with pytest.raises(CheckpointError, match=f"trained with {key}="):  # every setting, not a chosen few
+            compose(ComposeConfig(steps=4_000, resume=True, **{**base, key: value}))
+    from hirl.config.compose import RUN_OPTIONS, SETTINGS
+
+    assert {"seed", "learning_rate", "option_steps", "prior_init"} <= set(SETTINGS)
+    assert {"library", "out", "steps", "eval_episodes", "progress", "resume"} <= set(RUN_OPTIONS)
 
 
 def test_cli_compose_then_evaluate_with_video(pm_library, tmp_path, capsys):

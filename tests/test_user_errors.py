@@ -16,8 +16,9 @@ import pytest
 
 from hirl.cli import main
 from hirl.config import DiscoverConfig
+from hirl.config.discover import RUN_OPTIONS, SETTINGS
 from hirl.errors import CheckpointError, ConfigError
-from hirl.options.resume import RESUMABLE_KEYS, UNCHECKED_KEYS, check_resume_config
+from hirl.options.resume import check_resume_config
 
 
 @pytest.fixture(scope="module")
@@ -223,20 +224,22 @@ def _changed(value: typing.Any, hint: typing.Any) -> typing.Any:
 
 
 def test_a_resume_refuses_every_setting_that_changes_the_run(tmp_path):
-    """Every DiscoverConfig key but the resumable ones: changed, the resume check refuses it by name."""
+    """Every setting (DiscoverSettings' keys): changed, the resume check refuses it by name; every run option
+    may change."""
     base = DiscoverConfig(demos=tmp_path / "d.hdf5", out=tmp_path)
     saved = base.to_dict()
     hints = typing.get_type_hints(DiscoverConfig)
     refused, invalid = [], []
+    assert set(SETTINGS) | set(RUN_OPTIONS) == {f.name for f in dataclasses.fields(DiscoverConfig)}
     for f in dataclasses.fields(DiscoverConfig):
-        if f.name in UNCHECKED_KEYS:
+        if f.name in ("env", "env_kwargs", "resume"):  # the env is checked against the checkpoint's env itself
             continue
         try:
             cfg = dataclasses.replace(base, **{f.name: _changed(getattr(base, f.name), hints[f.name])})
         except ConfigError:
             invalid.append(f.name)
             continue
-        if f.name in RESUMABLE_KEYS:
+        if f.name in RUN_OPTIONS:
             check_resume_config(cfg, saved, "ck.pt")  # may change
             continue
         with pytest.raises(CheckpointError, match=f"trained with {f.name}="):

@@ -8,15 +8,16 @@ from __future__ import annotations
 
 from hirl.config.commands import (
     MAIN_JOB_KWARGS,
-    ComposeConfig,
     DemosConfig,
     EvaluateConfig,
     ExpertsConfig,
     ReportConfig,
     RunConfig,
 )
-from hirl.config.discover import DiscoverConfig
+from hirl.config.compose import ComposeConfig, ComposeSettings
+from hirl.config.discover import DiscoverConfig, DiscoverSettings
 from hirl.config.rules import check_fields, config_from_dict, parse_env_kwargs, read_config_file
 
-__all__ = ["MAIN_JOB_KWARGS", "ComposeConfig", "DemosConfig", "DiscoverConfig", "EvaluateConfig", "ExpertsConfig",
-           "ReportConfig", "RunConfig", "check_fields", "config_from_dict", "parse_env_kwargs", "read_config_file"]
+__all__ = ["MAIN_JOB_KWARGS", "ComposeConfig", "ComposeSettings", "DemosConfig", "DiscoverConfig", "DiscoverSettings",
+           "EvaluateConfig", "ExpertsConfig", "ReportConfig", "RunConfig", "check_fields", "config_from_dict",
+           "parse_env_kwargs", "read_config_file"]

@@ -1,9 +1,15 @@
-"""``hirl discover``'s configuration: the method's settings, each with one docstring line (``--help``)."""
+"""``hirl discover``'s configuration, each field with one docstring line (``--help``).
+
+Two parts: :class:`DiscoverSettings`, the method's hyper-parameters (frozen: what a run trains, recorded in its
+checkpoint and library; a resume refuses any change), and the run options :class:`DiscoverConfig` adds to them
+(:data:`RUN_OPTIONS`: where the demos are and the outputs go, the budget, checkpoints, progress, resume). The
+command line and config files see one flat set of keys."""
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -17,39 +23,27 @@ from hirl.config.rules import (
     VecEnvKind,
     check_fields,
     parse_env_kwargs,
+    settings_dict,
 )
 from hirl.errors import ConfigError
 
 
-@dataclass
-class DiscoverConfig:
-    """Discover options from unlabelled demonstrations with the multi-modal imitation GAN."""
+@dataclass(frozen=True)
+class DiscoverSettings:
+    """The method's hyper-parameters: what a discover run trains."""
 
-    demos: Path = Path("demos.hdf5")
-    """Demonstration file (HDF5, made by `hirl demos` or robomimic-style)."""
-    out: Path = Path("runs/discover")
-    """Output directory: the option library, checkpoints, tensorboard logs."""
-    env: str | None = None
-    """Gymnasium env id; default: the one recorded in the demo file."""
-    env_kwargs: str | None = None
-    """JSON object of env keyword arguments; default: the demo file's."""
     intentions: int = 2
     """Number of categorical intentions K (ignored with --continuous)."""
     continuous: bool = False
     """Use one continuous intention, uniform on [-1, 1], instead of K categories."""
     lambda_i: float = 0.2
     """Weight of the latent intention cost log p(i|s,a); 0 is the plain GAIL baseline."""
-    steps: int = 300_000
-    """Environment steps of generator training."""
     seed: int = 0
     """Random seed (envs, networks, sampling)."""
     generator: Generator = "ppo"
     """RL learner of the policy: ppo, trpo (sb3-contrib, as in the paper) or sac (off-policy, relabelled)."""
     n_envs: int = 2
     """Parallel environments."""
-    vec_env: VecEnvKind = "dummy"
-    """dummy: all envs in this process (best for fast envs); subproc: one process per env (pays for slow
-    simulators such as robosuite: the learner's update and the envs' stepping overlap)."""
     reward_form: RewardForm = "gail"
     """GAIL reward from D: gail = -log(1-D), logd = log D, logit = log D - log(1-D)."""
     policy_hidden: tuple[int, ...] = (64, 64)
@@ -146,20 +140,6 @@ class DiscoverConfig:
     code values per dimension)."""
     bc_coef_end: float | None = None
     """BC weight at the end of training, reached linearly from bc_coef (default: bc_coef, constant)."""
-    checkpoint_every: int = 50_000
-    """Env steps between checkpoints (atomic; --resume continues from the last one)."""
-    eval_episodes: int = 20
-    """Episodes per intention for the evaluation written into the library (0 = skip)."""
-    torch_threads: int = 1
-    """torch intra-op threads (1 is fastest for these small nets on 2 cores)."""
-    progress: bool = True
-    """Show a progress bar."""
-    progress_position: int = 0
-    """Line of the progress bar (for runs side by side)."""
-    resume: bool = False
-    """Continue from the last checkpoint in --out."""
-    force: bool = False
-    """Overwrite an existing option library in --out."""
 
     def __post_init__(self) -> None:
         self.validate()
@@ -173,9 +153,7 @@ class DiscoverConfig:
 
         need(self.intentions >= 1, "intentions", f"K must be >= 1, got {self.intentions}")
         need(self.lambda_i >= 0, "lambda_i", f"must be >= 0 (0 is the GAIL baseline), got {self.lambda_i}")
-        need(self.steps > 0, "steps", f"the budget must be > 0, got {self.steps}")
         need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
-        need(self.vec_env in ("dummy", "subproc"), "vec_env", f"dummy or subproc, got {self.vec_env!r}")
         need(self.prior in ("state", "uniform"), "prior", f"state or uniform, got {self.prior!r}")
         need(self.segment in (None, "episodes", "switches", "none", "gmm"), "segment",
              f"episodes, switches, none or gmm, got {self.segment!r}")
@@ -195,10 +173,10 @@ class DiscoverConfig:
              f"{self.reward_form!r}")
         for key in ("disc_lr", "posterior_lr", "learning_rate"):
             need(getattr(self, key) > 0, key, f"must be > 0, got {getattr(self, key)}")
-        for key in ("disc_batch", "bc_batch", "bc_every", "n_steps", "batch_size", "n_epochs", "checkpoint_every",
-                    "buffer_size", "disc_every", "torch_threads"):
+        for key in ("disc_batch", "bc_batch", "bc_every", "n_steps", "batch_size", "n_epochs", "buffer_size",
+                    "disc_every"):
             need(getattr(self, key) >= 1, key, f"must be >= 1, got {getattr(self, key)}")
-        for key in ("disc_updates", "posterior_updates", "eval_episodes", "learning_starts", "bc_steps"):
+        for key in ("disc_updates", "posterior_updates", "learning_starts", "bc_steps"):
             need(getattr(self, key) >= 0, key, f"must be >= 0, got {getattr(self, key)}")
         need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
         need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
@@ -208,11 +186,6 @@ class DiscoverConfig:
         need(self.bc_coef_end is None or self.bc_coef_end >= 0, "bc_coef_end",
              f"must be >= 0, got {self.bc_coef_end}")
         need(0 < self.gamma <= 1, "gamma", f"must be in (0, 1], got {self.gamma}")
-        if self.env_kwargs is not None:
-            parse_env_kwargs(self.env_kwargs)
-
-    def env_kwargs_dict(self) -> dict[str, Any] | None:
-        return None if self.env_kwargs is None else parse_env_kwargs(self.env_kwargs)
 
     @property
     def segment_mode(self) -> str:
@@ -236,10 +209,67 @@ class DiscoverConfig:
         return self.prior == "state" and self.segment_mode != "none"
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        for k, v in d.items():
-            if isinstance(v, Path):
-                d[k] = str(v)
-            elif isinstance(v, tuple):
-                d[k] = list(v)
-        return d
+        return settings_dict(self)
+
+
+SETTINGS = tuple(f.name for f in dataclasses.fields(DiscoverSettings))
+"""The keys of :class:`DiscoverSettings`."""
+
+
+@dataclass(frozen=True)
+class DiscoverConfig(DiscoverSettings):
+    """Discover options from unlabelled demonstrations with the multi-modal imitation GAN.
+
+    The method's settings come first in --help, then the run options (--demos, --out, --steps, --resume ...)."""
+
+    demos: Path = Path("demos.hdf5")
+    """Demonstration file (HDF5, made by `hirl demos` or robomimic-style)."""
+    out: Path = Path("runs/discover")
+    """Output directory: the option library, checkpoints, tensorboard logs."""
+    env: str | None = None
+    """Gymnasium env id; default: the one recorded in the demo file."""
+    env_kwargs: str | None = None
+    """JSON object of env keyword arguments; default: the demo file's."""
+    steps: int = 300_000
+    """Environment steps of generator training."""
+    vec_env: VecEnvKind = "dummy"
+    """dummy: all envs in this process (best for fast envs); subproc: one process per env (pays for slow
+    simulators such as robosuite: the learner's update and the envs' stepping overlap)."""
+    checkpoint_every: int = 50_000
+    """Env steps between checkpoints (atomic; --resume continues from the last one)."""
+    eval_episodes: int = 20
+    """Episodes per intention for the evaluation written into the library (0 = skip)."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 is fastest for these small nets on 2 cores)."""
+    progress: bool = True
+    """Show a progress bar."""
+    progress_position: int = 0
+    """Line of the progress bar (for runs side by side)."""
+    resume: bool = False
+    """Continue from the last checkpoint in --out."""
+    force: bool = False
+    """Overwrite an existing option library in --out."""
+
+
+    def validate(self) -> None:
+        super().validate()
+        for key, low in (("steps", 1), ("checkpoint_every", 1), ("torch_threads", 1), ("eval_episodes", 0)):
+            if getattr(self, key) < low:
+                what = "the budget must be > 0" if key == "steps" else f"must be >= {low}"
+                raise ConfigError(f"{key}: {what}, got {getattr(self, key)}")
+        if self.vec_env not in ("dummy", "subproc"):
+            raise ConfigError(f"vec_env: dummy or subproc, got {self.vec_env!r}")
+        if self.env_kwargs is not None:
+            parse_env_kwargs(self.env_kwargs)
+
+    @cached_property
+    def settings(self) -> DiscoverSettings:
+        """The hyper-parameters alone, without the run options."""
+        return DiscoverSettings(**{k: getattr(self, k) for k in SETTINGS})
+
+    def env_kwargs_dict(self) -> dict[str, Any] | None:
+        return None if self.env_kwargs is None else parse_env_kwargs(self.env_kwargs)
+
+
+RUN_OPTIONS = tuple(f.name for f in dataclasses.fields(DiscoverConfig) if f.name not in SETTINGS)
+"""The keys :class:`DiscoverConfig` adds to the settings: where things go, how long to train, how to report."""

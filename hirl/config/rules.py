@@ -11,6 +11,7 @@ import math
 import tomllib
 import types
 import typing
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -60,7 +61,7 @@ def check_fields(cfg: Any) -> None:
         value, hint = getattr(cfg, f.name), hints[f.name]
         if isinstance(value, str) and _fits(Path(value), hint) and not _fits(value, hint):  # a path given as text
             value = Path(value)
-            setattr(cfg, f.name, value)
+            object.__setattr__(cfg, f.name, value)  # (frozen configs too: this is their own check)
         if not _fits(value, hint):
             raise ConfigError(f"{f.name}: must be {_type_name(hint)}, got {value!r}")
         if isinstance(value, float) and not math.isfinite(value):
@@ -77,6 +78,35 @@ BCCodes = Literal["posterior", "policy", "segment"]
 Segment = Literal["episodes", "switches", "none", "gmm"]
 Prior = Literal["state", "uniform"]
 OptionNets = Literal["separate", "shared"]
+
+
+def settings_dict(cfg: Any) -> dict[str, Any]:
+    """A config's fields as JSON-able values (paths as text, tuples as lists)."""
+    d = dataclasses.asdict(cfg)
+    for k, v in d.items():
+        if isinstance(v, Path):
+            d[k] = str(v)
+        elif isinstance(v, tuple):
+            d[k] = list(v)
+    return d
+
+
+def refuse_changed_settings(settings: dict[str, Any], saved: dict[str, Any], path: Path | str,
+                            run_options: Sequence[str], legacy: dict[str, Any] | None = None) -> None:
+    """A resume continues the same run: where the ``settings`` differ from those the checkpoint at ``path`` was
+    trained with (``saved``; a key it lacks counts as its ``legacy`` value, else as unchanged), a
+    :class:`~hirl.errors.CheckpointError` naming the key, both values and the fix."""
+    from hirl.errors import CheckpointError
+
+    for key, value in settings.items():
+        old = saved.get(key, (legacy or {}).get(key, value))
+        if isinstance(old, list):
+            old = list(old)
+        if old != value:
+            raise CheckpointError(
+                f"{path}: the checkpoint was trained with {key}={old!r}, this run asks {value!r}; a resume "
+                f"continues the same run: pass --{key.replace('_', '-')} {old}, or use a fresh --out (a resume "
+                f"may change the run options only: {', '.join(k for k in run_options if k != 'resume')})")
 
 
 def _need_all(cfg: Any, **least: float) -> None:

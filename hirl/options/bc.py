@@ -16,7 +16,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from hirl.config import DiscoverConfig
+from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.errors import HirlError, NonFiniteError
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
@@ -28,6 +28,7 @@ class BCTerm:
     run's, set by its constructor)."""
 
     config: DiscoverConfig
+    settings: DiscoverSettings
     learner: BaseAlgorithm
     space: IntentionSpace
     posterior: IntentionPosterior
@@ -84,7 +85,7 @@ class BCTerm:
         if m == 1:
             return nll_rows.mean()
         nll = nll_rows.reshape(-1, m)
-        if self.config.lambda_i > 0:  # bc_codes="policy"
+        if self.settings.lambda_i > 0:  # bc_codes="policy"
             return nll.gather(1, nll.detach().argmin(1, keepdim=True)).mean()
         return nll.mean()
 
@@ -164,7 +165,7 @@ class BCTerm:
         -- was far worse than the training curves.)
         """
         learner = self.learner  # (DiscoverConfig refuses the BC term with trpo)
-        every = self.config.bc_every
+        every = self.settings.bc_every
         calls = [0]
 
         def weight_now() -> float:

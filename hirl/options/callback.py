@@ -69,7 +69,7 @@ class GANCallback(BaseCallback):
                     h.episode_returns.append(ep[e].round(4).tolist())
                     h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
                     ep[e] = 0
-        if self._on_policy and gan.prior is not None and gan.config.explore > 0:
+        if self._on_policy and gan.prior is not None and gan.settings.explore > 0:
             buf = self.model.rollout_buffer  # type: ignore[attr-defined]
             if self.off_prior is None or self.off_prior.shape != buf.rewards.shape:
                 self.off_prior = np.zeros(buf.rewards.shape, np.float32)
@@ -84,9 +84,10 @@ class GANCallback(BaseCallback):
                 raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
             step = self.model.num_timesteps
             rb = self.model.replay_buffer  # type: ignore[attr-defined]
-            if step >= gan.config.learning_starts and step - self.last_disc >= gan.config.disc_every:
+            if step >= gan.settings.learning_starts and step - self.last_disc >= gan.settings.disc_every:
                 self.last_disc = step
-                obs, act = rb.recent(max(gan.config.disc_batch, gan.config.disc_every * gan.config.n_envs), gan.rng)
+                hp = gan.settings
+                obs, act = rb.recent(max(hp.disc_batch, hp.disc_every * hp.n_envs), gan.rng)
                 # the buffer holds SB3's scaled actions; D and the posterior see env actions
                 stats = gan.update_networks(obs, self.model.policy.unscale_action(act), step)
                 stats.update(gan.bc_stats())
@@ -132,7 +133,7 @@ class GANCallback(BaseCallback):
         for name, p in self.model.policy.named_parameters():
             if not torch.isfinite(p).all():
                 raise NonFiniteError(
-                    f"generator ({self.gan.config.generator}) parameter {name!r} is non-finite after its update "
+                    f"generator ({self.gan.settings.generator}) parameter {name!r} is non-finite after its update "
                     f"before env step {self.model.num_timesteps}: the RL loss diverged (lower --learning-rate)")
 
     def _log(self, stats: dict[str, float]) -> None:

@@ -11,7 +11,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
-from hirl.config import DiscoverConfig
+from hirl.config import DiscoverSettings
 from hirl.envs import make_env
 from hirl.errors import HirlError
 from hirl.options.intention import IntentionSpace, IntentionWrapper
@@ -19,7 +19,7 @@ from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_
 from hirl.options.reward import RelabelingReplayBuffer
 
 
-def intention_space_of(config: DiscoverConfig) -> IntentionSpace:
+def intention_space_of(config: DiscoverSettings) -> IntentionSpace:
     if config.continuous:
         return IntentionSpace(num_intentions=0, continuous_dim=1)
     return IntentionSpace(num_intentions=config.intentions)
@@ -29,7 +29,7 @@ def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: Intention
     return IntentionWrapper(make_env(env_id, **env_kwargs), space)
 
 
-def build_learner(config: DiscoverConfig, venv: VecEnv, tb_dir: str | None, obs_dim: int) -> BaseAlgorithm:
+def build_learner(config: DiscoverSettings, venv: VecEnv, tb_dir: str | None, obs_dim: int) -> BaseAlgorithm:
     pk = policy_kwargs_of(config, obs_dim)
     policy_cls = policy_class_of(pk)
     common: dict[str, Any] = {"seed": config.seed, "device": "cpu", "verbose": 0, "tensorboard_log": tb_dir,

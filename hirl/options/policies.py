@@ -30,7 +30,7 @@ import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
-from hirl.config import DiscoverConfig
+from hirl.config import DiscoverSettings
 from hirl.errors import HirlError
 from hirl.options.features import DemoNormalizedExtractor
 
@@ -152,7 +152,7 @@ class OptionActorCriticPolicy(FoldedBCPolicy):
         return data
 
 
-def policy_kwargs_of(config: DiscoverConfig, obs_dim: int | None = None) -> dict[str, Any]:
+def policy_kwargs_of(config: DiscoverSettings, obs_dim: int | None = None) -> dict[str, Any]:
     """JSON-able policy kwargs (the library rebuilds the policy from these; see :func:`sb3_policy_kwargs`)."""
     arch = list(config.policy_hidden)
     kw: dict[str, Any] = {"net_arch": arch} if config.generator == "sac" else {

@@ -1,7 +1,9 @@
-"""What a ``--resume`` may change: where things go and how long to train, never what is trained.
+"""What a ``--resume`` may change: the run options (where things go, how long to train, how to report),
+never the settings (what is trained).
 
-A resume continues the same run, so a checkpoint's settings are compared with the resuming run's, key by
-key; any difference outside :data:`RESUMABLE_KEYS` is refused, naming the key, both values and the fix.
+A resume continues the same run, so the checkpoint's settings (:class:`~hirl.config.DiscoverSettings`, frozen)
+are compared with the resuming run's, key by key; any difference is refused, naming the key, both values and
+the fix. The env id and kwargs are checked against the checkpoint's by the checkpoint itself.
 """
 
 from __future__ import annotations
@@ -10,14 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from hirl.config import DiscoverConfig
-from hirl.errors import CheckpointError
+from hirl.config.discover import RUN_OPTIONS
+from hirl.config.rules import refuse_changed_settings
 
-RESUMABLE_KEYS = ("demos", "out", "steps", "progress", "progress_position", "eval_episodes", "checkpoint_every",
-                  "torch_threads", "vec_env")
-"""Settings a resume may change: where things go and how long to train, not what is trained (the demo file
-may move; its content is checked by hash)."""
-UNCHECKED_KEYS = ("resume", "force", "env", "env_kwargs")
-"""Not compared here: the run's mode, and the env (checked against the checkpoint's env id and kwargs)."""
 LEGACY_VALUES: dict[str, Any] = {"prior": "uniform", "termination": 0.1, "explore": 0.0, "switch_cost": 20.0,
                                  "option_networks": None}
 """What a checkpoint from before a setting existed ran with (the paper's configuration)."""
@@ -25,15 +22,5 @@ LEGACY_VALUES: dict[str, Any] = {"prior": "uniform", "termination": 0.1, "explor
 
 def check_resume_config(config: DiscoverConfig, saved: dict[str, Any], path: Path | str) -> None:
     """Refuse a resume of the checkpoint at ``path`` (trained with the settings ``saved``) by ``config`` where
-    they differ in anything but :data:`RESUMABLE_KEYS`: a :class:`CheckpointError` naming the key."""
-    for key, value in config.to_dict().items():
-        if key in RESUMABLE_KEYS or key in UNCHECKED_KEYS:
-            continue
-        old = saved.get(key, LEGACY_VALUES.get(key, value))
-        if isinstance(old, list):
-            old = list(old)
-        if old != value:
-            raise CheckpointError(
-                f"{path}: the checkpoint was trained with {key}={old!r}, this run asks {value!r}; a resume "
-                f"continues the same run: pass --{key.replace('_', '-')} {old}, or use a fresh --out (settings "
-                f"a resume may change: {', '.join(RESUMABLE_KEYS)})")
+    their settings differ: a :class:`~hirl.errors.CheckpointError` naming the key."""
+    refuse_changed_settings(config.settings.to_dict(), saved, path, RUN_OPTIONS, LEGACY_VALUES)

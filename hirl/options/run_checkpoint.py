@@ -22,7 +22,7 @@ from hirl.checkpoint import (
     set_global_rng_state,
     set_learner_parameters,
 )
-from hirl.config import DiscoverConfig
+from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
 from hirl.errors import CheckpointError
 from hirl.learner_state import learner_state, restore_learner_state
@@ -39,6 +39,7 @@ class RunCheckpoint:
     below are the run's, set by its constructor)."""
 
     config: DiscoverConfig
+    settings: DiscoverSettings
     demos: DemoSet
     env_id: str
     env_kwargs: dict[str, Any]
@@ -126,8 +127,8 @@ class RunCheckpoint:
         set_global_rng_state(rng)
         self.rng.bit_generator.state = json.loads(rng["gan"])
         # the counters, SAC's replay buffer; fresh episodes, deterministically seeded from the checkpoint's step
-        restore_learner_state(self.learner, ck, path, venv=self.venv, seed=self.config.seed + int(ck["num_timesteps"]),
-                              parameters=False)
+        restore_learner_state(self.learner, ck, path, venv=self.venv,
+                              seed=self.settings.seed + int(ck["num_timesteps"]), parameters=False)
         self._callback = None  # the episodes restart, so do the callback's per-episode sums
         for i, st in enumerate(json.loads(rng["intention_wrappers"])):
             self.venv.env_method("set_rng_state", st, indices=[i])
@@ -143,6 +144,6 @@ class RunCheckpoint:
         if "prior" in ck:
             from hirl.options.prior import IntentionPrior
 
-            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, self.config.posterior_hidden)
+            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, self.settings.posterior_hidden)
             self.prior.load_state_dict(ck["prior"])
             self._push_prior()

@@ -11,7 +11,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
-from hirl.config import DiscoverConfig
+from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
@@ -22,6 +22,7 @@ class DemoStructure:
     the run's, set by its constructor)."""
 
     config: DiscoverConfig
+    settings: DiscoverSettings
     demos: DemoSet
     learner: BaseAlgorithm
     venv: VecEnv
@@ -77,7 +78,7 @@ class DemoStructure:
 
     def _push_prior(self) -> None:
         fn = self.prior.numpy_fn() if self.prior is not None else None
-        self.venv.env_method("set_prior", fn, self.config.termination, self.config.explore)
+        self.venv.env_method("set_prior", fn, self.settings.termination, self.settings.explore)
 
     def warm_start(self) -> list[float]:
         """The unsupervised BC warm start (``config.bc_steps``): each pair cloned into its label's intention

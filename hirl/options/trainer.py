@@ -58,14 +58,15 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
     def __init__(self, *, config: DiscoverConfig, demos: DemoSet, env_id: str | None = None,
                  env_kwargs: dict[str, Any] | None = None):
         self.config = config
+        self.settings = hp = config.settings  # the hyper-parameters (frozen); config adds the run options
         self.demos = demos
         self.env_id = env_id or config.env or demos.env_id
         kw = env_kwargs if env_kwargs is not None else config.env_kwargs_dict()
         self.env_kwargs = dict(demos.env_kwargs if kw is None else kw)
-        self.space = intention_space_of(config)
+        self.space = intention_space_of(hp)
         self.out = Path(config.out)
         torch.set_num_threads(config.torch_threads)
-        self._seed_everything(config.seed)
+        self._seed_everything(hp.seed)
 
         probe = make_env(self.env_id, **self.env_kwargs)
         demos.check_env(probe)
@@ -76,26 +77,26 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self.obs_dim = int(obs_space.shape[0])
         self.act_dim = int(act_space.shape[0])
 
-        fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space) for _ in range(config.n_envs)]
+        fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space) for _ in range(hp.n_envs)]
         self.venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
-        self.venv.seed(config.seed)
+        self.venv.seed(hp.seed)
         tb = str(self.out / "tb")
-        self.learner = build_learner(config, self.venv, tb, self.obs_dim)
-        if config.normalize_obs:
+        self.learner = build_learner(hp, self.venv, tb, self.obs_dim)
+        if hp.normalize_obs:
             set_policy_normalizer(self.learner.policy, demos.obs)
 
-        self.discriminator = Discriminator(self.obs_dim, self.act_dim, config.disc_hidden)
+        self.discriminator = Discriminator(self.obs_dim, self.act_dim, hp.disc_hidden)
         self.posterior = IntentionPosterior(
-            self.obs_dim, self.act_dim, hidden=config.posterior_hidden,
+            self.obs_dim, self.act_dim, hidden=hp.posterior_hidden,
             num_intentions=self.space.num_intentions if self.space.categorical else 0,
             continuous_dim=self.space.continuous_dim)
         exp = torch.as_tensor(np.concatenate([demos.obs, demos.actions], 1))
         self.discriminator.norm.fit(exp)
         self.posterior.norm.fit(exp)
-        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=config.disc_lr)
-        self.post_opt = torch.optim.Adam(self.posterior.parameters(), lr=config.posterior_lr)
+        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=hp.disc_lr)
+        self.post_opt = torch.optim.Adam(self.posterior.parameters(), lr=hp.posterior_lr)
         self.reward_fn = LearnedReward(self.discriminator, self.posterior, obs_dim=self.obs_dim,
-                                       lambda_i=config.lambda_i, form=config.reward_form,
+                                       lambda_i=hp.lambda_i, form=hp.reward_form,
                                        action_low=act_space.low, action_high=act_space.high)
         if isinstance(self.learner, SAC):
             assert isinstance(self.learner.replay_buffer, RelabelingReplayBuffer)
