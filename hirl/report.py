@@ -27,8 +27,9 @@ import itertools
 import matplotlib.pyplot as plt
 import numpy as np
 
-from hirl.evaluate import format_table, run_policy_batch
+from hirl.evaluate import format_table
 from hirl.options.library import OptionLibrary
+from hirl.rollouts import run_policy_batch
 
 COLORS = list(plt.get_cmap("tab10").colors)  # type: ignore[attr-defined]
 

@@ -12,8 +12,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from hirl.envs import full_task_of
-from hirl.evaluate import MAX_PARALLEL_ENVS
 from hirl.options.library import OptionLibrary
+from hirl.rollouts import MAX_PARALLEL_ENVS
 
 
 def full_task_kwargs(env: OptionLibrary | str) -> dict[str, Any] | None:
