@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from hirl.config import DiscoverConfig
+from hirl.demos import load_demos
+from hirl.evaluate import rollout_options, score
+from hirl.options.trainer import IntentionGAN
+
 
 def test_matching_is_by_success_then_by_normalised_return():
     from hirl.evaluate import match_intentions, normalized_returns
@@ -33,3 +38,18 @@ def test_behaviour_labels_need_no_success():
     # on scale: skill 1's expert earns 20x skill 0's, so 900 on it is less than 50 on skill 0
     np.testing.assert_array_equal(behaviour_labels(r, {"expert": [1000.0, 20000.0], "random": [0.0, 0.0]}),
                                   [[0], [0]])
+
+
+def _cfg(tmp_path, demos, **kw):
+    base = {"demos": demos, "out": tmp_path, "steps": 1024, "n_steps": 256, "batch_size": 64, "progress": False,
+            "eval_episodes": 0}
+    return DiscoverConfig(**{**base, **kw})
+
+
+def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos):
+    lib = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos)).learn().to_library()
+    a = score(lib, episodes=4, seed=5)
+    assert a == score(lib, episodes=4, seed=5)
+    r5, r6 = rollout_options(lib, episodes=4, seed=5), rollout_options(lib, episodes=4, seed=6)
+    np.testing.assert_array_equal(r5.effector, rollout_options(lib, episodes=4, seed=5).effector)
+    assert not np.allclose(r5.effector, r6.effector, equal_nan=True)

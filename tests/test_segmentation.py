@@ -147,3 +147,20 @@ def test_explore_episodes_keep_a_uniform_intention_and_are_flagged():
         seen[off].add(first)
         assert w.intention == first  # kept: an explore episode never ends its option, g always picks 0
     assert seen[False] == {0} and seen[True] == {0, 1}
+
+
+def test_gmm_segments_finds_state_separated_skills():
+    """Two skills in different regions of state space with different action laws: the mixture labels
+    them apart (up to a permutation), with no labels given."""
+    from sklearn.metrics import normalized_mutual_info_score
+
+    from hirl.options.warmstart import gmm_segments
+
+    rng = np.random.default_rng(0)
+    s0, s1 = rng.normal([0, 0], 0.3, (300, 2)), rng.normal([2, 1], 0.3, (200, 2))
+    a0, a1 = -s0 + 0.05 * rng.standard_normal(s0.shape), 0.5 * s1[:, ::-1] + 0.05 * rng.standard_normal(s1.shape)
+    obs, act = np.concatenate([s0, s1]).astype(np.float32), np.concatenate([a0, a1]).astype(np.float32)
+    truth = np.r_[np.zeros(300), np.ones(200)]
+    labels = gmm_segments(obs, act, 2, seed=0)
+    assert set(labels) == {0, 1}
+    assert normalized_mutual_info_score(truth, labels) > 0.95

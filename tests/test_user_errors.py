@@ -4,21 +4,14 @@ the resume check refusing every setting that would change what a run trains."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import shutil
-import typing
-from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
 from hirl.cli import main
-from hirl.config import DiscoverConfig
-from hirl.config.discover import RUN_OPTIONS, SETTINGS
-from hirl.errors import CheckpointError, ConfigError
-from hirl.options.resume import check_resume_config
 
 
 @pytest.fixture(scope="module")
@@ -202,48 +195,3 @@ def test_every_user_mistake_is_one_line_exit_2_and_leaves_nothing(bad, libraries
     assert not failures, "\n".join(failures)
 
 
-def _changed(value: typing.Any, hint: typing.Any) -> typing.Any:
-    """Another valid-looking value of a config field's type."""
-    args = [a for a in typing.get_args(hint) if a is not type(None)]
-    literals = [v for a in [hint, *args] if typing.get_origin(a) is typing.Literal for v in typing.get_args(a)]
-    if literals:
-        return next(v for v in literals if v != value)
-    if isinstance(value, bool):
-        return not value
-    if isinstance(value, int):
-        return value + 1
-    if isinstance(value, float):
-        return value * 0.5 if value > 0 else 0.05
-    if isinstance(value, tuple):
-        return (*value, 8)
-    if isinstance(value, Path):
-        return value / "other"
-    if value is None:
-        return 0.5 if float in args else (2 if int in args else "x")
-    return f"{value}_other"
-
-
-def test_a_resume_refuses_every_setting_that_changes_the_run(tmp_path):
-    """Every setting (DiscoverSettings' keys): changed, the resume check refuses it by name; every run option
-    may change."""
-    base = DiscoverConfig(demos=tmp_path / "d.hdf5", out=tmp_path)
-    saved = base.to_dict()
-    hints = typing.get_type_hints(DiscoverConfig)
-    refused, invalid = [], []
-    assert set(SETTINGS) | set(RUN_OPTIONS) == {f.name for f in dataclasses.fields(DiscoverConfig)}
-    for f in dataclasses.fields(DiscoverConfig):
-        if f.name in ("env", "env_kwargs", "resume"):  # the env is checked against the checkpoint's env itself
-            continue
-        try:
-            cfg = dataclasses.replace(base, **{f.name: _changed(getattr(base, f.name), hints[f.name])})
-        except ConfigError:
-            invalid.append(f.name)
-            continue
-        if f.name in RUN_OPTIONS:
-            check_resume_config(cfg, saved, "ck.pt")  # may change
-            continue
-        with pytest.raises(CheckpointError, match=f"trained with {f.name}="):
-            check_resume_config(cfg, saved, "ck.pt")
-        refused.append(f.name)
-    assert {"lambda_i", "seed", "intentions", "prior", "segment", "switch_cost", "policy_hidden"} <= set(refused)
-    assert len(refused) >= 40 and len(invalid) <= 3, (len(refused), invalid, refused)

@@ -35,17 +35,17 @@ class BCTerm:
     expert_obs: torch.Tensor
     expert_act: torch.Tensor
     expert_act_learner: torch.Tensor
-    """The expert actions in the units the learner's distribution is over (see :meth:`_policy_actions`)."""
+    """The expert actions in the units the learner's distribution is over (see :meth:`learner_actions`)."""
     rng: np.random.Generator
     segment_labels: np.ndarray | None
-    _bc_grid: torch.Tensor
+    bc_grid: torch.Tensor
     _bc_mode: str
     _bc_pending: list[torch.Tensor]
     _codes_cache: tuple[int, torch.Tensor] | None
     _segment_onehot: torch.Tensor | None
     _posterior_version: int
 
-    def _policy_actions(self, act: torch.Tensor) -> torch.Tensor:
+    def learner_actions(self, act: torch.Tensor) -> torch.Tensor:
         """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1] by SB3's own
         ``scale_action``)."""
         if not isinstance(self.learner, SAC):
@@ -75,9 +75,9 @@ class BCTerm:
         if c.lambda_i > 0 and self._bc_mode == "segment":
             return torch.cat([s, self._segment_codes()[ei]], 1), a, 1
         if c.lambda_i > 0 and self._bc_mode == "posterior":
-            return torch.cat([s, self._posterior_codes()[ei]], 1), a, 1
-        m = len(self._bc_grid)
-        return (torch.cat([s.repeat_interleave(m, 0), self._bc_grid.repeat(len(s), 1)], 1),
+            return torch.cat([s, self.posterior_codes()[ei]], 1), a, 1
+        m = len(self.bc_grid)
+        return (torch.cat([s.repeat_interleave(m, 0), self.bc_grid.repeat(len(s), 1)], 1),
                 a.repeat_interleave(m, 0), m)
 
     def bc_reduce(self, nll_rows: torch.Tensor, m: int) -> torch.Tensor:
@@ -94,7 +94,7 @@ class BCTerm:
         PPO: a Gaussian NLL of the mean with the policy's std held fixed (BC must not shrink exploration);
         SAC: the squashed Gaussian's log-likelihood."""
         obs, act, m = self.bc_batch()
-        return self.bc_reduce(self._nll(obs, act), m)
+        return self.bc_reduce(self.pair_nll(obs, act), m)
 
     def demo_assignments(self, codes: str | None = None) -> np.ndarray:
         """The intention each expert pair's BC term trains now (categorical spaces), under ``codes``
@@ -107,7 +107,7 @@ class BCTerm:
         if mode == "segment":
             return self._segment_codes().argmax(1).numpy()
         if mode == "posterior":  # the codes the BC term uses, cached per posterior update
-            return self._posterior_codes().argmax(1).numpy()
+            return self.posterior_codes().argmax(1).numpy()
         if mode != "policy":
             raise HirlError(f"demo_assignments: unknown codes {mode!r}; use 'posterior' or 'policy'")
         k = self.space.num_intentions
@@ -116,7 +116,7 @@ class BCTerm:
         with torch.no_grad():
             for lo in range(0, len(act), 8192):
                 s, a = self.expert_obs[lo:lo + 8192], act[lo:lo + 8192]
-                nll = torch.stack([self._nll(torch.cat([s, self._bc_grid[c].expand(len(s), -1)], 1), a)
+                nll = torch.stack([self.pair_nll(torch.cat([s, self.bc_grid[c].expand(len(s), -1)], 1), a)
                                    for c in range(k)], 1)
                 best[lo:lo + len(s)] = nll.argmin(1).numpy()
         return best
@@ -130,7 +130,7 @@ class BCTerm:
                 torch.as_tensor(self.segment_labels), self.space.num_intentions).float()
         return self._segment_onehot
 
-    def _posterior_codes(self) -> torch.Tensor:
+    def posterior_codes(self) -> torch.Tensor:
         """The posterior's code for every expert pair (one-hot argmax, or the mean for continuous codes),
         computed once per posterior update (D and p(i|s,a) change only between the learner's updates)."""
         key = self._posterior_version
@@ -142,7 +142,8 @@ class BCTerm:
             self._codes_cache = (key, codes)
         return self._codes_cache[1]
 
-    def _nll(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    def pair_nll(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """-log pi(a | s) per pair, under the learner's current policy (``obs`` holds the code)."""
         if isinstance(self.learner, SAC):
             from hirl.options.warmstart import policy_log_prob
 

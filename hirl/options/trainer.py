@@ -110,7 +110,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             self.learner.replay_buffer.reward_fn = sac_reward
         self.expert_obs = torch.as_tensor(demos.obs)
         self.expert_act = torch.as_tensor(demos.actions)
-        self.expert_act_learner = self._policy_actions(self.expert_act)  # (fixed: computed once)
+        self.expert_act_learner = self.learner_actions(self.expert_act)  # (fixed: computed once)
         self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0xD15C]))
         self.history = TrainingHistory()
         self.last_stats: dict[str, float] = {}
@@ -135,7 +135,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self._segment_onehot: torch.Tensor | None = None
         self._posterior_version = 0  # bumped whenever the posterior's weights change
         # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
-        self._bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
+        self.bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
         self._bc_mode = config.bc_codes or ("segment" if config.segment_mode in ("episodes", "switches") else
                                             "posterior" if self.space.categorical else "policy")
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
