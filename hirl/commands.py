@@ -154,6 +154,7 @@ def cmd_demos(cfg: DemosConfig) -> None:
 def cmd_discover(cfg: DiscoverConfig) -> Path:
 
     from hirl.demos import load_demos
+    from hirl.diagnose import REMEDY, split_warnings
     from hirl.evaluate import score
     from hirl.options.trainer import IntentionGAN
 
@@ -197,6 +198,11 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     if m:
         _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "
              f"segmentation NMI {m.get('segmentation_nmi', float('nan')):.2f}")
+    warnings = split_warnings(lib, demos)
+    for w in warnings:
+        _say(f"warning: the split looks incomplete: {w}")
+    if warnings:
+        _say(f"  {REMEDY}")
     _say(f"option library: {lib_dir}   tensorboard: tensorboard --logdir {cfg.out / 'tb'}")
     return lib_dir
 

@@ -98,3 +98,27 @@ def test_the_papers_uniform_intention_does_not_label_skills_the_state_decides(st
     label the demos by skill."""
     _, m_paper = _run_staged(staged_demos, tmp_path, "uniform")
     assert m_paper["segmentation_nmi"] < 0.7, m_paper
+
+
+@pytest.fixture(scope="module")
+def three_goal_demos(demo_file_factory):
+    return demo_file_factory("pm3_90.hdf5", "hirl/PointMass-v0", 90, env_kwargs={"num_goals": 3})
+
+
+@pytest.mark.timeout(900)
+def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
+    """A guard beyond the two-skill cases: the point mass with 3 goals, 90 unlabelled demos, every setting at
+    its default, 40k env steps. Measured: coverage 3/3 at 1.00 per goal and segmentation NMI 1.00 on seeds
+    0, 1 and 2 (at 30k, seed 1 reached one goal in 0.40 of its episodes); with λ_I = 0, 1/3. The run's own
+    end-of-run diagnosis (hirl.diagnose) finds nothing to warn of."""
+    from hirl.diagnose import split_warnings
+
+    cfg = DiscoverConfig(demos=three_goal_demos, out=tmp_path / "pm3", intentions=3, steps=40_000, seed=0,
+                         progress=False, eval_episodes=0)
+    demos = load_demos(three_goal_demos)
+    lib = IntentionGAN(config=cfg, demos=demos).learn().to_library()
+    m = score(lib, episodes=20, demos=demos)
+    assert m["coverage"] == 3 and min(m["per_skill_success"]) >= 0.9, m["success_matrix"]
+    assert m["segmentation_nmi"] >= 0.9, m["segmentation_nmi"]
+    lib.save_metrics(m)
+    assert split_warnings(lib, demos) == []

@@ -1,0 +1,57 @@
+"""The end-of-run warnings of an incomplete split (hirl.diagnose), each on a library made to show it."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+
+from hirl.diagnose import split_warnings
+from hirl.options.intention import IntentionSpace
+from hirl.options.networks import IntentionPosterior
+
+
+def _library(*, loss: float, labels: np.ndarray, success: list[list[float]] | None, sharp: bool, k: int = 3):
+    torch.manual_seed(0)
+    post = IntentionPosterior(2, 1, num_intentions=k)
+    if sharp:  # sure on the demos: p(i|s,a) puts nearly all its mass on intention (s_0 > 0)
+        with torch.no_grad():
+            for p in post.parameters():
+                p.zero_()
+            post.net[-1].bias.copy_(torch.tensor([20.0] + [0.0] * (k - 1)))
+    metrics = None if success is None else {"success_matrix": success, "skills": [f"goal{j}" for j in range(k)]}
+    return SimpleNamespace(intention=IntentionSpace(num_intentions=k), config={"lambda_i": 0.2, "segment": "none"},
+                           history={"posterior_loss": [1.0, loss]}, posterior=post, metrics=metrics,
+                           segment=lambda obs, act, *a, **kw: labels)
+
+
+def test_each_sign_of_an_incomplete_split_is_named_and_a_sound_split_is_quiet():
+    rng = np.random.default_rng(0)
+    demos = SimpleNamespace(obs=rng.normal(size=(300, 2)).astype(np.float32),
+                            actions=rng.normal(size=(300, 1)).astype(np.float32), episode=None)
+    even = np.repeat(np.arange(3), 100)
+    eye = np.eye(3).tolist()
+    assert split_warnings(_library(loss=0.01, labels=even, success=eye, sharp=True), demos) == []
+    # sure on its rollouts (loss 0.01 < log 3 / 10), unsure on the demos (an untrained posterior: ~log 3)
+    (w,) = split_warnings(_library(loss=0.01, labels=even, success=eye, sharp=False), demos)
+    assert "not on the demos" in w and f"{math.log(3):.2f}" in w
+    # unsure on its rollouts too (0.9 > log 3 / 2): the intentions behave alike
+    (w,) = split_warnings(_library(loss=0.9, labels=even, success=eye, sharp=False), demos)
+    assert "even on the policy's own rollouts" in w
+    # an intention the demos' labelling does not use
+    (w,) = split_warnings(_library(loss=0.01, labels=np.repeat([0, 1], 150), success=eye, sharp=True), demos)
+    assert "intention(s) [2]" in w
+    # two intentions at goal 0, none at goal 2
+    overlap = [[1.0, 0.0, 0.0], [0.9, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    (w,) = split_warnings(_library(loss=0.01, labels=even, success=overlap, sharp=True), demos)
+    assert "['goal0']" in w and "['goal2']" in w
+    # one intention does two skills (the paper's configuration on the gripper-pusher)
+    both = [[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]
+    (w,) = split_warnings(_library(loss=0.01, labels=even, success=both, sharp=True), demos)
+    assert "intention 0 succeeds at ['goal0', 'goal1']" in w
+    # the GAIL baseline has no intentions to tell apart
+    gail = _library(loss=0.01, labels=np.zeros(300, int), success=overlap, sharp=False)
+    gail.config["lambda_i"] = 0.0
+    assert split_warnings(gail, demos) == []
