@@ -20,6 +20,7 @@ the option library it was trained over, so the agent stands alone.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -67,10 +68,10 @@ class _ComposeCallback(BaseCallback):
     """Counts env steps (options run several), shows progress, records full-task success, checkpoints, and
     stops at the env-step budget."""
 
-    def __init__(self, run: _Run, *, progress: bool):
+    def __init__(self, run: _Run, *, progress: bool, position: int = 0):
         super().__init__()
         self.run = run
-        self.bar = StepBar(enabled=progress, desc=f"compose {run.kind}")
+        self.bar = StepBar(enabled=progress, desc=f"compose {run.kind}", position=position)
         self.last_ckpt = 0
 
     def _on_training_start(self) -> None:
@@ -214,7 +215,7 @@ class _Run:
             out["bc_accuracy"] = float((pred == y).float().mean())
         return out
 
-    def learn(self, *, resume: bool, callback: BaseCallback | None = None) -> Agent:
+    def learn(self, *, resume: bool, callback: BaseCallback | None = None, position: int = 0) -> Agent:
         if resume:
             if not self.checkpoint_path.exists():
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
@@ -223,7 +224,7 @@ class _Run:
                 and self.library.prior is not None and self.library.intention.categorical:
             self.warm_start_from_prior(self.cfg.prior_init)
         if self.env_steps < self.budget:
-            cb = _ComposeCallback(self, progress=self.cfg.progress)
+            cb = _ComposeCallback(self, progress=self.cfg.progress, position=position)
             self._t0 = time.time()
             try:
                 # SB3 counts decisions; the callback stops at the env-step budget first
@@ -286,15 +287,24 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
     agents: dict[str, Agent] = {}
     summary: dict[str, Any] = {"env_id": env_id, "env_kwargs": kw, "budget_env_steps": cfg.steps,
                                "seed": cfg.seed, "reward": cfg.reward, "option_steps": cfg.option_steps}
-    for kind in kinds:
-        resume = cfg.resume and (out / f"checkpoint_{kind}.pt").exists()
-        run = _Run(kind=kind, cfg=cfg, env_id=env_id, env_kwargs=kw, library=lib if kind == "hierarchical" else None,
-                   out=out / ("agent" if kind == "hierarchical" else "flat"))
-        agent = run.learn(resume=resume, callback=callback)
-        agent.save(out / ("agent" if kind == "hierarchical" else "flat"))
-        if cfg.eval_episodes:
-            agent.save_metrics(evaluate_agent(agent, episodes=cfg.eval_episodes, progress=cfg.progress))
-        agents[kind] = agent
+    # flat PPO beside the hierarchical training, in a process of its own, where there is a core for it and no
+    # extra callback to run in both (each training is seeded at its start, so the agents are the same)
+    beside = cfg.parallel and len(kinds) == 2 and callback is None and (os.cpu_count() or 1) >= 2
+    flat_proc = _start_flat_beside(cfg) if beside else None
+    try:
+        for kind in kinds if flat_proc is None else kinds[:1]:
+            agents[kind] = _train_kind(cfg, kind, lib, env_id, kw, callback=callback)
+        if flat_proc is not None:
+            flat_proc.join()
+            if flat_proc.exitcode != 0:
+                raise HirlError(f"compose {out}: the flat baseline's process failed (exit code {flat_proc.exitcode}; "
+                                f"its message is above); --resume continues from its last checkpoint")
+            agents["flat"] = Agent.load(out / "flat")
+    finally:
+        if flat_proc is not None and flat_proc.is_alive():
+            flat_proc.terminate()
+            flat_proc.join()
+    for kind, agent in agents.items():
         summary[kind] = {**agent.metrics, "env_steps": agent.training["env_steps"],
                          "wall_time": agent.training["wall_time"]}
     if cfg.eval_episodes:
@@ -307,6 +317,36 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
                                                        progress=cfg.progress)
     atomic_write_bytes(out / "summary.json", json.dumps(summary, indent=1).encode())
     return agents
+
+
+def _train_kind(cfg: ComposeConfig, kind: str, lib: OptionLibrary, env_id: str, kw: dict[str, Any], *,
+                callback: BaseCallback | None = None, position: int = 0) -> Agent:
+    """Train one kind (hierarchical over the library's options, or flat), save it under ``cfg.out`` (``agent/``,
+    ``flat/``) and score it on the full task."""
+    out = cfg.out / ("agent" if kind == "hierarchical" else "flat")
+    resume = cfg.resume and (cfg.out / f"checkpoint_{kind}.pt").exists()
+    run = _Run(kind=kind, cfg=cfg, env_id=env_id, env_kwargs=kw, library=lib if kind == "hierarchical" else None,
+               out=out)
+    agent = run.learn(resume=resume, callback=callback, position=position)
+    agent.save(out)
+    if cfg.eval_episodes:
+        agent.save_metrics(evaluate_agent(agent, episodes=cfg.eval_episodes, progress=cfg.progress))
+    return agent
+
+
+def _flat_in_own_process(cfg: ComposeConfig) -> None:
+    """The flat baseline of ``compose(cfg)``, trained, saved and scored (a spawned process's entry point)."""
+    torch.set_num_threads(cfg.torch_threads)
+    lib, env_id, kw = load_library_for(cfg)
+    _train_kind(cfg, "flat", lib, env_id, kw, position=1)
+
+
+def _start_flat_beside(cfg: ComposeConfig) -> Any:
+    import multiprocessing as mp
+
+    proc = mp.get_context("spawn").Process(target=_flat_in_own_process, args=(cfg,), name="hirl-compose-flat")
+    proc.start()
+    return proc
 
 
 def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict[str, Any],

@@ -14,6 +14,7 @@ import json
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 from hirl.cli import main
 from hirl.config import ComposeConfig, DiscoverConfig
@@ -244,3 +245,17 @@ def test_unsafe_or_broken_agent_files_are_refused(pm_library, tmp_path):
     (d / "checkpoint_hierarchical.pt").write_bytes((d / "agent" / "options" / "weights.pt").read_bytes())
     with pytest.raises(CheckpointError, match="expected 'hirl-compose-checkpoint'"):
         compose(ComposeConfig(library=pm_library, out=d, steps=600, resume=True, eval_episodes=0, progress=False))
+
+
+def test_flat_baseline_beside_is_the_agent_trained_after(pm_library, tmp_path):
+    """--flat-baseline trains flat PPO in its own process beside the hierarchical agent: the same agents and
+    scores as training them one after the other."""
+    base = {"library": pm_library, "steps": 1_500, "option_steps": 5, "n_steps": 32, "eval_episodes": 4,
+            "flat_baseline": True, "progress": False}
+    beside = compose(ComposeConfig(out=tmp_path / "beside", parallel=True, **base))
+    after = compose(ComposeConfig(out=tmp_path / "after", parallel=False, **base))
+    for kind in ("hierarchical", "flat"):
+        a, b = beside[kind].policy.state_dict(), after[kind].policy.state_dict()
+        assert all(torch.equal(a[k], b[k]) for k in a), kind
+        assert beside[kind].metrics == after[kind].metrics, kind
+    assert json.loads((tmp_path / "beside" / "summary.json").read_text())["flat"]["env_steps"] >= 1_500

@@ -97,6 +97,9 @@ class ComposeConfig(ComposeSettings):
     """Full-task evaluation episodes written into the agent (0 = skip); the manual switch is scored beside."""
     checkpoint_every: int = 20_000
     """Low-level env steps between checkpoints (atomic; --resume continues from the last one)."""
+    parallel: bool = True
+    """With --flat-baseline: train flat PPO in a process of its own beside the hierarchical agent (the same
+    agents as one after the other: each training is seeded at its start)."""
     torch_threads: int = 1
     """torch intra-op threads."""
     progress: bool = True
