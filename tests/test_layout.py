@@ -1,4 +1,4 @@
-"""The package's layers: imports run one way. The envs need nothing above them, and no two modules import
+"""The package's layers: imports run one way, down LAYERS. The envs need nothing above them, and no two modules import
 each other, directly or round a longer circle (imports inside functions count too; those under
 ``if TYPE_CHECKING:``, for annotations only, do not)."""
 
@@ -71,3 +71,32 @@ def test_every_hirl_name_the_benchmarks_import_exists():
                 module = importlib.import_module(node.module)
                 missing += [f"{f.name}: {node.module}.{a.name}" for a in node.names if not hasattr(module, a.name)]
     assert not missing, missing
+
+
+LAYERS = [
+    ("hirl.errors", "hirl.spaces", "hirl.checkpoint", "hirl.progress", "hirl.learner_state", "hirl.config"),
+    ("hirl.envs",),
+    ("hirl.collect", "hirl.demos"),
+    ("hirl.options", "hirl.rollouts"),
+    ("hirl.evaluate", "hirl.switching", "hirl.agent", "hirl.experts", "hirl.diagnose"),
+    ("hirl.hierarchy",),
+    ("hirl.report",),
+    ("hirl.commands",),
+    ("hirl.pipeline",),
+    ("hirl.cli",),
+]
+"""The package's layers, bottom first: a module imports from its own layer or those below, never above."""
+
+
+def _layer(module: str) -> int:
+    for i, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return i
+    raise AssertionError(f"{module} is in no layer: add it to LAYERS")
+
+
+def test_imports_point_down_the_layers():
+    graph = _modules()
+    up = {m: sorted(d for d in deps if d != "hirl" and _layer(d) > _layer(m))
+          for m, deps in graph.items() if m != "hirl"}
+    assert not any(up.values()), {m: d for m, d in up.items() if d}
