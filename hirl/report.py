@@ -201,7 +201,11 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
 
     switch: dict[str, Any] | None = None
     if full_task_kwargs(libs[0]) is not None and libs[0].metrics:
-        switch = manual_switch(libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
+        # the composition scored the manual switch on its own episodes already: that one, else score it here
+        composed = Path(compose) / "summary.json" if compose is not None else None
+        done = json.loads(composed.read_text()).get("manual_switch", {}) if composed and composed.exists() else {}
+        switch = done if "manual_switch_success" in done else manual_switch(
+            libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
         figs.append(("Manual switch, " + " then ".join(libs[0].skill_names) + " (paper Fig. 6); video: switch.gif",
                      time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
     lines = ["# hirl report", ""]
