@@ -135,7 +135,13 @@ def cmd_demos(cfg: DemosConfig) -> None:
     from hirl.demos import collect_demos, load_demos, write_demos
 
     kw = parse_env_kwargs(cfg.env_kwargs)
-    if cfg.out.is_dir():
+    if cfg.format == "minari":
+        from hirl.minari_io import DATASET_ID
+
+        if not DATASET_ID.fullmatch(cfg.out.name):
+            raise HirlError(f"--out {cfg.out}: a Minari dataset's directory is named NAME-vN (its dataset id), e.g. "
+                            f"{cfg.out.parent / (cfg.out.stem + '-v0')}")
+    elif cfg.out.is_dir():
         raise HirlError(f"--out {cfg.out}: a directory; name the demo file to write, e.g. {cfg.out / 'demos.hdf5'}")
     if cfg.out.exists() and not cfg.force:
         raise HirlError(f"--out {cfg.out} exists; pass --force to overwrite it")
@@ -144,7 +150,16 @@ def cmd_demos(cfg: DemosConfig) -> None:
                           skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
                           after_success=cfg.after_success,
                           only_successful=not cfg.keep_failed, chain=cfg.chain, progress=cfg.progress)
-    write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
+    if cfg.format == "minari":
+        from hirl.envs.base import skill_info
+        from hirl.minari_io import write_minari
+
+        probe = make_env(cfg.env, **kw)
+        names = tuple(skill_info(probe).skill_names)
+        probe.close()
+        write_minari(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, skill_names=names, force=cfg.force)
+    else:
+        write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     d = load_demos(cfg.out)
     passed = sum(bool(x["success"]) for x in demos)
     _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}; {passed} passed "

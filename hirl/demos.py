@@ -42,6 +42,7 @@ from hirl.collect import collect_demos
 from hirl.envs import make_env, robosuite_alias
 from hirl.envs.base import skill_info
 from hirl.errors import DemoFileError
+from hirl.minari_io import DATASET_ID, is_minari_dataset, read_minari
 from hirl.spaces import describe_space, space_str, spaces_match
 
 FORMAT_VERSION = 1
@@ -223,6 +224,8 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
     Every problem is a :class:`~hirl.errors.DemoFileError` naming the file, the demo and the key.
     """
     p = str(path)
+    if is_minari_dataset(p) or (not os.path.exists(p) and DATASET_ID.fullmatch(p)):
+        return _from_minari(read_minari(p), env)
     if not os.path.exists(p):
         raise DemoFileError(p, "no such file", fix="make one with `hirl demos --env ID --episodes N --out FILE`")
     if os.path.isdir(p):
@@ -345,6 +348,22 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
         obs=np.concatenate(obs_l), actions=np.concatenate(act_l), labels=labels, episode=np.concatenate(ep_l),
         skill_names=names, env_id=env_id, env_kwargs=env_kwargs, path=p,
     )
+    if env is not None:
+        demos.check_env(env)
+    return demos
+
+
+def _from_minari(d: dict[str, Any], env: gym.Env | None) -> DemoSet:
+    """A :class:`DemoSet` of what :func:`~hirl.minari_io.read_minari` read, checked as a demo file is."""
+    if env is not None:
+        for key, space, mine in (("observation_space", env.observation_space, d["spaces"][0]),
+                                 ("action_space", env.action_space, d["spaces"][1])):
+            desc = describe_space(mine)
+            if not spaces_match(desc, space):
+                raise DemoFileError(d["path"], f"made for {key} {space_str(desc)}, but the env has {space}", key=key,
+                                    fix=f"use --env {d['env_id']} --env-kwargs '{json.dumps(d['env_kwargs'])}'")
+    demos = DemoSet(obs=d["obs"], actions=d["actions"], labels=d["labels"], episode=d["episode"],
+                    skill_names=d["skill_names"], env_id=d["env_id"], env_kwargs=d["env_kwargs"], path=d["path"])
     if env is not None:
         demos.check_env(env)
     return demos

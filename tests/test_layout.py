@@ -76,7 +76,7 @@ def test_every_hirl_name_the_benchmarks_import_exists():
 LAYERS = [
     ("hirl.errors", "hirl.spaces", "hirl.checkpoint", "hirl.progress", "hirl.learner_state", "hirl.config"),
     ("hirl.envs",),
-    ("hirl.collect", "hirl.demos"),
+    ("hirl.collect", "hirl.demos", "hirl.minari_io"),
     ("hirl.options", "hirl.rollouts"),
     ("hirl.evaluate", "hirl.switching", "hirl.agent", "hirl.experts", "hirl.diagnose"),
     ("hirl.hierarchy",),

@@ -19,7 +19,10 @@ class DemosConfig:
     env: str = "hirl/MultiReacher-v0"
     """Gymnasium env id (a hirl multi-skill env)."""
     out: Path = Path("demos.hdf5")
-    """Output HDF5 file."""
+    """Output: an HDF5 file, or with --format minari a Minari dataset's directory named NAME-vN."""
+    format: Literal["hdf5", "minari"] = "hdf5"
+    """hdf5: hirl's robomimic-style file; minari: a local Minari dataset (the env spec recorded, each step's
+    hidden skill in the episodes' infos). `hirl discover --demos` reads both."""
     episodes: int = 200
     """Number of demonstrations (split evenly over the skills)."""
     env_kwargs: str | None = None
