@@ -1,4 +1,5 @@
-"""Composition (hirl.hierarchy, hirl.agent): the option env, the composed agent against flat PPO, resume, agent files."""
+"""Stage two (hirl.hierarchy, hirl.agent): the option-picking env, `hirl compose` (learning, baselines,
+checkpoints), agents on disk.
 
 The learning test composes options discovered on the point mass (goals 0 and 1) on its chained task
 "visit goal 0, then reach goal 1" (sparse reward). Measured when written (seed 0, 30k env steps of
