@@ -3,10 +3,10 @@
 1. The paper's configuration (``prior="uniform"``): the intention cost separates the modes, plain GAIL does not.
 
 Point mass with two goals (left, right), 100 unlabelled expert demos (50 per goal, shuffled pairs).
-Same code, same seed, same budget (100k env steps, about 35 s each, one test per core); only λ_I differs.
+Same code, same seed, same budget (60k env steps, about 20 s each, one test per core); only λ_I differs.
 At this seed and budget λ_I = 0.2 covers 2/2 goals (1.00 each) and λ_I = 0 covers 0/2 (the paper's
-collapse). This fails if the intention cost is removed (checked: the reward's λ_I set to 0, the λ_I = 0.2
-run then covers 0/2).
+collapse). This fails if the intention cost is removed (checked: with the intention cost gone from the
+reward, which is then the λ_I = 0 run's, the run covers 0/2).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def demos(demo_file_factory):
 
 def _run(demos, tmp_path, lam):
     # the settings this test was measured with (gamma/normalisation as before the Reacher defaults)
-    cfg = DiscoverConfig(demos=demos, out=tmp_path / f"lam{lam}", lambda_i=lam, steps=100_000, seed=2,
+    cfg = DiscoverConfig(demos=demos, out=tmp_path / f"lam{lam}", lambda_i=lam, steps=60_000, seed=2,
                          n_steps=512, gamma=0.99, normalize_obs=False, log_std_init=-0.5, noise_anneal=0.8,
                          noise_end=0.05, disc_hidden=(64, 64), disc_updates=4, bc_coef=0.0, prior="uniform",
                          progress=False,
@@ -45,7 +45,7 @@ def test_intention_cost_separates_the_modes(demos, tmp_path):
     assert min(m_info["per_skill_success"]) >= 0.9, m_info["success_matrix"]
     assert m_info["generation_nmi"] > 0.8
     assert m_info["segmentation_nmi"] > 0.8
-    # the posterior tells its intentions apart (measured 0.0025 at this seed and budget; GAIL's stays at log 2)
+    # the posterior tells its intentions apart (measured 0.059 at this seed and budget; GAIL's stays at log 2)
     assert gan_info.history.posterior_loss[-1] < 0.1
 
 
@@ -54,7 +54,7 @@ def test_gail_collapses_with_the_same_code_and_budget(demos, tmp_path):
     m_gail, gan_gail = _run(demos, tmp_path, 0.0)
     assert m_gail["coverage"] < 2, m_gail["success_matrix"]
     # the paper's collapse sign: the baseline's posterior cannot tell its intentions apart (log 2 = 0.69;
-    # measured 0.67 at this seed and budget)
+    # measured 0.70 at this seed and budget)
     assert gan_gail.history.posterior_loss[-1] > 0.5
 
 

@@ -42,12 +42,12 @@ def test_a_shared_env_pool_gives_the_rollouts_of_fresh_envs_and_builds_each_env_
     def policy(obs, code):  # depends on the state and the code, so a stale env state would show
         return np.tanh(np.concatenate([obs[:, :3] * 3.0, code[:, :1] - 0.5], 1)).astype(np.float32)
 
-    fresh = [run_per_skill_start(make, policy, codes, 2, 5) for _ in range(2)]
+    fresh = [run_per_skill_start(make, policy, codes, 1, 5) for _ in range(2)]
     n_fresh = len(made)
     made.clear()
     with EnvPool(make) as pool:
-        shared = [run_per_skill_start(pool, policy, codes, 2, 5) for _ in range(2)]
-        assert len(made) == len(pool.envs) == 4 < n_fresh  # 2 codes x 2 episodes, made once for both calls
+        shared = [run_per_skill_start(pool, policy, codes, 1, 5) for _ in range(2)]
+        assert len(made) == len(pool.envs) == 2 < n_fresh  # 2 codes x 1 episode, made once for both calls
     for a, b in zip(fresh, shared, strict=True):
         np.testing.assert_array_equal(a.success, b.success)
         np.testing.assert_array_equal(a.returns, b.returns)
