@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.metrics import normalized_mutual_info_score as nmi
 
-from hirl.config import DiscoverConfig
+from hirl.config import DiscoverConfig, config_from_dict
 from hirl.demos import load_demos
 from hirl.options.trainer import IntentionGAN
 
@@ -36,7 +36,7 @@ def main() -> None:
         values.update(out=tmp, resume=False, force=True, progress=False)
         if args.demos is not None:
             values["demos"] = str(args.demos)
-        cfg = DiscoverConfig(**values)
+        cfg = config_from_dict(DiscoverConfig, values, source=str(args.config))
         demos = load_demos(cfg.demos)
         if not (demos.labels >= 0).all():
             raise SystemExit(f"{cfg.demos}: has no hidden skill labels to score against")

@@ -18,9 +18,11 @@ not installed here); no peer figure is quoted.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -77,8 +79,8 @@ def main() -> None:
     venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
     ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
               policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg)), gamma=cfg.gamma, seed=0, device="cpu")
-    gans = {key: IntentionGAN(config=DiscoverConfig(**{**cfg.to_dict(), "out": f"{tmp}/{key}", "demos": demos_path,
-                                                       "steps": rounds * chunk, "bc_coef": bc}), demos=demos)
+    gans = {key: IntentionGAN(config=dataclasses.replace(cfg, out=Path(f"{tmp}/{key}"), steps=rounds * chunk,
+                                                         bc_coef=bc), demos=demos)
             for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0))}
     learners: dict[str, Any] = {
         "ppo": lambda r: ppo.learn(chunk, reset_num_timesteps=r == 0),
