@@ -118,8 +118,7 @@ class DiscoverSettings:
     """--prior state: share of training episodes whose intention is drawn uniformly and kept to the end, so
     every option also acts outside the region g gives it; there the discriminator's term is off and only the
     intention cost (a posterior that also learns the demos' labels) rewards it, meant to teach an option not to do
-    another option's skill. 0 = off (the default: on the gripper-pusher 0.2 did not keep the push option from
-    grasping; see docs/results.md)."""
+    another option's skill. 0 = off, the default (docs/results.md: what it did on the gripper-pusher)."""
     switch_cost: float = 20.0
     """--segment switches: nats a switch of intention costs inside one demo in the Viterbi E-step."""
     bc_coef: float = 0.5
