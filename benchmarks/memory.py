@@ -38,6 +38,8 @@ def rss_mb() -> float:
 
 def summarise(name: str, samples: list[tuple[int, float]], total: int) -> dict[str, float]:
     steps = np.array([s for s, _ in samples], float)
+    if not samples:
+        raise SystemExit(f"{name}: no rollout ended within {total} env steps; give it a budget of several rollouts")
     rss = np.array([r for _, r in samples])
     at = {f: float(rss[min(np.searchsorted(steps, f * total), len(rss) - 1)]) for f in (0.1, 0.5, 1.0)}
     growth = at[1.0] - at[0.1]
