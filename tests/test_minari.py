@@ -51,6 +51,9 @@ def test_demos_writes_minari_and_discover_reads_it(tmp_path, capsys):
                  "--out", str(tmp_path / "run"), "--no-progress"]) == 0
     assert (tmp_path / "run" / "library" / "library.json").exists()
     capsys.readouterr()
+    # the library records the dataset, so scoring finds the demos again
+    assert main(["evaluate", str(tmp_path / "run"), "--episodes", "2", "--json"]) == 0
+    assert "segmentation_nmi" in capsys.readouterr().out
     # a Minari dataset is a directory named by its id; another env's spaces are refused by name
     assert main(["demos", "--env", "hirl/PointMass-v0", "--episodes", "2", "--format", "minari", "--out",
                  str(tmp_path / "plain"), "--no-progress"]) == 2
