@@ -4,13 +4,14 @@
 
 Measures, on the same env (hirl/MultiReacher-v0 with the intention wrapper), the same PPO
 hyper-parameters and network sizes, one torch thread:
-  raw      env.step with random actions (the simulator bound)
+  raw      env.step with random actions (the simulator bound; wall time, before the lockstep)
+  env      the learners' vec env stepped alone with random actions, resets included, in the lockstep
   ppo      SB3 PPO.learn on the env's own (zero) reward
   discover hirl's IntentionGAN.learn: PPO + discriminator/posterior updates + reward relabelling, with its
            defaults (BC term on) and with --bc-coef 0 (the paper's loss)
-The three learners run in lockstep (two rollouts each in turn) and are timed by this process's CPU time,
+The learners (and the env alone) run in lockstep (two rollouts each in turn) and are timed by this process's CPU time,
 so the machine's speed drifting during the run (it does here, up to 2x) does not favour one of them.
-Prints steps/s and the ratio discover/ppo (target >= 0.90, i.e. overhead <= 10 %). A comparison with the
+Prints steps/s, the ratio discover/ppo and the ratio discover/env alone. A comparison with the
 `imitation` library's GAIL needs that library measured in the same run (it pins old gymnasium/SB3 and is
 not installed here); no peer figure is quoted.
 """
@@ -82,7 +83,19 @@ def main() -> None:
     gans = {key: IntentionGAN(config=dataclasses.replace(cfg, out=Path(f"{tmp}/{key}"), steps=rounds * chunk,
                                                          bc_coef=bc), demos=demos)
             for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0))}
+    env_venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
+    env_venv.seed(0)
+    env_venv.reset()
+    act_rng = np.random.default_rng(0)
+    low, high = env_venv.action_space.low, env_venv.action_space.high
+
+    def env_only(r: int) -> None:
+        """The same vec env stepped alone with uniform random actions (resets included), as a learner's chunk."""
+        for _ in range(chunk // args.n_envs):
+            env_venv.step(act_rng.uniform(low, high, (args.n_envs, len(low))).astype(np.float32))
+
     learners: dict[str, Any] = {
+        "env": env_only,
         "ppo": lambda r: ppo.learn(chunk, reset_num_timesteps=r == 0),
         **{k: (lambda r, g=g: g.learn(steps=chunk, progress=False, checkpoint=False)) for k, g in gans.items()}}
     secs: dict[str, list[float]] = {k: [] for k in learners}
@@ -107,6 +120,9 @@ def main() -> None:
         print(f"{name:<30} = {ratio[key]:.3f}   (overhead {100 * (1 - ratio[key]):.1f} %; median over rounds "
               f"{med:.3f}, quartiles {np.percentile(per_round[key], 25):.3f}-{np.percentile(per_round[key], 75):.3f})")
     print(f"PPO / raw simulator            = {rate['ppo'] / raw:.3f}")
+    print(f"env alone, lockstep {rate['env']:9.0f} steps/s   (the same vec env, random actions, resets; CPU time)")
+    print(f"discover / env alone           = {rate['discover'] / rate['env']:.3f}   (without BC "
+          f"{rate['discover_nobc'] / rate['env']:.3f}; PPO {rate['ppo'] / rate['env']:.3f})")
 
 
 if __name__ == "__main__":
