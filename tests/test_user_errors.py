@@ -167,6 +167,9 @@ def _cases(f: dict[str, str], out: str) -> list[tuple[str, list[str], str]]:
                                  "--intentions", "3", "--n-steps", "128", "--batch-size", "64"], "intentions"),
         ("resume: below done", ["discover", "--demos", pm, "--out", f["trained"], "--steps", "128", "--resume",
                                 "--n-steps", "128", "--batch-size", "64", "--bc-steps", "0"], "steps"),
+        ("demos: a Minari dataset not named NAME-vN", [*demos, "--format", "minari", "--out", f"{out}/plain"],
+         "NAME-vN"),
+        ("discover: no such Minari dataset", [*disc, "--demos", "nowhere-v0"], "Minari dataset"),
     ]
 
 
