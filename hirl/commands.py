@@ -136,11 +136,9 @@ def cmd_demos(cfg: DemosConfig) -> None:
 
     kw = parse_env_kwargs(cfg.env_kwargs)
     if cfg.format == "minari":
-        from hirl.minari_io import DATASET_ID
+        from hirl.minari_io import check_dataset_dir
 
-        if not DATASET_ID.fullmatch(cfg.out.name):
-            raise HirlError(f"--out {cfg.out}: a Minari dataset's directory is named NAME-vN (its dataset id), e.g. "
-                            f"{cfg.out.parent / (cfg.out.stem + '-v0')}")
+        check_dataset_dir(cfg.out)  # before the demos are collected
     elif cfg.out.is_dir():
         raise HirlError(f"--out {cfg.out}: a directory; name the demo file to write, e.g. {cfg.out / 'demos.hdf5'}")
     if cfg.out.exists() and not cfg.force:
@@ -151,13 +149,9 @@ def cmd_demos(cfg: DemosConfig) -> None:
                           after_success=cfg.after_success,
                           only_successful=not cfg.keep_failed, chain=cfg.chain, progress=cfg.progress)
     if cfg.format == "minari":
-        from hirl.envs.base import skill_info
         from hirl.minari_io import write_minari
 
-        probe = make_env(cfg.env, **kw)
-        names = tuple(skill_info(probe).skill_names)
-        probe.close()
-        write_minari(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, skill_names=names, force=cfg.force)
+        write_minari(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     else:
         write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     d = load_demos(cfg.out)

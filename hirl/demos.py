@@ -337,13 +337,9 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
             if empty:
                 raise DemoFileError(p, f"declares demos of skills {[names[k] for k in shown]} but holds none of "
                                     f"{empty}", key=key, fix=f"collect demos of every skill, or drop it from {key}")
-        for key in ("observation_space", "action_space"):
-            if env is not None and key in f.attrs:
-                desc = _json_attr(p, f, key, dict, None)
-                space = env.observation_space if key == "observation_space" else env.action_space
-                if not spaces_match(desc, space):
-                    raise DemoFileError(p, f"made for {key} {space_str(desc)}, but the env has {space}",
-                                        key=key, fix=f"use --env {env_id} --env-kwargs '{json.dumps(env_kwargs)}'")
+        if env is not None:
+            _check_spaces(p, {key: _json_attr(p, f, key, dict, None) for key in ("observation_space", "action_space")
+                              if key in f.attrs}, env, env_id, env_kwargs)
     demos = DemoSet(
         obs=np.concatenate(obs_l), actions=np.concatenate(act_l), labels=labels, episode=np.concatenate(ep_l),
         skill_names=names, env_id=env_id, env_kwargs=env_kwargs, path=p,
@@ -353,15 +349,20 @@ def load_demos(path: str | os.PathLike[str], env: gym.Env | None = None) -> Demo
     return demos
 
 
+def _check_spaces(path: str, described: dict[str, Any], env: gym.Env, env_id: str, env_kwargs: dict[str, Any]) -> None:
+    """Refuse demos whose recorded spaces (``described``: key -> :func:`describe_space`) the env's do not match."""
+    for key, desc in described.items():
+        space = env.observation_space if key == "observation_space" else env.action_space
+        if not spaces_match(desc, space):
+            raise DemoFileError(path, f"made for {key} {space_str(desc)}, but the env has {space}", key=key,
+                                fix=f"use --env {env_id} --env-kwargs '{json.dumps(env_kwargs)}'")
+
+
 def _from_minari(d: dict[str, Any], env: gym.Env | None) -> DemoSet:
     """A :class:`DemoSet` of what :func:`~hirl.minari_io.read_minari` read, checked as a demo file is."""
     if env is not None:
-        for key, space, mine in (("observation_space", env.observation_space, d["spaces"][0]),
-                                 ("action_space", env.action_space, d["spaces"][1])):
-            desc = describe_space(mine)
-            if not spaces_match(desc, space):
-                raise DemoFileError(d["path"], f"made for {key} {space_str(desc)}, but the env has {space}", key=key,
-                                    fix=f"use --env {d['env_id']} --env-kwargs '{json.dumps(d['env_kwargs'])}'")
+        _check_spaces(d["path"], {"observation_space": describe_space(d["spaces"][0]),
+                                  "action_space": describe_space(d["spaces"][1])}, env, d["env_id"], d["env_kwargs"])
     demos = DemoSet(obs=d["obs"], actions=d["actions"], labels=d["labels"], episode=d["episode"],
                     skill_names=d["skill_names"], env_id=d["env_id"], env_kwargs=d["env_kwargs"], path=d["path"])
     if env is not None:

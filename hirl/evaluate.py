@@ -32,6 +32,7 @@ from hirl.rollouts import (  # the batched rollouts scoring runs on, re-exported
     MAX_PARALLEL_ENVS,
     EnvPool,
     Rollouts,
+    pool_of,
     run_per_skill_start,
     run_policy_batch,
     skill_starts,
@@ -59,12 +60,8 @@ def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int,
                       progress: str | None = None, pool: EnvPool | None = None) -> dict[str, list[float]]:
     """Mean return of each skill's expert and of uniform random actions, on the evaluation seeds (``pool``:
     envs of that env id and kwargs to reuse; default: made and closed here)."""
-    pool, owned = (pool, False) if pool is not None else (EnvPool(lambda: make_env(env_id, **env_kwargs)), True)
-    try:
-        return _reference_returns(pool, episodes, seed, progress)
-    finally:
-        if owned:
-            pool.close()
+    with pool_of(pool or (lambda: make_env(env_id, **env_kwargs))) as envs:
+        return _reference_returns(envs, episodes, seed, progress)
 
 
 def _reference_returns(pool: EnvPool, episodes: int, seed: int, progress: str | None) -> dict[str, list[float]]:

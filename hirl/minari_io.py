@@ -60,18 +60,26 @@ def _root(root: Path) -> Iterator[None]:
             os.environ["MINARI_DATASETS_PATH"] = old
 
 
+def check_dataset_dir(target: str | os.PathLike[str]) -> None:
+    """Refuse a directory to write a dataset into that is not named as a Minari id (``NAME-vN``)."""
+    p = Path(target)
+    if not DATASET_ID.fullmatch(p.name):
+        raise HirlError(f"--out {p}: a Minari dataset's directory is named NAME-vN (its dataset id), e.g. "
+                        f"{p.parent / (p.stem + '-v0')}")
+
+
 def write_minari(target: str | os.PathLike[str], demos: list[dict[str, Any]], *, env_id: str,
-                 env_kwargs: dict[str, Any] | None = None, skill_names: tuple[str, ...], force: bool = False) -> Path:
+                 env_kwargs: dict[str, Any] | None = None, force: bool = False) -> Path:
     """Write ``demos`` (as :func:`hirl.demos.collect_demos` returns them) as the Minari dataset at ``target``
-    (``ROOT/NAME-vN``); returns its directory."""
+    (``ROOT/NAME-vN``), with the env's skill names; returns its directory."""
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
 
+    from hirl.envs.base import skill_info
+
+    check_dataset_dir(target)
     p = Path(target)
-    if not DATASET_ID.fullmatch(p.name):
-        raise HirlError(f"--out {p}: a Minari dataset's directory is named NAME-vN (its dataset id), e.g. "
-                        f"{p.parent / (p.name + '-v0')}")
     root, name = p.parent.resolve(), p.name
     if p.exists():
         if not force:
@@ -93,6 +101,7 @@ def write_minari(target: str | os.PathLike[str], demos: list[dict[str, Any]], *,
             terminations=[False] * t, truncations=list(truncated),
             infos={"skill": np.concatenate([labels, labels[-1:]])}))
     env = gym.make(env_id, **kw)
+    skill_names = tuple(skill_info(env).skill_names)
     try:
         with _root(root), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=r".*is set to None.*", category=UserWarning)
@@ -160,4 +169,4 @@ def read_minari(target: str | os.PathLike[str]) -> dict[str, Any]:
             "spaces": (ds.observation_space, ds.action_space), "path": where}
 
 
-__all__ = ["DATASET_ID", "is_minari_dataset", "read_minari", "write_minari"]
+__all__ = ["DATASET_ID", "check_dataset_dir", "is_minari_dataset", "read_minari", "write_minari"]

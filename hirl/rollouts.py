@@ -4,7 +4,8 @@ run on. Every episode starts from a seeded reset, so the same seeds give the sam
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,11 +80,14 @@ class EnvPool:
         self.close()
 
 
-def _pool(make_env: Callable[[], gym.Env] | EnvPool, max_envs: int) -> tuple[EnvPool, bool]:
-    """The pool to use and whether this call owns it (and must close it)."""
+@contextlib.contextmanager
+def pool_of(make_env: Callable[[], gym.Env] | EnvPool, max_envs: int = MAX_PARALLEL_ENVS) -> Iterator[EnvPool]:
+    """``make_env`` itself when it is a pool (its owner closes it), else a pool of its envs closed on exit."""
     if isinstance(make_env, EnvPool):
-        return make_env, False
-    return EnvPool(make_env, max_envs), True
+        yield make_env
+        return
+    with EnvPool(make_env, max_envs) as pool:
+        yield pool
 
 
 def run_policy_batch(make_env: Callable[[], gym.Env] | EnvPool, policy_fn, codes: list[np.ndarray], episodes: int,
@@ -93,12 +97,8 @@ def run_policy_batch(make_env: Callable[[], gym.Env] | EnvPool, policy_fn, codes
     ``seed .. seed+episodes-1`` (the same scenes for every code; all ``seed`` with ``same_scene``),
     in lockstep waves of at most ``max_envs`` envs (those of ``make_env`` when it is an :class:`EnvPool`);
     ``options`` go to every reset. ``progress``: the label of a progress bar over the episodes (None: no bar)."""
-    pool, owned = _pool(make_env, max_envs)
-    try:
+    with pool_of(make_env, max_envs) as pool:
         return _run_waves(pool, policy_fn, codes, episodes, seed, same_scene, options, max_envs, progress)
-    finally:
-        if owned:
-            pool.close()
 
 
 def _run_waves(pool: EnvPool, policy_fn, codes: list[np.ndarray], episodes: int, seed: int, same_scene: bool,
@@ -149,16 +149,12 @@ def run_per_skill_start(make_env: Callable[[], gym.Env] | EnvPool, policy_fn, co
                         episodes: int, seed: int, progress: str | None = None) -> Rollouts:
     """:func:`run_policy_batch`, where each skill's success and return come from episodes on that skill's own
     start (:func:`skill_starts`); the effector paths are those of the first skill's start."""
-    pool, owned = _pool(make_env, MAX_PARALLEL_ENVS)
-    try:
+    with pool_of(make_env) as pool:
         starts = skill_starts(pool.take(1)[0])
         if starts is None:
             return run_policy_batch(pool, policy_fn, codes, episodes, seed, progress=progress)
         runs = [run_policy_batch(pool, policy_fn, codes, episodes, seed, options=o,
                                  progress=None if progress is None else f"{progress}, start {o}") for o in starts]
-    finally:
-        if owned:
-            pool.close()
     k = len(starts)
     success = np.stack([runs[s].success[..., s] for s in range(k)], -1)
     returns = np.stack([runs[s].returns[..., s] for s in range(k)], -1)

@@ -6,24 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from discover_configs import loop_config
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
 from hirl.options.trainer import IntentionGAN
 
 
-def _cfg(tmp_path, demos, **kw):
-    base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
-                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
-                bc_coef=0.0, prior="uniform")  # the paper's loop; the BC term and the state prior have their own tests
-    base.update(kw)
-    return DiscoverConfig(**base)
-
-
 @pytest.mark.parametrize("generator", ["ppo", "sac"])
 def test_bc_warm_start_fits_the_demos(tmp_path, pm_demos, generator):
-    cfg = _cfg(tmp_path, pm_demos, generator=generator, bc_steps=400, steps=256)
+    cfg = loop_config(tmp_path, pm_demos, generator=generator, bc_steps=400, steps=256)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
     curve = gan.warm_start()
     assert curve[-1] < curve[0] - 0.3  # negative log-likelihood of the expert actions fell
@@ -35,7 +27,7 @@ def test_gmm_warm_start_clones_each_segment_into_its_intention(tmp_path, pm_demo
     segment's expert actions better than the other intention does."""
     from hirl.options.warmstart import gmm_segments, mixture_log_probs, policy_log_prob
 
-    cfg = _cfg(tmp_path, pm_demos, generator=generator, bc_steps=600, steps=256, segment="gmm", lambda_i=0.5)
+    cfg = loop_config(tmp_path, pm_demos, generator=generator, bc_steps=600, steps=256, segment="gmm", lambda_i=0.5)
     demos = load_demos(pm_demos)
     gan = IntentionGAN(config=cfg, demos=demos)
     gan.warm_start()
@@ -60,9 +52,9 @@ def test_demo_assignments_name_the_intention_bc_trains(tmp_path, pm_demos):
 
     demos = load_demos(pm_demos)
     labels = gmm_segments(demos.obs, demos.actions, 2, seed=0)
-    fresh = IntentionGAN(config=_cfg(tmp_path / "a", pm_demos, steps=256, lambda_i=0.5), demos=demos)
+    fresh = IntentionGAN(config=loop_config(tmp_path / "a", pm_demos, steps=256, lambda_i=0.5), demos=demos)
     untrained = (fresh.demo_assignments("policy") == labels).mean()
-    gan = IntentionGAN(config=_cfg(tmp_path / "b", pm_demos, bc_steps=600, steps=256, segment="gmm",
+    gan = IntentionGAN(config=loop_config(tmp_path / "b", pm_demos, bc_steps=600, steps=256, segment="gmm",
                                    lambda_i=0.5), demos=demos)
     gan.warm_start()
     got = gan.demo_assignments("policy")
@@ -79,7 +71,7 @@ def test_bc_term_is_part_of_every_actor_step(tmp_path, pm_demos, generator):
     """bc_coef > 0 adds BC's gradient to the generator's own steps: the expert NLL falls far more than
     without it, over the same steps and seed."""
     def nll_after(bc: float) -> tuple[float, float]:
-        cfg = _cfg(tmp_path / f"{generator}{bc}", pm_demos, generator=generator, bc_coef=bc, bc_coef_end=bc,
+        cfg = loop_config(tmp_path / f"{generator}{bc}", pm_demos, generator=generator, bc_coef=bc, bc_coef_end=bc,
                    steps=3072 if generator == "ppo" else 1536)
         gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
         torch.manual_seed(0)
@@ -100,7 +92,7 @@ def test_folded_bc_gives_the_gradient_of_the_ppo_loss_plus_the_bc_term(tmp_path,
     """PPO's BC term rides in PPO's own minibatch pass: the gradient of any loss of (values, log_prob,
     entropy) from the policy's evaluate_actions (FoldedBCPolicy, given the run's BC term) equals that loss's
     gradient plus weight * grad(BC); SB3's own evaluate_actions on the same policy is the plain loss."""
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, bc_coef=0.5, steps=512), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, bc_coef=0.5, steps=512), demos=load_demos(pm_demos))
     policy = gan.learner.policy
     obs = torch.randn(32, gan.obs_dim + gan.space.code_dim)
     act = torch.randn(32, gan.act_dim)
@@ -132,7 +124,7 @@ def test_folded_bc_gives_the_gradient_of_the_ppo_loss_plus_the_bc_term(tmp_path,
 
 def test_bc_codes_follow_the_posterior_after_each_update(tmp_path, pm_demos):
     """The posterior's codes for the expert pairs are cached between posterior updates, never past one."""
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, bc_coef=0.5, steps=512), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, bc_coef=0.5, steps=512), demos=load_demos(pm_demos))
 
     def check() -> torch.Tensor:
         state = gan.rng.bit_generator.state
@@ -156,7 +148,7 @@ def test_bc_codes_follow_the_posterior_after_each_update(tmp_path, pm_demos):
 @pytest.mark.parametrize(("continuous", "codes"), [(False, "policy"), (True, "policy"), (True, None)])
 def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_path, pm_demos, continuous, codes):
     """Hard-EM BC codes (continuous intentions: the default)."""
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512, bc_codes=codes, continuous=continuous),
+    gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, steps=512, bc_codes=codes, continuous=continuous),
                        demos=load_demos(pm_demos))
     assert len(gan.bc_grid) == (5 if continuous else 2)
     state = gan.rng.bit_generator.state
@@ -182,7 +174,7 @@ def test_bc_every_k_calls_the_term_on_every_kth_step_only(tmp_path, pm_demos, mo
     counts = []
     for k in (1, 4):
         calls["n"] = 0
-        cfg = _cfg(tmp_path / f"k{k}", pm_demos, bc_coef=0.5, bc_every=k, steps=1024)
+        cfg = loop_config(tmp_path / f"k{k}", pm_demos, bc_coef=0.5, bc_every=k, steps=1024)
         IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
         counts.append(calls["n"])
     # 1024 steps = 2 rollouts of 512 pairs, 10 epochs of 8 minibatches of 64: 160 optimizer steps

@@ -6,18 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from discover_configs import default_config
 
-from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
 from hirl.envs.pointmass import PointMassEnv
 from hirl.errors import NonFiniteError
 from hirl.options.trainer import IntentionGAN
-
-
-def _cfg(tmp_path, demos, **kw):
-    base = {"demos": demos, "out": tmp_path, "steps": 1024, "n_steps": 256, "batch_size": 64, "progress": False,
-            "eval_episodes": 0}
-    return DiscoverConfig(**{**base, **kw})
 
 
 def test_non_finite_observation_stops_discovery_with_the_step(tmp_path, pm_demos, monkeypatch):
@@ -30,7 +24,7 @@ def test_non_finite_observation_stops_discovery_with_the_step(tmp_path, pm_demos
         return o * np.nan if calls["n"] > 300 else o
 
     monkeypatch.setattr(PointMassEnv, "_obs", obs)
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=default_config(tmp_path, pm_demos), demos=load_demos(pm_demos))
     with pytest.raises(NonFiniteError, match=r"non-finite observation.*env step \d+"):
         gan.learn()
 
@@ -45,7 +39,7 @@ def test_diverged_generator_stops_discovery_naming_the_parameter(tmp_path, pm_de
         next(self.policy.parameters()).data.fill_(float("nan"))
 
     monkeypatch.setattr(PPO, "train", train)
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, bc_coef=0.0), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, bc_coef=0.0), demos=load_demos(pm_demos))
     with pytest.raises(NonFiniteError, match=r"generator \(ppo\) parameter .* before env step 512"):
         gan.learn()
 
@@ -54,6 +48,6 @@ def test_non_finite_learned_reward_names_the_part_and_the_step(tmp_path, pm_demo
     from hirl.options.networks import IntentionPosterior
 
     monkeypatch.setattr(IntentionPosterior, "reward", lambda self, s, a, code: torch.full((len(s),), float("nan")))
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=default_config(tmp_path, pm_demos), demos=load_demos(pm_demos))
     with pytest.raises(NonFiniteError, match=r"from the posterior for the rollout that ended at env step 512"):
         gan.learn()

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+from discover_configs import default_config
 
-from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
 from hirl.evaluate import rollout_options, score
 from hirl.options.trainer import IntentionGAN
@@ -40,14 +40,8 @@ def test_behaviour_labels_need_no_success():
                                   [[0], [0]])
 
 
-def _cfg(tmp_path, demos, **kw):
-    base = {"demos": demos, "out": tmp_path, "steps": 1024, "n_steps": 256, "batch_size": 64, "progress": False,
-            "eval_episodes": 0}
-    return DiscoverConfig(**{**base, **kw})
-
-
 def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos):
-    lib = IntentionGAN(config=_cfg(tmp_path, pm_demos), demos=load_demos(pm_demos)).learn().to_library()
+    lib = IntentionGAN(config=default_config(tmp_path, pm_demos), demos=load_demos(pm_demos)).learn().to_library()
     a = score(lib, episodes=4, seed=5)
     assert a == score(lib, episodes=4, seed=5)
     r5, r6 = rollout_options(lib, episodes=4, seed=5), rollout_options(lib, episodes=4, seed=6)

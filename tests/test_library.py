@@ -7,31 +7,23 @@ import json
 import gymnasium as gym
 import pytest
 import torch
+from discover_configs import loop_config
 
-from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
 from hirl.errors import CheckpointError
 from hirl.options.library import OptionLibrary
 from hirl.options.trainer import IntentionGAN
 
 
-def _cfg(tmp_path, demos, **kw):
-    base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
-                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
-                bc_coef=0.0, prior="uniform")  # the paper's loop; the BC term and the state prior have their own tests
-    base.update(kw)
-    return DiscoverConfig(**base)
-
-
 def test_library_refuses_other_spaces(tmp_path, pm_demos):
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
     gan.to_library().save(tmp_path / "lib")
     with pytest.raises(CheckpointError, match=r"observation space .* but this env has"):
         OptionLibrary.load(tmp_path / "lib", env=gym.make("hirl/PointMass-v0", num_goals=3))
 
 
 def test_library_weights_are_frozen(tmp_path, pm_demos):
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
     lib = gan.to_library()
     before = lib.state_fingerprint()
     assert not any(p.requires_grad for p in lib.policy.parameters())
@@ -45,7 +37,7 @@ def test_library_weights_are_frozen(tmp_path, pm_demos):
 def test_unsafe_or_broken_library_files_are_refused(tmp_path, pm_demos):
     import pickle
 
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
     d = tmp_path / "lib"
     gan.to_library().save(d)
 

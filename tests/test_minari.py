@@ -18,7 +18,7 @@ def pm_minari(tmp_path_factory):
     d = tmp_path_factory.mktemp("minari")
     demos = collect_demos("hirl/PointMass-v0", episodes=6, seed=0, progress=False)
     write_demos(d / "pm.hdf5", demos, env_id="hirl/PointMass-v0")
-    path = write_minari(d / "pm-v0", demos, env_id="hirl/PointMass-v0", skill_names=("goal0", "goal1"))
+    path = write_minari(d / "pm-v0", demos, env_id="hirl/PointMass-v0")
     return d / "pm.hdf5", path
 
 

@@ -7,6 +7,7 @@ import typing
 from pathlib import Path
 
 import pytest
+from discover_configs import default_config
 
 from hirl.config import DiscoverConfig
 from hirl.config.discover import RUN_OPTIONS, SETTINGS
@@ -16,29 +17,26 @@ from hirl.options.resume import check_resume_config
 from hirl.options.trainer import IntentionGAN
 
 
-def _cfg(tmp_path, demos, **kw):
-    base = {"demos": demos, "out": tmp_path, "steps": 1024, "n_steps": 256, "batch_size": 64, "progress": False,
-            "eval_episodes": 0}
-    return DiscoverConfig(**{**base, **kw})
-
-
 def test_a_resume_refuses_what_would_change_the_run(tmp_path, pm_demos, demo_file_factory):
     """A resume continues the same run: a changed lambda_I, prior or seed, other demos, or a budget below the
     steps already done is refused with the key and the fix; the budget itself may grow."""
     from hirl.errors import CheckpointError, ConfigError
 
     demos = load_demos(pm_demos)
-    IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512, lambda_i=0.2), demos=demos).learn()
+    IntentionGAN(config=default_config(tmp_path, pm_demos, steps=512, lambda_i=0.2), demos=demos).learn()
     for change, key in (({"lambda_i": 0.0}, "lambda_i"), ({"prior": "uniform"}, "prior"), ({"seed": 3}, "seed")):
-        gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=1024, **{"lambda_i": 0.2, **change}), demos=demos)
+        cfg = default_config(tmp_path, pm_demos, steps=1024, **{"lambda_i": 0.2, **change})
+        gan = IntentionGAN(config=cfg, demos=demos)
         with pytest.raises(CheckpointError, match=f"{key}=.*pass --{key.replace('_', '-')}"):
             gan.learn(resume=True)
     other = load_demos(demo_file_factory("pm_other.hdf5", "hirl/PointMass-v0", 12))
     with pytest.raises(CheckpointError, match="other demonstrations"):
-        IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=1024, lambda_i=0.2), demos=other).learn(resume=True)
+        IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1024, lambda_i=0.2),
+                     demos=other).learn(resume=True)
     with pytest.raises(ConfigError, match="past --steps 256"):
-        IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=256, lambda_i=0.2), demos=demos).learn(resume=True)
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=1024, lambda_i=0.2), demos=demos).learn(resume=True)
+        IntentionGAN(config=default_config(tmp_path, pm_demos, steps=256, lambda_i=0.2), demos=demos).learn(resume=True)
+    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1024, lambda_i=0.2),
+                       demos=demos).learn(resume=True)
     assert gan.learner.num_timesteps >= 1024
 
 

@@ -4,28 +4,20 @@ from __future__ import annotations
 
 import pytest
 import torch
+from discover_configs import loop_config
 
-from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
 from hirl.errors import CheckpointError
 from hirl.options.trainer import IntentionGAN
 
 
-def _cfg(tmp_path, demos, **kw):
-    base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
-                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
-                bc_coef=0.0, prior="uniform")  # the paper's loop; the BC term and the state prior have their own tests
-    base.update(kw)
-    return DiscoverConfig(**base)
-
-
 def test_checkpoint_resume_continues(tmp_path, pm_demos):
-    cfg = _cfg(tmp_path, pm_demos, steps=1024)
+    cfg = loop_config(tmp_path, pm_demos, steps=1024)
     demos = load_demos(pm_demos)
     gan = IntentionGAN(config=cfg, demos=demos).learn()
     assert (cfg.out / "checkpoint.pt").exists()
     w = {k: v.clone() for k, v in gan.discriminator.state_dict().items()}
-    cfg2 = _cfg(tmp_path, pm_demos, steps=2048)
+    cfg2 = loop_config(tmp_path, pm_demos, steps=2048)
     gan2 = IntentionGAN(config=cfg2, demos=demos)
     gan2.load_checkpoint(cfg.out / "checkpoint.pt")
     for k, v in gan2.discriminator.state_dict().items():
@@ -49,8 +41,8 @@ def test_chunked_learn_is_the_same_training(tmp_path, pm_demos):
             seen.append(int(self.model.num_timesteps))
 
     demos = load_demos(pm_demos)
-    whole = IntentionGAN(config=_cfg(tmp_path / "a", pm_demos, steps=2048), demos=demos).learn().history
-    gan = IntentionGAN(config=_cfg(tmp_path / "b", pm_demos, steps=2048), demos=demos)
+    whole = IntentionGAN(config=loop_config(tmp_path / "a", pm_demos, steps=2048), demos=demos).learn().history
+    gan = IntentionGAN(config=loop_config(tmp_path / "b", pm_demos, steps=2048), demos=demos)
     for _ in range(3):
         gan.learn(steps=768, callback=Probe(), checkpoint=False)  # the last call stops at config.steps
     assert gan.learner.num_timesteps == 2048 and seen == [512, 1024, 1536, 2048]
@@ -60,8 +52,8 @@ def test_chunked_learn_is_the_same_training(tmp_path, pm_demos):
 
 
 def test_checkpoint_from_another_env_is_refused(tmp_path, pm_demos, reacher_demos):
-    gan = IntentionGAN(config=_cfg(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
-    other = IntentionGAN(config=_cfg(tmp_path / "b", reacher_demos, steps=512), demos=load_demos(reacher_demos))
+    gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, steps=512), demos=load_demos(pm_demos)).learn()
+    other = IntentionGAN(config=loop_config(tmp_path / "b", reacher_demos, steps=512), demos=load_demos(reacher_demos))
     with pytest.raises(CheckpointError, match="made for env hirl/PointMass-v0"):
         other.load_checkpoint(gan.checkpoint_path)
 
@@ -70,7 +62,7 @@ def test_periodic_checkpoint_keeps_the_wall_time(tmp_path, pm_demos):
     """A checkpoint written mid-run carries the time spent so far (a killed run's total stays right)."""
     from hirl.checkpoint import load_checkpoint
 
-    cfg = _cfg(tmp_path, pm_demos, steps=2048, checkpoint_every=512)
+    cfg = loop_config(tmp_path, pm_demos, steps=2048, checkpoint_every=512)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
     seen = []
     real_save = gan.save_checkpoint

@@ -6,24 +6,16 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from discover_configs import loop_config
 
-from hirl.config import DiscoverConfig
 from hirl.demos import load_demos
 from hirl.options.library import OptionLibrary
 from hirl.options.trainer import IntentionGAN
 
 
-def _cfg(tmp_path, demos, **kw):
-    base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
-                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
-                bc_coef=0.0, prior="uniform")  # the paper's loop; the BC term and the state prior have their own tests
-    base.update(kw)
-    return DiscoverConfig(**base)
-
-
 @pytest.mark.parametrize("generator", ["ppo", "trpo", "sac"])
 def test_every_generator_trains_and_saves_a_library(tmp_path, pm_demos, generator):
-    cfg = _cfg(tmp_path, pm_demos, generator=generator, steps=1024 if generator == "sac" else 2048)
+    cfg = loop_config(tmp_path, pm_demos, generator=generator, steps=1024 if generator == "sac" else 2048)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
     assert gan.learner.num_timesteps >= cfg.steps
     assert gan.updates > 0 and len(gan.history.steps) == gan.updates
@@ -42,7 +34,7 @@ def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos, monkeypat
     """After a rollout, the buffer's rewards equal the learned reward of its (obs, clipped action)."""
     import hirl.options.callback as callback_mod
 
-    cfg = _cfg(tmp_path, pm_demos, steps=256 * 2, n_steps=256, lambda_i=0.7)
+    cfg = loop_config(tmp_path, pm_demos, steps=256 * 2, n_steps=256, lambda_i=0.7)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
     seen = {}
     orig = gan.reward_fn.__call__
@@ -71,7 +63,7 @@ def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos, monkeypat
 
 
 def test_lambda_zero_runs_the_same_code(tmp_path, pm_demos):
-    cfg = _cfg(tmp_path, pm_demos, lambda_i=0.0)
+    cfg = loop_config(tmp_path, pm_demos, lambda_i=0.0)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
     # the posterior trained and was monitored, its reward term was computed and weighted by 0
     assert all(np.isfinite(gan.history.posterior_loss))
@@ -81,7 +73,7 @@ def test_lambda_zero_runs_the_same_code(tmp_path, pm_demos):
 
 def test_same_seed_same_losses(tmp_path, pm_demos):
     def run(seed, sub):
-        cfg = _cfg(tmp_path / sub, pm_demos, steps=1024, seed=seed)
+        cfg = loop_config(tmp_path / sub, pm_demos, steps=1024, seed=seed)
         return IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn().history
 
     a, b, c = run(0, "a"), run(0, "b"), run(1, "c")

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from hirl.errors import ConfigError
+from hirl.errors import CheckpointError, ConfigError
 
 
 def _fits(value: Any, hint: Any) -> bool:
@@ -96,8 +96,6 @@ def refuse_changed_settings(settings: dict[str, Any], saved: dict[str, Any], pat
     """A resume continues the same run: where the ``settings`` differ from those the checkpoint at ``path`` was
     trained with (``saved``; a key it lacks counts as its ``legacy`` value, else as unchanged), a
     :class:`~hirl.errors.CheckpointError` naming the key, both values and the fix."""
-    from hirl.errors import CheckpointError
-
     for key, value in settings.items():
         old = saved.get(key, (legacy or {}).get(key, value))
         if isinstance(old, list):

@@ -1,0 +1,21 @@
+"""The small discover configs several test files train with (a helper module, not a test file)."""
+
+from __future__ import annotations
+
+from hirl.config import DiscoverConfig
+
+
+def loop_config(tmp_path, demos, **kw) -> DiscoverConfig:
+    """The paper's loop at a tiny budget, in ``tmp_path / "run"`` (the BC term and the state prior have their
+    own tests)."""
+    base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
+                eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
+                bc_coef=0.0, prior="uniform")
+    return DiscoverConfig(**{**base, **kw})
+
+
+def default_config(tmp_path, demos, **kw) -> DiscoverConfig:
+    """Every default at a tiny budget, in ``tmp_path``."""
+    base = {"demos": demos, "out": tmp_path, "steps": 1024, "n_steps": 256, "batch_size": 64, "progress": False,
+            "eval_episodes": 0}
+    return DiscoverConfig(**{**base, **kw})
