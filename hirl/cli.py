@@ -10,6 +10,7 @@ main job in :mod:`hirl.pipeline`); every user mistake ends here as one line on s
                    [--seed S] [--resume]
     hirl evaluate  DIR [--episodes N] [--json] [--video FILE]   (an option library or a composed agent)
     hirl report    DIR [DIR ...] --out DIR
+    hirl sweep     SWEEP_FILE --out DIR [--address RAY] [--resume]   (a grid of discover/compose trials on Ray Tune)
     hirl run       the main job (demos, discover with state-dependent intentions beside the paper's
                    configuration, compose, report)
 
@@ -46,6 +47,7 @@ from hirl.config import (
     ExpertsConfig,
     ReportConfig,
     RunConfig,
+    SweepConfig,
     config_from_dict,
     read_config_file,
 )
@@ -59,6 +61,7 @@ COMMANDS: dict[str, type] = {
     "compose": ComposeConfig,
     "evaluate": EvaluateConfig,
     "report": ReportConfig,
+    "sweep": SweepConfig,
     "run": RunConfig,
 }
 
@@ -123,6 +126,12 @@ def _first_line(panel: str) -> str:
     return " ".join(body)
 
 
+def _sweep(cfg: SweepConfig) -> Any:
+    from hirl.sweep import cmd_sweep  # Ray is imported only by a sweep
+
+    return cmd_sweep(cfg)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -130,8 +139,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         handlers: dict[str, Any] = {"experts": cmd_experts, "demos": cmd_demos, "discover": cmd_discover,
                                     "compose": cmd_compose,
                                     "evaluate": cmd_evaluate,
-                                    "report": cmd_report, "run": run_main_job}
-        handlers[name](cfg)
+                                    "report": cmd_report, "sweep": _sweep, "run": run_main_job}
+        result = handlers[name](cfg)
+        if name == "sweep" and result["failed"]:
+            return 1  # the sweep ran and wrote its tables; some trials failed (each named on stderr)
     except Interrupted as exc:
         _err(str(exc))
         return 130

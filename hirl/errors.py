@@ -22,6 +22,14 @@ class DemoFileError(HirlError):
             msg += f" (fix: {fix})"
         super().__init__(msg)
         self.path, self.demo, self.key, self.fix = str(path), demo, key, fix
+        self.problem = problem
+
+    def __reduce__(self) -> tuple:  # picklable (a sweep's trial sends its error to the driver)
+        return (_demo_file_error, (self.path, self.problem, self.demo, self.key, self.fix))
+
+
+def _demo_file_error(path: str, problem: str, demo: str | None, key: str | None, fix: str | None) -> DemoFileError:
+    return DemoFileError(path, problem, demo=demo, key=key, fix=fix)
 
 
 class CheckpointError(HirlError):

@@ -1,5 +1,5 @@
 """The main job (``hirl run``): the expert demos, discovery with the default beside the paper's
-configuration (two processes, one core each), composition on the env's full task, and the report."""
+configuration (two ``hirl discover`` processes, one core each), composition on the env's full task, and the report."""
 
 from __future__ import annotations
 
@@ -17,6 +17,7 @@ from hirl.config import (
     config_from_dict,
     read_config_file,
 )
+from hirl.errors import HirlError, Interrupted
 
 
 def run_main_job(cfg: RunConfig) -> Path:
@@ -55,12 +56,7 @@ def run_main_job(cfg: RunConfig) -> Path:
             continue
         todo.append(values)
     if cfg.parallel and len(todo) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(max_workers=len(todo), mp_context=mp.get_context("spawn")) as pool:
-            for fut in [pool.submit(_discover_from_values, v) for v in todo]:
-                fut.result()
+        _discover_side_by_side(out, todo)
     else:
         for v in todo:
             _discover_from_values(v)
@@ -80,5 +76,43 @@ def run_main_job(cfg: RunConfig) -> Path:
 
 
 def _discover_from_values(values: dict[str, Any]) -> str:
-    """One discover run from plain values (picklable, for the process pool of ``hirl run``)."""
+    """One discover run from plain values, in this process."""
     return str(cmd_discover(config_from_dict(DiscoverConfig, values, source="hirl run")))
+
+
+def _discover_side_by_side(out: Path, todo: list[dict[str, Any]]) -> None:
+    """The discover runs at once, each a plain ``hirl discover --config FILE`` process (one core each, its own
+    progress bar line). A signal to this process reaches them too: each writes its checkpoint and stops."""
+    import signal
+    import subprocess
+    import sys
+
+    for v in todo:
+        config_from_dict(DiscoverConfig, v, source="hirl run")  # every value checked before any process starts
+    files = []
+    for v in todo:
+        f = out / f"{Path(v['out']).name}.json"
+        f.write_text(json.dumps(v, indent=1))
+        files.append(f)
+    procs = [subprocess.Popen([sys.executable, "-m", "hirl.cli", "discover", "--config", str(f)]) for f in files]
+
+    def forward(signum: int, _frame: Any) -> None:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signum)
+
+    old = signal.signal(signal.SIGTERM, forward)
+    try:
+        try:
+            codes = [p.wait() for p in procs]
+        except KeyboardInterrupt:  # the terminal's SIGINT reached the runs as well: let them checkpoint
+            codes = [p.wait() for p in procs]
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    names = [Path(v["out"]).name for v in todo]
+    if any(c in (130, -signal.SIGINT, -signal.SIGTERM) for c in codes):
+        raise Interrupted(f"hirl run: stopped during discovery ({', '.join(names)}); each run wrote its checkpoint; "
+                          "continue with hirl run --resume")
+    failed = [f"{n} (exit {c})" for n, c in zip(names, codes, strict=True) if c != 0]
+    if failed:
+        raise HirlError(f"hirl run: discovery failed in {', '.join(failed)}; its own message is above")

@@ -82,7 +82,7 @@ LAYERS = [
     ("hirl.hierarchy",),
     ("hirl.report",),
     ("hirl.commands",),
-    ("hirl.pipeline",),
+    ("hirl.pipeline", "hirl.sweep"),
     ("hirl.cli",),
 ]
 """The package's layers, bottom first: a module imports from its own layer or those below, never above."""

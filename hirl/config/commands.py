@@ -1,4 +1,4 @@
-"""The other commands' configurations (demos, evaluate, experts, compose, report, and the main job)."""
+"""The other commands' configurations (demos, evaluate, experts, report, sweep, and the main job)."""
 
 from __future__ import annotations
 
@@ -222,3 +222,35 @@ class RunConfig:
         _need_all(self, steps=1, episodes=1, intentions=1, lambda_i=0, compose_steps=1, option_steps=1, bc_steps=0,
                   eval_episodes=0, after_success=0)
         parse_env_kwargs(self.env_kwargs)
+
+
+@dataclass
+class SweepConfig:
+    """Run a grid (or a list) of discover and/or compose trials on Ray Tune; write one results table and
+    figure."""
+
+    sweep: tyro.conf.Positional[Path] = field(default=Path("sweep.toml"))
+    """Sweep file (TOML or JSON): [discover] and/or [compose] keys as in those commands, and [grid] (every
+    combination) or [[trials]] (a list). See docs/sweeps.md."""
+    out: Path = Path("runs/sweep")
+    """Output directory: trials/NAME/{discover,compose} (normal output directories), results.csv/.md,
+    summary.csv, sweep.png, and Tune's experiment state in tune/."""
+    address: str | None = None
+    """An existing Ray cluster to run on (e.g. ray://HEAD:10001 or HEAD:6379); default: a local Ray that hirl
+    starts, one trial per core."""
+    concurrent: int = 0
+    """Trials at once (0: one per core here, or as many as the cluster's CPUs allow)."""
+    resume: bool = False
+    """Continue an interrupted sweep in --out (the same sweep file): finished trials are kept, the others go on
+    from their own checkpoints."""
+    force: bool = False
+    """Start over in an --out that holds a sweep."""
+    progress: bool = True
+    """Show a progress bar over the trials."""
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        if self.concurrent < 0:
+            raise ConfigError(f"concurrent: must be >= 0, got {self.concurrent}")
+        if self.resume and self.force:
+            raise ConfigError("resume and force: choose one (--resume continues the sweep, --force starts over)")

@@ -1,0 +1,184 @@
+"""``hirl sweep``: the plan a sweep file makes, the tables, and real sweeps on a local Ray (a sweep's scores are
+the ones its trials give when run one by one; a killed sweep resumes and finishes; a failed trial is reported)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from hirl.commands import cmd_discover
+from hirl.errors import ConfigError
+from hirl.options.library import OptionLibrary
+from hirl.sweep import Trial, collect, flatten, load_plan, summarize
+
+SMALL = {"steps": 2048, "n_steps": 256, "batch_size": 64, "eval_episodes": 10, "checkpoint_every": 1024}
+
+
+def _sweep_file(path, text):
+    path.write_text(text)
+    return path
+
+
+def _toml(demos, extra=""):
+    body = "\n".join(f"{k} = {v}" for k, v in SMALL.items())
+    return f'[discover]\ndemos = "{demos}"\n{body}\n{extra}'
+
+
+def test_the_plan_crosses_the_list_with_the_grid(tmp_path, pm_demos):
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, """
+[compose]
+steps = 512
+[grid]
+seed = [0, 1]
+"discover.lambda_i" = [0.0, 0.2]
+[[trials]]
+prior = "uniform"
+[[trials]]
+prior = "state"
+"""))
+    trials = load_plan(f)
+    assert len(trials) == 8
+    t = trials[0]
+    assert t.name == 'prior=uniform,seed=0,discover.lambda_i=0.0'
+    assert t.values["discover"]["prior"] == "uniform" and t.values["discover"]["lambda_i"] == 0.0
+    assert t.values["discover"]["seed"] == 0 and t.values["compose"]["seed"] == 0  # a bare key: every section
+    assert "lambda_i" not in t.values["compose"] and t.values["compose"]["steps"] == 512
+    assert os.path.isabs(t.values["discover"]["demos"])
+    assert len({t.name for t in trials}) == 8
+
+
+@pytest.mark.parametrize(("extra", "says"), [
+    ("[grid]\nout = ['a', 'b']\n", "'out' is set by the sweep"),
+    ("[grid]\nlambda = [0.1]\n", "has a key 'lambda'"),
+    ("[grid]\nseed = []\n", "non-empty list"),
+    ("[grid]\n\"compose.steps\" = [1]\n", "does not have"),
+    ("[grid]\nlambda_i = [-1.0]\n", "lambda_i"),
+    ("[[trials]]\nseed = 0\n[[trials]]\nseed = 0\n", "the same settings"),
+    ("[extra]\na = 1\n", "unknown table"),
+])
+def test_a_bad_sweep_file_is_refused_naming_the_key(tmp_path, pm_demos, extra, says):
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, extra))
+    with pytest.raises(ConfigError, match="sweep file") as exc:
+        load_plan(f)
+    assert says in str(exc.value)
+
+
+def test_flatten_and_the_summary_over_seeds():
+    row = flatten({"discover": {"coverage": 2, "per_skill_success": [1.0, 0.5], "env_id": "x",
+                                "success_matrix": [[1.0]], "env_kwargs": {"n": 2}}})
+    assert row == {"coverage": 2.0, "per_skill_success_0": 1.0, "per_skill_success_1": 0.5,
+                   "min_per_skill_success": 0.5}
+    both = flatten({"discover": {"coverage": 2}, "compose": {"hierarchical": {"success": 0.75}}})
+    assert both == {"discover.coverage": 2.0, "compose.hierarchical.success": 0.75}
+    trials = [Trial(name=f"lambda_i={lam},seed={s}", params={"lambda_i": lam, "seed": s}, values={"discover": {}})
+              for lam in (0.0, 0.2) for s in (0, 1)]
+    rows = [{"trial": t.name, **t.params, "status": "ok", "coverage": float(c)}
+            for t, c in zip(trials, (1, 2, 2, 2), strict=True)]
+    rows[3] = {"trial": trials[3].name, **trials[3].params, "status": "boom"}
+    s = summarize(trials, rows)
+    assert [x["lambda_i"] for x in s] == [0.0, 0.2]
+    assert s[0]["coverage_mean"] == 1.5 and s[0]["coverage_min"] == 1.0
+    assert abs(s[0]["coverage_std"] - 0.7071) < 1e-3
+    assert s[1]["failed"] == 1 and s[1]["coverage_mean"] == 2.0 and s[1]["coverage_std"] == 0.0
+
+
+def _hirl(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "hirl.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, timeout=600)
+
+
+def _rows(out):
+    with open(out / "results.csv") as f:
+        return {r["trial"]: r for r in csv.DictReader(f)}
+
+
+@pytest.mark.xdist_group("ray")
+def test_a_sweep_scores_as_its_trials_run_one_by_one(tmp_path, pm_demos):
+    """Two trials on a local Ray give the scores of the same runs made one by one; a third, whose demos are of
+    another env, fails and is reported while the others finish (exit code 1)."""
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, """
+[[trials]]
+seed = 0
+[[trials]]
+seed = 1
+[[trials]]
+seed = 2
+env = "hirl/MultiReacher-v0"
+"""))
+    r = _hirl("sweep", f, "--out", tmp_path / "sw", "--no-progress")
+    assert r.returncode == 1, r.stderr
+    assert "trial seed=2,env=hirl_MultiReacher-v0 failed" in r.stderr
+    rows = _rows(tmp_path / "sw")
+    assert [rows[n]["status"] for n in rows] == ["ok", "ok", rows["seed=2,env=hirl_MultiReacher-v0"]["status"]]
+    assert "observation_space" in rows["seed=2,env=hirl_MultiReacher-v0"]["status"]  # the trial's own error
+    for seed in (0, 1):
+        got = json.loads((tmp_path / "sw" / "trials" / f"seed={seed}" / "metrics.json").read_text())["discover"]
+        lib_dir = cmd_discover(load_plan_config(pm_demos, tmp_path / f"one_{seed}", seed))
+        want = OptionLibrary.load(lib_dir).metrics
+        for key in set(want) - {"train_wall_time_s"}:
+            assert got[key] == want[key], key
+        assert float(rows[f"seed={seed}"]["coverage"]) == want["coverage"]
+    with open(tmp_path / "sw" / "summary.csv") as fh:
+        groups = {g["env"]: g for g in csv.DictReader(fh)}  # over the seeds: the point mass's two, the failed one
+    assert (groups[""]["trials"], groups[""]["failed"]) == ("2", "0")
+    both = [float(rows[f"seed={s}"]["coverage"]) for s in (0, 1)]
+    assert float(groups[""]["coverage_mean"]) == sum(both) / 2
+    assert (groups["hirl/MultiReacher-v0"]["trials"], groups["hirl/MultiReacher-v0"]["failed"]) == ("1", "1")
+    assert (tmp_path / "sw" / "sweep.png").stat().st_size > 0
+    md = (tmp_path / "sw" / "results.md").read_text()
+    assert "| 2/2 |" in md and "| 0/1 |" in md
+
+
+def load_plan_config(demos, out, seed):
+    from hirl.config import DiscoverConfig
+
+    return DiscoverConfig(demos=demos, out=out, seed=seed, progress=False, **SMALL)
+
+
+@pytest.mark.xdist_group("ray")
+def test_a_killed_sweep_resumes_and_finishes(tmp_path, pm_demos):
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, "[grid]\nseed = [0, 1]\n").replace("2048", "4096"))
+    out = tmp_path / "sw"
+    proc = subprocess.Popen([sys.executable, "-m", "hirl.cli", "sweep", str(f), "--out", str(out), "--no-progress"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = out / "trials" / "seed=0" / "discover" / "checkpoint.pt"
+    deadline = time.time() + 300
+    while not ckpt.exists():
+        assert proc.poll() is None and time.time() < deadline, "the sweep ended before its first checkpoint"
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "results.csv").exists()
+    r = _hirl("sweep", f, "--out", out, "--no-progress")
+    assert r.returncode == 2 and "--resume" in r.stderr  # not over a sweep by accident
+    changed = _sweep_file(tmp_path / "s2.toml", f.read_text().replace("4096", "3072"))
+    r = _hirl("sweep", changed, "--out", out, "--resume", "--no-progress")
+    assert r.returncode == 2 and "discover.steps" in r.stderr, r.stderr
+    r = _hirl("sweep", f, "--out", out, "--resume", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    rows = _rows(out)
+    assert [rows[n]["status"] for n in ("seed=0", "seed=1")] == ["ok", "ok"]
+    assert all(float(rows[n]["train_env_steps"]) == 4096 for n in rows)
+    rows0 = collect(out, load_plan(f), {})
+    assert [r["status"] for r in rows0] == ["ok", "ok"]
+
+
+def test_every_hirl_error_survives_pickling():
+    """A trial's error travels from its Ray worker to the driver pickled."""
+    import pickle
+
+    from hirl import errors
+
+    made = [errors.DemoFileError("d.hdf5", "no skill labels", demo="demo_0", key="skill", fix="re-make it"),
+            *(cls("msg") for cls in (errors.HirlError, errors.ConfigError, errors.CheckpointError,
+                                     errors.NonFiniteError, errors.Interrupted))]
+    for e in made:
+        again = pickle.loads(pickle.dumps(e))
+        assert type(again) is type(e) and str(again) == str(e)
