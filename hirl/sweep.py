@@ -12,6 +12,7 @@ A sweep file names the trials' settings::
     seed = [0, 1, 2]           # that has it
     lambda_i = [0.0, 0.2]
     # [[trials]]               # and/or a list, each crossed with the grid
+    # label = "paper"          # (optional) names the entry in the tables
     # prior = "uniform"
 
 Each trial is a normal output directory (``OUT/trials/NAME/discover``, ``.../compose``), scorable with ``hirl
@@ -132,10 +133,15 @@ def load_plan(path: Path) -> list[Trial]:
     for entry, combo in itertools.product(listed, itertools.product(*grid.values())):
         params = {**entry, **dict(zip(grid, combo, strict=True))}
         values = {s: dict(v) for s, v in base.items()}
+        if "label" in params and not isinstance(params["label"], str):
+            raise ConfigError(f"{src}: label: a text that names a [[trials]] entry, got {params['label']!r}")
         for key, v in params.items():
+            if key == "label":  # names the entry (a column of the tables), sets nothing
+                continue
             for s, k in _target(key, sections, src):
                 values[s][k] = v
-        name = ",".join(f"{k}={_fmt(v)}" for k, v in params.items()).replace("/", "_").replace(" ", "") or "base"
+        name = ",".join(_fmt(v) if k == "label" else f"{k}={_fmt(v)}" for k, v in params.items())
+        name = name.replace("/", "_").replace(" ", "") or "base"
         if any(t.name == name for t in trials):
             raise ConfigError(f"{src}: two trials have the same settings ({name}); make each one different")
         values = {s: _absolute(s, v) for s, v in values.items()}
@@ -335,6 +341,8 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial]) -> dict[str, 
 
     env_vars = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                 "OPENBLAS_NUM_THREADS": "1", "RAY_USAGE_STATS_ENABLED": "0"}
+    if "PYTHONPATH" in os.environ:  # the trials import the hirl this process imports
+        env_vars["PYTHONPATH"] = os.environ["PYTHONPATH"]
     local = cfg.address is None
     cores = os.cpu_count() or 1
     try:
@@ -342,6 +350,10 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial]) -> dict[str, 
                  log_to_driver=False, logging_level=logging.ERROR, runtime_env={"env_vars": env_vars})
     except (ConnectionError, ValueError, RuntimeError) as exc:
         raise HirlError(f"--address {cfg.address}: cannot connect to a Ray cluster there ({exc})") from None
+    import signal
+
+    # SIGTERM stops the sweep as Ctrl-C does (Tune saves its state); Ray's own handler would end the process
+    signal.signal(signal.SIGTERM, lambda *_: os.kill(os.getpid(), signal.SIGINT))
     try:
         concurrent = cfg.concurrent or (cores if local else max(1, int(ray.cluster_resources().get("CPU", 1))))
         fn = tune.with_resources(tune.with_parameters(_trainable, trials={t.name: t for t in trials}, out=str(out)),
