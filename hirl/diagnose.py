@@ -10,7 +10,8 @@ run scored itself, are the env's):
   entropy is over half of log K. The intentions then differ in ways the demos do not: the intention cost
   was met by behaviour the demos never show, not by the demos' skills.
 - **an intention the demos do not use**: the labelling of the demos (the run's segmentation, or argmax
-  p(i|s,a) per pair) gives it under a quarter of its fair share 1/K.
+  p(i|s,a) per pair) gives it under a quarter of its fair share 1/K (the intentions the E-step merged into
+  others, ``--merge-threshold``, are left out: the demos were meant to use fewer).
 - **intentions that overlap in behaviour** (where the run scored itself): one intention succeeds at several
   skills (it does the whole task, not one option of it), or two succeed at the same skill while another
   skill has none that succeeds at it.
@@ -45,6 +46,12 @@ def posterior_entropy(posterior: Any, obs: np.ndarray, actions: np.ndarray) -> f
     return float(-(logp.exp() * logp).sum(-1).mean())
 
 
+def merged_away(library: Any) -> set[int]:
+    """The intentions the run's E-step merged into another (all of each merged group but its first)."""
+    text = (library.history.get("segment_stats") or {}).get("estep/merged") or ""
+    return {int(i) for g in text.split(",") if g.strip() for i in g.strip().split("+")[1:]}
+
+
 def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -> list[str]:
     """The warnings of the module docstring for a categorical ``library`` trained on ``demos`` (``labels``:
     the run's own labelling of the demo pairs; default argmax p(i|s,a) per pair). Empty when all is well or
@@ -70,7 +77,8 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
         labels = (library.segment(demos.obs, demos.actions, demos.episode, switch_cost=cost) if by_episode
                   else library.segment(demos.obs, demos.actions))
     share = np.bincount(np.asarray(labels, int), minlength=k)[:k] / max(1, len(labels))
-    unused = [i for i in range(k) if share[i] < UNUSED_SHARE / k]
+    gone = merged_away(library)  # the E-step merged these into others on purpose (more intentions than skills)
+    unused = [i for i in range(k) if share[i] < UNUSED_SHARE / k and i not in gone]
     if unused:
         out.append(f"intention(s) {unused} label {', '.join(f'{share[i]:.1%}' for i in unused)} of the demo pairs "
                    f"(a fair share is {1 / k:.0%}): the demos' skills are split over fewer intentions")

@@ -13,6 +13,10 @@
 - Segmentation: argmax p(i|s,a) on the demonstration pairs vs their hidden labels: NMI and
   Hungarian-matched accuracy (continuous intentions: k-means of the posterior mean into as many groups
   as skills).
+- **Effective K** (categorical intentions, no labels read): the intentions the library's own labelling of
+  the demos uses (at least ``MIN_SHARE`` of the pairs), with those that act alike merged: two used
+  intentions whose mean actions on the demo states of both differ by less than ``ALIKE`` of the demo
+  actions' variance count as one. With more intentions than skills it says how many were found.
 """
 
 from __future__ import annotations
@@ -144,8 +148,10 @@ def segmentation_scores(library: OptionLibrary, obs: np.ndarray, actions: np.nda
         if mode == "switches":
             out["median_boundary_error"] = boundary_error(pred, labels, episode)
     else:
+        pred = pair
         out.update({"segmentation_nmi": out["pair_nmi"], "segmentation_accuracy": out["pair_accuracy"],
                     "segmentation_by": "pairs"})
+    out.update(effective_intentions(library, obs, actions, pred))
     return out
 
 
@@ -183,6 +189,40 @@ def match_intentions(success: np.ndarray, norm_return: np.ndarray, *, episodes: 
     gain = success + eps * np.clip(norm_return, 0.0, 1.0)
     rows, cols = linear_sum_assignment(-gain)
     return {int(k): int(p) for p, k in zip(rows, cols, strict=True)}
+
+MIN_SHARE = 0.05
+"""An intention labelling less than this share of the demo pairs is not counted as used."""
+ALIKE = 0.1
+"""Two intentions whose mean actions differ by less than this share of the demo actions' variance act alike."""
+
+
+def effective_intentions(library: OptionLibrary, obs: np.ndarray, actions: np.ndarray,
+                         labels: np.ndarray) -> dict[str, Any]:
+    """The effective number of intentions (module docstring) from a labelling of the demo pairs; also the
+    intentions used and the groups of used intentions merged as alike."""
+    k = library.num_options
+    share = np.bincount(labels, minlength=k) / max(1, len(labels))
+    used = [i for i in range(k) if share[i] >= MIN_SHARE]
+    var = float(np.asarray(actions, np.float64).var(0).sum()) + 1e-12
+    means = {i: library.act_codes(obs, np.tile(library.intention.encode(i), (len(obs), 1))) for i in used}
+    group = {i: i for i in used}
+
+    def root(i: int) -> int:
+        while group[i] != i:
+            i = group[i]
+        return i
+
+    for a in used:
+        for b in used:
+            if a < b:
+                both = (labels == a) | (labels == b)
+                if float(((means[a][both] - means[b][both]) ** 2).sum(-1).mean()) / var < ALIKE:
+                    group[root(b)] = root(a)
+    groups: dict[int, list[int]] = {}
+    for i in used:
+        groups.setdefault(root(i), []).append(i)
+    return {"effective_k": len(groups), "intentions_used": used,
+            "merged_intentions": [g for g in groups.values() if len(g) > 1]}
 
 
 def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
@@ -254,4 +294,8 @@ def format_table(m: dict[str, Any]) -> str:
         lines.append(f"segmentation of the demos ({by}): NMI {m['segmentation_nmi']:.2f}, "
                      f"matched accuracy {m['segmentation_accuracy']:.2f}"
                      + (f"   per pair by p(i|s,a): NMI {m['pair_nmi']:.2f}" if "pair_nmi" in m else ""))
+    if "effective_k" in m:
+        merged = "; ".join("+".join(map(str, g)) for g in m["merged_intentions"]) or "none"
+        lines.append(f"effective K {m['effective_k']} of {len(m['intentions'])}: the demos' labelling uses "
+                     f"intentions {m['intentions_used']}; merged as alike: {merged}")
     return "\n".join(lines)

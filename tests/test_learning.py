@@ -122,3 +122,25 @@ def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
     assert m["segmentation_nmi"] >= 0.9, m["segmentation_nmi"]
     lib.save_metrics(m)
     assert split_warnings(lib, demos) == []
+
+
+@pytest.mark.timeout(900)
+def test_more_intentions_than_skills_find_the_number_of_skills(pm_demos, tmp_path):
+    """K = 4 intentions for the point mass's 2 goals, every other setting at its default, 30k env steps: the
+    E-step merges the intentions that split one goal, so the demos use 2, and the evaluation counts 2 effective
+    intentions that cover both goals. Measured at seed 0: coverage 2/2 at 1.00 per goal; with the merge off
+    (merge_threshold 0), the demos use all 4. The 3-goal point mass with K = 6, 40k steps: effective K 3,
+    coverage 3/3 at 1.00 (seed 0)."""
+    from hirl.diagnose import split_warnings
+
+    cfg = DiscoverConfig(demos=pm_demos, out=tmp_path / "k4", intentions=4, steps=30_000, seed=0, progress=False,
+                         eval_episodes=0)
+    demos = load_demos(pm_demos)
+    gan = IntentionGAN(config=cfg, demos=demos).learn()
+    assert gan.segment_stats["estep/intentions_used"] == 2, gan.segment_stats
+    lib = gan.to_library()
+    m = score(lib, episodes=20, demos=demos)
+    assert m["effective_k"] == 2 and len(m["intentions_used"]) == 2, m
+    assert m["coverage"] == 2 and min(m["per_skill_success"]) >= 0.9, m["success_matrix"]
+    lib.save_metrics(m)
+    assert split_warnings(lib, demos) == []

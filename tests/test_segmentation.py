@@ -59,6 +59,20 @@ def test_estep_finds_the_skills_without_their_labels(which, request):
         np.testing.assert_array_equal(again.labels, seg.labels)
 
 
+def test_more_intentions_than_skills_merge_to_the_skills(alike):
+    """K = 4 for 2 skills: the E-step splits each skill over two intentions, and the merge joins each pair back
+    (each intention's policy explains its twin's held-out episodes as well as the twin's own); without the
+    merge (threshold 0), all four intentions stay in use."""
+    d = alike
+    seg = infer_intentions(d.obs, d.actions, d.episode, 4, seed=0, fit_steps=150, merge_threshold=1.0)
+    used = np.unique(seg.labels)
+    assert len(used) == 2 and nmi(d.labels, seg.labels) > 0.95
+    assert {g[0] for g in seg.merged} <= set(used.tolist())  # each group merged into its first
+    assert {i for g in seg.merged for i in g} | set(used.tolist()) == {0, 1, 2, 3}
+    plain = infer_intentions(d.obs, d.actions, d.episode, 4, seed=0, fit_steps=150)
+    assert len(np.unique(plain.labels)) == 4 and plain.merged == []
+
+
 @pytest.mark.parametrize("env_id, env_kwargs, episodes", [
     ("hirl/PointMass-v0", {"start": "staged"}, 40),  # home -> goal 0 -> goal 1
     ("hirl/GripperPusher-v0", {"carry_height": [0.01, 0.11], "carry_steps": 30}, 24),  # grasp, then push

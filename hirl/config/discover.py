@@ -121,6 +121,10 @@ class DiscoverSettings:
     another option's skill. 0 = off, the default (docs/results.md: what it did on the gripper-pusher)."""
     switch_cost: float = 20.0
     """--segment switches: nats a switch of intention costs inside one demo in the Viterbi E-step."""
+    merge_threshold: float = 1.0
+    """--segment episodes: after the E-step, merge two intentions whose policies are interchangeable on each
+    other's held-out demo episodes (log-likelihood lost either way below this, in nats per pair and action
+    dimension), so that with more intentions than skills the demos use the effective number; 0: no merging."""
     bc_coef: float = 0.5
     """Weight of a behaviour-cloning term in the generator's actor loss (0 = off: the paper's method). Every
     gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
@@ -167,6 +171,7 @@ class DiscoverSettings:
         need(self.option_networks != "separate" or (not self.continuous and self.generator != "sac"),
              "option_networks", "separate networks need categorical intentions and ppo or trpo")
         need(self.switch_cost >= 0, "switch_cost", f"must be >= 0, got {self.switch_cost}")
+        need(self.merge_threshold >= 0, "merge_threshold", f"must be >= 0, got {self.merge_threshold}")
         need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
         need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
              f"{self.reward_form!r}")

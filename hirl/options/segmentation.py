@@ -11,6 +11,11 @@ demo file still says which pairs follow each other within one demo, and that is 
   for the episodes) is fitted to the pairs of its episodes, and every episode moves to the intention whose
   policy gives its actions the highest log-likelihood, until no episode moves. Restarts from random episode
   labellings are scored by the log-likelihood of fresh fits, so the best labelling wins on its own terms.
+  Then, with ``merge_threshold`` > 0, intentions that are one skill split in two are merged: each
+  intention's policy is fitted on half of its episodes, and two intentions whose policies explain each
+  other's held-out episodes as well as their own (less than ``merge_threshold`` nats lost per pair and
+  action dimension, whichever way round) become one, the cheapest pair first, until no pair is that close.
+  With more intentions than skills, the demos end up labelled with the effective number of intentions.
 - **segments with switches** (``switches=True``, demos that chain skills in one trajectory): hard EM where
   the E-step is a Viterbi path per episode through the per-pair log-likelihoods with a sticky transition (a
   switch costs ``switch_cost`` nats). Each option is a linear policy fitted in closed form (so a fit is
@@ -49,6 +54,8 @@ class Segmentation:
     restart_scores: list[float] = field(default_factory=list)
     """The score of every start, the best kept: fresh-fit log-likelihood (one intention per episode, the first
     the k-means start) or the Viterbi objective (segments with switches, the first the equal parts)."""
+    merged: list[list[int]] = field(default_factory=list)
+    """The groups of intentions merged after the E-step (each into its first), e.g. [[0, 3], [1, 2, 5]]."""
 
     def __post_init__(self) -> None:
         if self.labels.ndim != 1:
@@ -106,12 +113,13 @@ class EStep:
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
-                 restarts: int = 0):
+                 restarts: int = 0, merge_threshold: float = 0.0):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         self.k, self.seed = int(k), int(seed)
         self.hidden, self.fit_steps, self.batch = int(hidden), int(fit_steps), int(batch)
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
+        self.merge_threshold = float(merge_threshold)
         self.bounds = episode_bounds(np.asarray(episode))
         mean, std = obs.mean(0), obs.std(0) + 1e-3
         self.x = torch.as_tensor((obs - mean) / std, dtype=torch.float32)
@@ -147,14 +155,8 @@ class EStep:
         """``fit_steps`` Adam steps of each intention's BC policy on the pairs labelled with it."""
         for j, (model, opt) in enumerate(zip(models, opts, strict=True)):
             idx = np.flatnonzero(labels == j)
-            if len(idx) == 0:
-                continue
-            for _ in range(self.fit_steps):
-                b = torch.as_tensor(self.rng.choice(idx, size=min(self.batch, len(idx))))
-                loss = -model.log_prob(self.x[b], self.a[b]).mean()
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
+            if len(idx):
+                self._fit_one(model, opt, idx)
 
     @torch.no_grad()
     def pair_log_likelihood(self, models: list[_OptionBC]) -> np.ndarray:
@@ -221,7 +223,73 @@ class EStep:
             if best is None or sc > best[0]:
                 best = (sc, labels, iters)
         assert best is not None
-        return Segmentation(labels=best[1], log_likelihood=best[0], iterations=best[2], restart_scores=scores)
+        labels, merged = (self.merge(best[1]) if self.merge_threshold > 0 else (best[1], []))
+        return Segmentation(labels=labels, log_likelihood=best[0], iterations=best[2], restart_scores=scores,
+                            merged=merged)
+
+    # -- merging ---------------------------------------------------------------------------------------------------
+    def merge_costs(self, labels: np.ndarray, held: np.ndarray, models: dict[int, _OptionBC]) -> dict[tuple[int, int],
+                                                                                                        float]:
+        """{(i, j): the nats per pair and action dimension lost when i's policy explains j's held-out pairs
+        instead of j's own, or j's explains i's, whichever loses less (one policy that does the other's work
+        can replace it)}."""
+        ll = {j: m.log_prob(self.x, self.a).detach().numpy() for j, m in models.items()}
+        dims = self.a.shape[1]
+        own = {j: ll[j][held & (labels == j)].mean() for j in models}
+        costs = {}
+        for i in models:
+            for j in models:
+                if i < j:
+                    lose_j = own[j] - ll[i][held & (labels == j)].mean()
+                    lose_i = own[i] - ll[j][held & (labels == i)].mean()
+                    costs[(i, j)] = float(min(lose_i, lose_j)) / dims
+        return costs
+
+    def merge(self, labels: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+        """Merge the intentions that are interchangeable on each other's held-out episodes (module docstring);
+        the labels and the groups merged."""
+        labels = labels.copy()
+        held = np.zeros(len(labels), bool)  # every other episode of each intention is held out
+        seen: dict[int, int] = {}
+        for s, e in self.bounds:
+            j = int(labels[s])
+            held[s:e] = seen.get(j, 0) % 2 == 1
+            seen[j] = seen.get(j, 0) + 1
+        groups = {j: [j] for j in np.unique(labels).tolist() if ((labels == j) & held).any() and seen[j] >= 2}
+
+        def fitted(j: int) -> _OptionBC:  # on the intention's other half, with score()'s budget
+            m = _OptionBC(self.x.shape[1], self.a.shape[1], self.hidden)
+            opt = torch.optim.Adam(m.parameters(), lr=1e-3)
+            for _ in range(3):
+                self._fit_one(m, opt, np.flatnonzero(~held & (labels == j)))
+            return m
+
+        models = {j: fitted(j) for j in groups}
+        for j in np.unique(labels).tolist():  # one episode cannot be held out: it goes where it is best explained
+            if j not in groups and models:
+                ll = {i: m.log_prob(self.x[labels == j], self.a[labels == j]).sum().item() for i, m in models.items()}
+                best = max(ll, key=lambda i: ll[i])
+                labels[labels == j] = best
+                groups[best].append(j)
+        while len(models) > 1:
+            costs = self.merge_costs(labels, held, models)
+            (i, j), cost = min(costs.items(), key=lambda kv: kv[1])
+            if cost >= self.merge_threshold:
+                break
+            labels[labels == j] = i
+            groups[i] += groups.pop(j)
+            del models[j]
+            models[i] = fitted(i)
+        return labels, [sorted(g) for g in groups.values() if len(g) > 1]
+
+    def _fit_one(self, model: _OptionBC, opt: torch.optim.Optimizer, idx: np.ndarray) -> None:
+        """``fit_steps`` Adam steps of one BC policy on the pairs ``idx``."""
+        for _ in range(self.fit_steps):
+            b = torch.as_tensor(self.rng.choice(idx, size=min(self.batch, len(idx))))
+            loss = -model.log_prob(self.x[b], self.a[b]).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
 
 
 @dataclass(frozen=True)
@@ -367,6 +435,7 @@ def infer_intentions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, 
     """Label every demo pair with one of ``k`` intentions: one per demo episode (:class:`EStep`), or
     segments with switches inside each demo (:class:`ChainEStep`). No hidden label is read."""
     if switches:
+        kwargs.pop("merge_threshold", None)
         return ChainEStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]
     kwargs.pop("switch_cost", None)
     return EStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]

@@ -55,9 +55,12 @@ class DemoStructure:
 
             seg = infer_intentions(self.demos.obs, self.demos.actions, self.demos.episode,
                                    self.space.num_intentions, seed=c.seed, switches=mode == "switches",
-                                   switch_cost=c.switch_cost)
+                                   switch_cost=c.switch_cost, merge_threshold=c.merge_threshold)
             self.segment_labels = seg.labels
-            stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations)})
+            stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
+                          "estep/intentions_used": float(len(np.unique(seg.labels)))})
+            if seg.merged:  # e.g. "0+3, 1+2+5": the intentions merged into the first of each group
+                stats["estep/merged"] = ", ".join("+".join(map(str, g)) for g in seg.merged)  # type: ignore[assignment]
         elif mode == "gmm":
             from hirl.options.warmstart import gmm_segments
 
