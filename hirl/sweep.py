@@ -12,7 +12,7 @@ A sweep file names the trials' settings::
     seed = [0, 1, 2]           # that has it
     lambda_i = [0.0, 0.2]
     # [[trials]]               # and/or a list, each crossed with the grid
-    # label = "paper"          # (optional) names the entry in the tables
+    # label = "paper"          # (optional) names the entry (its trials: paper,seed=0, ...)
     # prior = "uniform"
 
 Each trial is a normal output directory (``OUT/trials/NAME/discover``, ``.../compose``), scorable with ``hirl
@@ -140,7 +140,9 @@ def load_plan(path: Path) -> list[Trial]:
                 continue
             for s, k in _target(key, sections, src):
                 values[s][k] = v
-        name = ",".join(_fmt(v) if k == "label" else f"{k}={_fmt(v)}" for k, v in params.items())
+        # a label stands for its entry's keys in the name
+        shown = {**({"label": entry["label"]} if "label" in entry else entry), **dict(zip(grid, combo, strict=True))}
+        name = ",".join(_fmt(v) if k == "label" else f"{k}={_fmt(v)}" for k, v in shown.items())
         name = name.replace("/", "_").replace(" ", "") or "base"
         if any(t.name == name for t in trials):
             raise ConfigError(f"{src}: two trials have the same settings ({name}); make each one different")

@@ -47,7 +47,7 @@ prior = "state"
     trials = load_plan(f)
     assert len(trials) == 8
     t = trials[0]
-    assert t.name == "paper,prior=uniform,seed=0,discover.lambda_i=0.0" and t.params["label"] == "paper"
+    assert t.name == "paper,seed=0,discover.lambda_i=0.0" and t.params["label"] == "paper"
     assert t.values["discover"]["prior"] == "uniform" and t.values["discover"]["lambda_i"] == 0.0
     assert t.values["discover"]["seed"] == 0 and t.values["compose"]["seed"] == 0  # a bare key: every section
     assert "lambda_i" not in t.values["compose"] and t.values["compose"]["steps"] == 512

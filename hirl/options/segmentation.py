@@ -223,7 +223,8 @@ class EStep:
             if best is None or sc > best[0]:
                 best = (sc, labels, iters)
         assert best is not None
-        labels, merged = (self.merge(best[1]) if self.merge_threshold > 0 else (best[1], []))
+        with torch.random.fork_rng():  # the merge's fits leave torch's random state as the E-step left it
+            labels, merged = (self.merge(best[1]) if self.merge_threshold > 0 else (best[1], []))
         return Segmentation(labels=labels, log_likelihood=best[0], iterations=best[2], restart_scores=scores,
                             merged=merged)
 
