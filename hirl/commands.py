@@ -206,7 +206,8 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     m = lib.metrics
     if m:
         _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "
-             f"segmentation NMI {m.get('segmentation_nmi', float('nan')):.2f}")
+             f"segmentation NMI {m.get('segmentation_nmi', float('nan')):.2f}"
+             + (f", effective K {m['effective_k']} of {cfg.intentions}" if "effective_k" in m else ""))
     warnings = split_warnings(lib, demos)
     for w in warnings:
         _say(f"warning: the split looks incomplete: {w}")

@@ -23,7 +23,7 @@ def test_a_resume_refuses_what_would_change_the_run(tmp_path, pm_demos, demo_fil
     from hirl.errors import CheckpointError, ConfigError
 
     demos = load_demos(pm_demos)
-    IntentionGAN(config=default_config(tmp_path, pm_demos, steps=512, lambda_i=0.2), demos=demos).learn()
+    IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1024, lambda_i=0.2), demos=demos).learn()
     for change, key in (({"lambda_i": 0.0}, "lambda_i"), ({"prior": "uniform"}, "prior"), ({"seed": 3}, "seed")):
         cfg = default_config(tmp_path, pm_demos, steps=1024, **{"lambda_i": 0.2, **change})
         gan = IntentionGAN(config=cfg, demos=demos)
@@ -35,9 +35,12 @@ def test_a_resume_refuses_what_would_change_the_run(tmp_path, pm_demos, demo_fil
                      demos=other).learn(resume=True)
     with pytest.raises(ConfigError, match="past --steps 256"):
         IntentionGAN(config=default_config(tmp_path, pm_demos, steps=256, lambda_i=0.2), demos=demos).learn(resume=True)
-    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1024, lambda_i=0.2),
+    # a run that finished a rollout past its --steps (e.g. stopped while scoring) resumes with the same --steps
+    at = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1000, lambda_i=0.2), demos=demos)
+    assert at.learn(resume=True).learner.num_timesteps == 1024
+    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1536, lambda_i=0.2),
                        demos=demos).learn(resume=True)
-    assert gan.learner.num_timesteps >= 1024
+    assert gan.learner.num_timesteps >= 1536
 
 
 def _changed(value: typing.Any, hint: typing.Any) -> typing.Any:

@@ -231,7 +231,9 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
             self.load_checkpoint(self.checkpoint_path)
         done = self.learner.num_timesteps
-        if resume and c.steps < done:
+        # the learner trains in whole rollouts, so a finished run may be up to one rollout past its --steps
+        chunk = c.n_envs * (c.n_steps if c.generator in ("ppo", "trpo") else 1)
+        if resume and done >= c.steps + chunk:
             raise ConfigError(f"steps: the checkpoint {self.checkpoint_path} is at {done} env steps, past --steps "
                               f"{c.steps}; pass --steps {done} to score it as it is, or more to train on")
         if not resume and done == 0:
