@@ -300,6 +300,9 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
                 raise HirlError(f"compose {out}: the flat baseline's process failed (exit code {flat_proc.exitcode}; "
                                 f"its message is above); --resume continues from its last checkpoint")
             agents["flat"] = Agent.load(out / "flat")
+            if (out / _SWITCH_FILE).exists():  # the flat process scored the manual switch after its own training
+                summary["manual_switch"] = json.loads((out / _SWITCH_FILE).read_text())
+                (out / _SWITCH_FILE).unlink()
     finally:
         if flat_proc is not None and flat_proc.is_alive():
             flat_proc.terminate()
@@ -308,8 +311,9 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
         summary[kind] = {**agent.metrics, "env_steps": agent.training["env_steps"],
                          "wall_time": agent.training["wall_time"]}
     if cfg.eval_episodes:
-        summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
-                                                         progress=cfg.progress)
+        if "manual_switch" not in summary:
+            summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
+                                                             progress=cfg.progress)
         if lib.prior is not None:
             from hirl.switching import learned_switch
 
@@ -334,11 +338,20 @@ def _train_kind(cfg: ComposeConfig, kind: str, lib: OptionLibrary, env_id: str, 
     return agent
 
 
+_SWITCH_FILE = "manual_switch.json"
+"""Where the flat baseline's process leaves the manual switch's scores for ``compose`` (removed once read)."""
+
+
 def _flat_in_own_process(cfg: ComposeConfig) -> None:
-    """The flat baseline of ``compose(cfg)``, trained, saved and scored (a spawned process's entry point)."""
+    """The flat baseline of ``compose(cfg)``, trained, saved and scored, then the manual switch scored on the
+    same episodes as in ``compose`` (so both cores work while the hierarchical agent is scored): a spawned
+    process's entry point."""
     torch.set_num_threads(cfg.torch_threads)
     lib, env_id, kw = load_library_for(cfg)
     _train_kind(cfg, "flat", lib, env_id, kw, position=1)
+    if cfg.eval_episodes:
+        switch = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw, progress=cfg.progress)
+        atomic_write_bytes(cfg.out / _SWITCH_FILE, json.dumps(switch).encode())
 
 
 def _start_flat_beside(cfg: ComposeConfig) -> Any:

@@ -249,8 +249,8 @@ def test_unsafe_or_broken_agent_files_are_refused(pm_library, tmp_path):
 
 
 def test_flat_baseline_beside_is_the_agent_trained_after(pm_library, tmp_path):
-    """--flat-baseline trains flat PPO in its own process beside the hierarchical agent: the same agents and
-    scores as training them one after the other."""
+    """--flat-baseline trains flat PPO in its own process beside the hierarchical agent, then scores the manual
+    switch there: the same agents and scores as training them one after the other."""
     base = {"library": pm_library, "steps": 1_500, "option_steps": 5, "n_steps": 32, "eval_episodes": 4,
             "flat_baseline": True, "progress": False}
     beside = compose(ComposeConfig(out=tmp_path / "beside", parallel=True, **base))
@@ -259,4 +259,8 @@ def test_flat_baseline_beside_is_the_agent_trained_after(pm_library, tmp_path):
         a, b = beside[kind].policy.state_dict(), after[kind].policy.state_dict()
         assert all(torch.equal(a[k], b[k]) for k in a), kind
         assert beside[kind].metrics == after[kind].metrics, kind
-    assert json.loads((tmp_path / "beside" / "summary.json").read_text())["flat"]["env_steps"] >= 1_500
+    sums = [json.loads((tmp_path / d / "summary.json").read_text()) for d in ("beside", "after")]
+    assert sums[0]["flat"]["env_steps"] >= 1_500
+    # the manual switch, scored in the flat process beside, scores as in this one
+    assert sums[0]["manual_switch"] == sums[1]["manual_switch"] and "manual_switch_success" in sums[0]["manual_switch"]
+    assert not (tmp_path / "beside" / "manual_switch.json").exists()
