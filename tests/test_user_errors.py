@@ -79,7 +79,7 @@ def libraries(bad, pm_demos):
     """A real (tiny) option library, and copies whose library.json names an unknown env or a malformed field."""
     d, files = bad
     out = d / "trained"
-    assert main(["discover", "--demos", str(pm_demos), "--out", str(out), "--steps", "256", "--n-steps", "128",
+    assert main(["discover", "--demos", str(pm_demos), "--out", str(out), "--steps", "512", "--n-steps", "128",
                  "--batch-size", "64", "--eval-episodes", "0", "--no-progress", "--bc-steps", "0"]) == 0
     for name, edit in (("lib_env", lambda m: m.update(env_id="hirl/Nope-v0")),
                        ("lib_field", lambda m: m.update(intention="two")),
@@ -163,7 +163,7 @@ def _cases(f: dict[str, str], out: str) -> list[tuple[str, list[str], str]]:
         ("compose: no library", ["compose", f"{out}/none", "--out", f"{out}/c"], "library"),
         ("report: no library", ["report", f"{out}/none", "--out", f"{out}/r"], "library"),
         ("discover: library exists", ["discover", "--demos", pm, "--out", f["trained"], "--steps", "256"], "--force"),
-        ("resume: a changed K", ["discover", "--demos", pm, "--out", f["trained"], "--steps", "512", "--resume",
+        ("resume: a changed K", ["discover", "--demos", pm, "--out", f["trained"], "--steps", "1024", "--resume",
                                  "--intentions", "3", "--n-steps", "128", "--batch-size", "64"], "intentions"),
         ("resume: below done", ["discover", "--demos", pm, "--out", f["trained"], "--steps", "128", "--resume",
                                 "--n-steps", "128", "--batch-size", "64", "--bc-steps", "0"], "steps"),
