@@ -60,6 +60,10 @@ def bad(pm_demos, tmp_path_factory):
     files["cfg_type"] = str(d / "cfg.json")
     (d / "cfg_unknown.toml").write_text("lambda = 0.3\n")
     files["cfg_unknown"] = str(d / "cfg_unknown.toml")
+    (d / "sweep_key.toml").write_text(f'[discover]\ndemos = "{pm_demos}"\n[grid]\nlambda = [0.1, 0.2]\n')
+    files["sweep_key"] = str(d / "sweep_key.toml")
+    (d / "sweep_out.toml").write_text(f'[discover]\ndemos = "{pm_demos}"\nout = "elsewhere"\n')
+    files["sweep_out"] = str(d / "sweep_out.toml")
     (d / "broken.toml").write_text("lambda_i = \n")
     files["cfg_broken"] = str(d / "broken.toml")
     # option libraries that are not: an empty folder, broken JSON, a foreign env, a wrong field type
@@ -152,6 +156,9 @@ def _cases(f: dict[str, str], out: str) -> list[tuple[str, list[str], str]]:
         ("config not TOML", ["discover", "--config", f["cfg_broken"], "--demos", pm, "--out", out], "TOML"),
         ("config missing", ["discover", "--config", f"{out}/none.toml", "--demos", pm, "--out", out], "no such"),
         ("config without file", ["discover", "--demos", pm, "--out", out, "--config"], "--config"),
+        ("sweep: no such file", ["sweep", f"{out}/none.toml", "--out", f"{out}/sw"], "no such file"),
+        ("sweep: an unknown key in the grid", ["sweep", f["sweep_key"], "--out", f"{out}/sw"], "'lambda'"),
+        ("sweep: a run option in the file", ["sweep", f["sweep_out"], "--out", f"{out}/sw"], "set by the sweep"),
         ("evaluate: no library", ["evaluate", f"{out}/none"], "library"),
         ("evaluate: empty folder", ["evaluate", f["empty_lib"]], "library"),
         ("evaluate: broken library.json", ["evaluate", f["lib_json"]], "library.json"),
