@@ -323,8 +323,10 @@ def _refuse_changed_plan(old: dict[str, Any], new: dict[str, Any], where: Path) 
     names_old = [t["name"] for t in old["trials"]]
     names_new = [t["name"] for t in new["trials"]]
     if names_old != names_new:
-        raise HirlError(f"--resume: the sweep file gives other trials than the sweep in {where.parent} "
-                        f"({len(names_new)} vs {len(names_old)}); use its own file ({old['sweep_file']}) or --force")
+        first = next((f"{a!r} planned, {b!r} asked" for a, b in zip(names_old, names_new, strict=False) if a != b),
+                     f"{len(names_old)} trials planned, {len(names_new)} asked")
+        raise HirlError(f"--resume: the sweep file gives other trials than the sweep in {where.parent} ({first}); "
+                        f"use its own file ({old['sweep_file']}) or --force")
     for a, b in zip(old["trials"], new["trials"], strict=True):
         for s in sorted(set(a["values"]) | set(b["values"])):
             va, vb = a["values"].get(s, {}), b["values"].get(s, {})

@@ -183,3 +183,19 @@ def test_every_hirl_error_survives_pickling():
     for e in made:
         again = pickle.loads(pickle.dumps(e))
         assert type(again) is type(e) and str(again) == str(e)
+
+
+def test_a_resume_with_other_trials_names_the_first_that_differs(tmp_path, pm_demos):
+    from hirl.errors import HirlError
+    from hirl.sweep import _refuse_changed_plan
+
+    def plan(grid):
+        trials = load_plan(_sweep_file(tmp_path / "p.toml", _toml(pm_demos, grid)))
+        return json.loads(json.dumps({"sweep_file": "p.toml", "trials": [t.__dict__ for t in trials]}, default=str))
+
+    old = plan("[grid]\nseed = [0, 1]\n")
+    _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1]\n"), tmp_path / "sweep.json")  # the same: accepted
+    with pytest.raises(HirlError, match="'seed=1' planned, 'seed=2' asked"):
+        _refuse_changed_plan(old, plan("[grid]\nseed = [0, 2]\n"), tmp_path / "sweep.json")
+    with pytest.raises(HirlError, match="2 trials planned, 3 asked"):
+        _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1, 2]\n"), tmp_path / "sweep.json")
