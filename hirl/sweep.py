@@ -47,7 +47,7 @@ SET_BY_SWEEP = ("out", "resume", "force", "progress", "progress_position", "torc
 PLAN = "sweep.json"
 NO_MIN = ("matched_intention", "expert_return", "expert_success", "random_return")
 """Lists of numbers whose minimum means nothing (indices, the references)."""
-HEADLINE = {"discover": ("coverage", "num_skills", "min_per_skill_success", "segmentation_nmi",
+HEADLINE = {"discover": ("coverage", "num_skills", "min_per_skill_success", "segmentation_nmi", "effective_k",
                          "train_env_steps", "train_wall_time_s"),
             "compose": ("hierarchical.success", "flat.success", "manual_switch.manual_switch_success",
                         "hierarchical.env_steps", "hierarchical.wall_time")}
@@ -501,7 +501,9 @@ def _figure(path: Path, keys: list[str], summary: list[dict[str, Any]], head: li
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    shown = [m for m in head if "wall_time" not in m and "env_steps" not in m and m != "num_skills"][:2]
+    shown = [m.replace("coverage", "coverage_fraction") if any(m.replace("coverage", "coverage_fraction") + "_mean"
+                                                             in s for s in summary) else m
+             for m in head if "wall_time" not in m and "env_steps" not in m and not m.endswith("num_skills")][:2]
     fig, axes = plt.subplots(1, max(1, len(shown)), figsize=(5 * max(1, len(shown)), 3.6), squeeze=False)
     xkey = next((k for k in keys if all(isinstance(s.get(k), int | float) and not isinstance(s.get(k), bool)
                                         for s in summary)), None)
