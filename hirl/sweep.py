@@ -49,8 +49,8 @@ NO_MIN = ("matched_intention", "expert_return", "expert_success", "random_return
 """Lists of numbers whose minimum means nothing (indices, the references)."""
 HEADLINE = {"discover": ("coverage", "num_skills", "min_per_skill_success", "segmentation_nmi", "effective_k",
                          "train_env_steps", "train_wall_time_s"),
-            "compose": ("hierarchical.full_task_success", "flat.full_task_success", "manual_switch.manual_switch_success",
-                        "hierarchical.env_steps", "hierarchical.wall_time")}
+            "compose": ("hierarchical.full_task_success", "flat.full_task_success",
+                        "manual_switch.manual_switch_success", "hierarchical.env_steps", "hierarchical.wall_time")}
 """The metrics the markdown table and the figure show (results.csv has every one)."""
 
 
