@@ -8,18 +8,24 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from hirl.errors import CheckpointError
 from hirl.learner_state import REPLAY_FIELDS, learner_state, restore_learner_state
 
 
+def _quiet(model):
+    """No logger output (SB3's default logger would make an empty folder in the temp directory per learn())."""
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
+
 def _venv():
     return DummyVecEnv([lambda: gym.make("hirl/PointMass-v0")])
 
 
 def _sac(seed=0):
-    return SAC("MlpPolicy", _venv(), learning_starts=50, buffer_size=1000, seed=seed, device="cpu", verbose=0)
+    return _quiet(SAC("MlpPolicy", _venv(), learning_starts=50, buffer_size=1000, seed=seed, device="cpu", verbose=0))
 
 
 def test_sac_state_round_trips_with_its_replay_buffer():
@@ -55,11 +61,11 @@ def test_the_older_layout_and_a_buffer_too_big_are_handled():
 
 
 def test_ppo_state_has_no_buffer_and_restores_its_counters():
-    a = PPO("MlpPolicy", _venv(), n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu", verbose=0)
+    a = _quiet(PPO("MlpPolicy", _venv(), n_steps=64, batch_size=32, n_epochs=1, seed=0, device="cpu", verbose=0))
     a.learn(128)
     state = learner_state(a)
     assert "replay" not in state
-    b = PPO("MlpPolicy", _venv(), n_steps=64, batch_size=32, n_epochs=1, seed=1, device="cpu", verbose=0)
+    b = _quiet(PPO("MlpPolicy", _venv(), n_steps=64, batch_size=32, n_epochs=1, seed=1, device="cpu", verbose=0))
     restore_learner_state(b, state, "ck.pt", venv=b.env, seed=3)
     assert b.num_timesteps == 128 and b._n_updates == a._n_updates
     assert b._last_obs is not None and b._last_episode_starts.all()
