@@ -169,3 +169,20 @@ def test_the_readme_python_snippet_runs(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     exec(compile(small, "README.md", "exec"), {})
     assert "coverage" in capsys.readouterr().out
+
+
+def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path, sigterm_once_learning):
+    """`hirl run` trains its two discovery runs as two `hirl discover` processes: a SIGTERM to it reaches both,
+    each writes its checkpoint and stops, the job exits 130 naming --resume, and `hirl run --resume` finishes."""
+    out = tmp_path / "main"
+    args = [sys.executable, "-m", "hirl.cli", "run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes",
+            "6", "--steps", "12000", "--eval-episodes", "2", "--compose-steps", "400", "--out", str(out)]
+    rc, err = sigterm_once_learning(args, out / "discover_state" / "tb" / "discover_1")  # it starts learning last
+    assert rc == 130, err
+    assert "stopped during discovery" in err and "--resume" in err
+    # the state run was learning: it stopped at a rollout boundary; the paper's (quicker) may have finished
+    assert (out / "discover_state" / "checkpoint.pt").exists() and not (out / "discover_state" / "library").exists()
+    assert (out / "discover_paper" / "checkpoint.pt").exists()
+    r = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert (out / "report" / "report.md").exists() and (out / "discover_state" / "library" / "library.json").exists()
