@@ -205,8 +205,27 @@ def run_trial(trial: Trial, root: Path) -> dict[str, Any]:
     if "compose" in cfgs:
         cmd_compose(cfgs["compose"])
         metrics["compose"] = json.loads((cfgs["compose"].out / "summary.json").read_text())
+    metrics["code"] = code_version()
     atomic_write_bytes(done, json.dumps(metrics, indent=1).encode())
     return metrics
+
+
+def code_version() -> str:
+    """The hirl that ran a trial: its git commit (``+`` if its tree had changes) where it is a checkout, else
+    its package version and path."""
+    import subprocess
+
+    import hirl
+
+    where = Path(hirl.__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "-C", str(where), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        return head + ("+" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return f"hirl {getattr(hirl, '__version__', '?')} at {where}"
 
 
 def flatten(metrics: dict[str, Any]) -> dict[str, float]:
@@ -230,6 +249,7 @@ def flatten(metrics: dict[str, Any]) -> dict[str, float]:
             if last not in NO_MIN:
                 row[f"{head}.min_{last}" if head else f"min_{last}"] = float(min(v))
 
+    metrics = {k: v for k, v in metrics.items() if k in SECTIONS}
     walk("", metrics if len(metrics) != 1 else next(iter(metrics.values())))
     return row
 
@@ -403,7 +423,9 @@ def collect(out: Path, trials: list[Trial], statuses: dict[str, str]) -> list[di
         row: dict[str, Any] = {"trial": t.name, **t.params}
         if done.exists():
             row["status"] = "ok"
-            for k, v in flatten(json.loads(done.read_text())).items():
+            metrics = json.loads(done.read_text())
+            row["code"] = metrics.pop("code", "")
+            for k, v in flatten(metrics).items():
                 row[f"metrics.{k}" if k in t.params else k] = v  # e.g. the scoring's own seed
         else:
             row["status"] = statuses.get(t.name, "unfinished")
@@ -485,10 +507,11 @@ def write_tables(out: Path, trials: list[Trial], rows: list[dict[str, Any]]) -> 
         cells += [f"{_num(s[m + '_mean'])} ± {_num(s[m + '_std'])} ({_num(s[m + '_min'])})" if m + "_mean" in s
                   else "" for m in head]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "## Trials", "", "| " + " | ".join(["trial", "status", *head]) + " |",
-              "|" + "---|" * (2 + len(head))]
+    lines += ["", "## Trials", "", "| " + " | ".join(["trial", "status", *head, "code"]) + " |",
+              "|" + "---|" * (3 + len(head))]
     for r in rows:
-        lines.append("| " + " | ".join([r["trial"], r["status"], *(_num(r.get(m)) for m in head)]) + " |")
+        lines.append("| " + " | ".join([r["trial"], r["status"], *(_num(r.get(m)) for m in head), r.get("code", "")])
+                     + " |")
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
     _figure(out / "sweep.png", keys, summary, head)
 

@@ -16,7 +16,7 @@ import pytest
 from hirl.commands import cmd_discover
 from hirl.errors import ConfigError
 from hirl.options.library import OptionLibrary
-from hirl.sweep import Trial, collect, flatten, load_plan, summarize
+from hirl.sweep import Trial, code_version, collect, flatten, load_plan, summarize
 
 SMALL = {"steps": 2048, "n_steps": 256, "batch_size": 64, "eval_episodes": 10, "checkpoint_every": 1024}
 
@@ -119,6 +119,7 @@ env = "hirl/MultiReacher-v0"
     rows = _rows(tmp_path / "sw")
     assert [rows[n]["status"] for n in rows] == ["ok", "ok", rows["seed=2,env=hirl_MultiReacher-v0"]["status"]]
     assert "observation_space" in rows["seed=2,env=hirl_MultiReacher-v0"]["status"]  # the trial's own error
+    assert rows["seed=0"]["code"] == code_version() != ""  # which hirl ran it
     for seed in (0, 1):
         got = json.loads((tmp_path / "sw" / "trials" / f"seed={seed}" / "metrics.json").read_text())["discover"]
         lib_dir = cmd_discover(load_plan_config(pm_demos, tmp_path / f"one_{seed}", seed))
