@@ -255,10 +255,17 @@ def flatten(metrics: dict[str, Any]) -> dict[str, float]:
 
 
 # ---------------------------------------------------------------------------------------------- on Ray Tune
-def _trainable(config: dict[str, Any], trials: dict[str, Trial], out: str) -> None:
-    """A Tune trial: run one of the sweep's trials in ``out/trials/NAME``, its output in a log file there."""
+def _trainable(config: dict[str, Any], trials: dict[str, Trial], out: str, package: str) -> None:
+    """A Tune trial: run one of the sweep's trials in ``out/trials/NAME``, its output in a log file there
+    (``package``: where the sweep's own hirl is; a trial that imported another one stops before any work)."""
     from ray import tune
 
+    import hirl
+
+    here = str(Path(hirl.__file__).resolve().parent)
+    if here != package:  # Ray puts the sweep's working directory first on the trials' import path
+        raise RuntimeError(f"this trial imported hirl from {here}, the sweep runs the one in {package}; run hirl "
+                           "sweep from a directory that holds no other hirl checkout")
     trial = trials[config["trial"]]
     root = Path(out) / "trials" / trial.name
     root.mkdir(parents=True, exist_ok=True)
@@ -365,7 +372,7 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial]) -> dict[str, 
 
     env_vars = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
                 "OPENBLAS_NUM_THREADS": "1", "RAY_USAGE_STATS_ENABLED": "0"}
-    if "PYTHONPATH" in os.environ:  # the trials import the hirl this process imports
+    if "PYTHONPATH" in os.environ:  # the trials see what this process sees
         env_vars["PYTHONPATH"] = os.environ["PYTHONPATH"]
     local = cfg.address is None
     cores = os.cpu_count() or 1
@@ -380,8 +387,11 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial]) -> dict[str, 
     signal.signal(signal.SIGTERM, lambda *_: os.kill(os.getpid(), signal.SIGINT))
     try:
         concurrent = cfg.concurrent or (cores if local else max(1, int(ray.cluster_resources().get("CPU", 1))))
-        fn = tune.with_resources(tune.with_parameters(_trainable, trials={t.name: t for t in trials}, out=str(out)),
-                                 {"cpu": 1})
+        import hirl
+
+        package = str(Path(hirl.__file__).resolve().parent)
+        fn = tune.with_resources(tune.with_parameters(_trainable, trials={t.name: t for t in trials}, out=str(out),
+                                                      package=package), {"cpu": 1})
         path = out / "tune"
         run_config = tune.RunConfig(storage_path=str(out), name="tune", verbose=0,
                                     failure_config=tune.FailureConfig(max_failures=0))
