@@ -317,6 +317,15 @@ def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
     out = writable_dir(cfg.out, "--out").resolve()
     plan = {"sweep_file": str(cfg.sweep), "trials": [dataclasses.asdict(t) for t in trials]}
     plan_file = out / PLAN
+    if cfg.table:  # the trials done so far, no Ray
+        if not plan_file.exists():
+            raise HirlError(f"--table: {out} holds no sweep (no {PLAN}); run the sweep first")
+        _refuse_changed_plan(json.loads(plan_file.read_text()), plan, plan_file, flag="--table")
+        rows = collect(out, trials, {})
+        write_tables(out, trials, rows)
+        done = sum(r["status"] == "ok" for r in rows)
+        _say(f"sweep: {done}/{len(rows)} trials done so far; tables: {out / 'results.md'}, {out / 'results.csv'}")
+        return {"trials": rows, "failed": []}
     if plan_file.exists():
         if not (cfg.resume or cfg.force):
             raise HirlError(f"{out} holds a sweep; pass --resume to continue it or --force to start over")
@@ -343,7 +352,7 @@ def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
     return {"trials": rows, "failed": failed}
 
 
-def _refuse_changed_plan(old: dict[str, Any], new: dict[str, Any], where: Path) -> None:
+def _refuse_changed_plan(old: dict[str, Any], new: dict[str, Any], where: Path, flag: str = "--resume") -> None:
     new = json.loads(json.dumps(new, default=str))
     if old["trials"] == new["trials"]:
         return
@@ -352,14 +361,14 @@ def _refuse_changed_plan(old: dict[str, Any], new: dict[str, Any], where: Path) 
     if names_old != names_new:
         first = next((f"{a!r} planned, {b!r} asked" for a, b in zip(names_old, names_new, strict=False) if a != b),
                      f"{len(names_old)} trials planned, {len(names_new)} asked")
-        raise HirlError(f"--resume: the sweep file gives other trials than the sweep in {where.parent} ({first}); "
+        raise HirlError(f"{flag}: the sweep file gives other trials than the sweep in {where.parent} ({first}); "
                         f"use its own file ({old['sweep_file']}) or --force")
     for a, b in zip(old["trials"], new["trials"], strict=True):
         for s in sorted(set(a["values"]) | set(b["values"])):
             va, vb = a["values"].get(s, {}), b["values"].get(s, {})
             for k in sorted(set(va) | set(vb)):
                 if va.get(k) != vb.get(k):
-                    raise HirlError(f"--resume: the sweep file changes {s}.{k} ({va.get(k)!r} -> {vb.get(k)!r}) of "
+                    raise HirlError(f"{flag}: the sweep file changes {s}.{k} ({va.get(k)!r} -> {vb.get(k)!r}) of "
                                     f"the sweep in {where.parent}; a resume continues the same sweep (or --force)")
 
 

@@ -14,7 +14,7 @@ import time
 import pytest
 
 from hirl.commands import cmd_discover
-from hirl.errors import ConfigError
+from hirl.errors import ConfigError, HirlError
 from hirl.options.library import OptionLibrary
 from hirl.sweep import Trial, code_version, collect, flatten, load_plan, summarize
 
@@ -200,3 +200,27 @@ def test_a_resume_with_other_trials_names_the_first_that_differs(tmp_path, pm_de
         _refuse_changed_plan(old, plan("[grid]\nseed = [0, 2]\n"), tmp_path / "sweep.json")
     with pytest.raises(HirlError, match="2 trials planned, 3 asked"):
         _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1, 2]\n"), tmp_path / "sweep.json")
+
+
+def test_the_tables_of_a_sweep_still_running(tmp_path, pm_demos):
+    """--table writes the tables of the trials done so far, without Ray; the others are listed as unfinished."""
+    import dataclasses
+
+    from hirl.config import SweepConfig
+    from hirl.sweep import PLAN, cmd_sweep
+
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, "[grid]\nseed = [0, 1]\n"))
+    out = tmp_path / "sw"
+    with pytest.raises(HirlError, match="holds no sweep"):
+        cmd_sweep(SweepConfig(sweep=f, out=out, table=True))
+    trials = load_plan(f)
+    out.mkdir(exist_ok=True)
+    (out / PLAN).write_text(json.dumps({"sweep_file": str(f), "trials": [dataclasses.asdict(t) for t in trials]},
+                                       default=str))
+    (out / "trials" / "seed=0").mkdir(parents=True)
+    (out / "trials" / "seed=0" / "metrics.json").write_text(json.dumps(
+        {"discover": {"coverage": 2, "num_skills": 2, "per_skill_success": [1.0, 0.9]}, "code": "abc"}))
+    result = cmd_sweep(SweepConfig(sweep=f, out=out, table=True))
+    assert [r["status"] for r in result["trials"]] == ["ok", "unfinished"]
+    assert _rows(out)["seed=0"]["min_per_skill_success"] == "0.9" and _rows(out)["seed=0"]["code"] == "abc"
+    assert "| seed=0 | ok |" in (out / "results.md").read_text()

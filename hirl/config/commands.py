@@ -247,6 +247,8 @@ class SweepConfig:
     """Start over in an --out that holds a sweep."""
     progress: bool = True
     """Show a progress bar over the trials."""
+    table: bool = False
+    """Only write the tables and the figure of the trials done so far (no Ray; for a sweep still running)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
