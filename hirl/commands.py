@@ -268,7 +268,7 @@ def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         raise HirlError("--video renders an agent made by `hirl compose`; for an option library use `hirl report`")
     lib_dir = cfg.library / "library" if (cfg.library / "library" / "library.json").exists() else cfg.library
     lib = OptionLibrary.load(lib_dir)
-    demos = _library_demos(lib)
+    demos = library_demos(lib)
     m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos, progress=True)
     if cfg.json:
         print(json.dumps(m))
@@ -277,7 +277,7 @@ def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     return m
 
 
-def _library_demos(lib: Any) -> Any:
+def library_demos(lib: Any) -> Any:
     """The demos a library was trained on, for the segmentation scores; None (and a note saying why) where
     the file is gone or no longer holds what training read."""
     from hirl.demos import load_demos

@@ -205,22 +205,17 @@ def effective_intentions(library: OptionLibrary, obs: np.ndarray, actions: np.nd
     used = [i for i in range(k) if share[i] >= MIN_SHARE]
     var = float(np.asarray(actions, np.float64).var(0).sum()) + 1e-12
     means = {i: library.act_codes(obs, np.tile(library.intention.encode(i), (len(obs), 1))) for i in used}
-    group = {i: i for i in used}
+    alike = np.zeros((len(used), len(used)), bool)
+    for x, a in enumerate(used):
+        for y, b in enumerate(used[x + 1:], start=x + 1):
+            both = (labels == a) | (labels == b)
+            alike[x, y] = float(((means[a][both] - means[b][both]) ** 2).sum(-1).mean()) / var < ALIKE
+    from scipy.sparse.csgraph import connected_components
 
-    def root(i: int) -> int:
-        while group[i] != i:
-            i = group[i]
-        return i
-
-    for a in used:
-        for b in used:
-            if a < b:
-                both = (labels == a) | (labels == b)
-                if float(((means[a][both] - means[b][both]) ** 2).sum(-1).mean()) / var < ALIKE:
-                    group[root(b)] = root(a)
+    _, component = connected_components(alike, directed=False)
     groups: dict[int, list[int]] = {}
-    for i in used:
-        groups.setdefault(root(i), []).append(i)
+    for i, c in zip(used, component, strict=True):
+        groups.setdefault(int(c), []).append(i)
     return {"effective_k": len(groups), "intentions_used": used,
             "merged_intentions": [g for g in groups.values() if len(g) > 1]}
 

@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from hirl.checkpoint import atomic_write_bytes
-from hirl.commands import _say, cmd_compose, cmd_discover, writable_dir
+from hirl.commands import _say, cmd_compose, cmd_discover, library_demos, writable_dir
 from hirl.config import ComposeConfig, DiscoverConfig, SweepConfig, config_from_dict, read_config_file
 from hirl.errors import ConfigError, HirlError, Interrupted
 
@@ -131,7 +131,8 @@ def load_plan(path: Path) -> list[Trial]:
         raise ConfigError(f"{src}: [[trials]] is a list of tables of keys")
     trials: list[Trial] = []
     for entry, combo in itertools.product(listed, itertools.product(*grid.values())):
-        params = {**entry, **dict(zip(grid, combo, strict=True))}
+        point = dict(zip(grid, combo, strict=True))
+        params = {**entry, **point}
         values = {s: dict(v) for s, v in base.items()}
         if "label" in params and not isinstance(params["label"], str):
             raise ConfigError(f"{src}: label: a text that names a [[trials]] entry, got {params['label']!r}")
@@ -141,7 +142,7 @@ def load_plan(path: Path) -> list[Trial]:
             for s, k in _target(key, sections, src):
                 values[s][k] = v
         # a label stands for its entry's keys in the name
-        shown = {**({"label": entry["label"]} if "label" in entry else entry), **dict(zip(grid, combo, strict=True))}
+        shown = {**({"label": entry["label"]} if "label" in entry else entry), **point}
         name = ",".join(_fmt(v) if k == "label" else f"{k}={_fmt(v)}" for k, v in shown.items())
         name = name.replace("/", "_").replace(" ", "") or "base"
         if any(t.name == name for t in trials):
@@ -198,9 +199,7 @@ def run_trial(trial: Trial, root: Path) -> dict[str, Any]:
         lib_dir = cmd_discover(cfgs["discover"])
         lib = OptionLibrary.load(lib_dir)
         if not lib.metrics:  # eval_episodes = 0: score as `hirl evaluate` does
-            from hirl.demos import load_demos
-
-            lib.save_metrics(score(lib, episodes=50, demos=load_demos(cfgs["discover"].demos, env=lib.make_env())))
+            lib.save_metrics(score(lib, episodes=50, demos=library_demos(lib)))
         metrics["discover"] = lib.metrics
     if "compose" in cfgs:
         cmd_compose(cfgs["compose"])
@@ -543,9 +542,12 @@ def _figure(path: Path, keys: list[str], summary: list[dict[str, Any]], head: li
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    shown = [m.replace("coverage", "coverage_fraction") if any(m.replace("coverage", "coverage_fraction") + "_mean"
-                                                             in s for s in summary) else m
-             for m in head if "wall_time" not in m and "env_steps" not in m and not m.endswith("num_skills")][:2]
+    def plotted(m: str) -> str:  # the covered share rather than the count, where the trials report it
+        share = m.replace("coverage", "coverage_fraction")
+        return share if any(share + "_mean" in s for s in summary) else m
+
+    shown = [plotted(m) for m in head
+             if "wall_time" not in m and "env_steps" not in m and not m.endswith("num_skills")][:2]
     fig, axes = plt.subplots(1, max(1, len(shown)), figsize=(5 * max(1, len(shown)), 3.6), squeeze=False)
     xkey = next((k for k in keys if all(isinstance(s.get(k), int | float) and not isinstance(s.get(k), bool)
                                         for s in summary)), None)
