@@ -7,6 +7,9 @@ hyper-parameters and network sizes, one torch thread:
   raw      env.step with random actions (the simulator bound; wall time, before the lockstep)
   env      the learners' vec env stepped alone with random actions, resets included, in the lockstep
   ppo      SB3 PPO.learn on the env's own (zero) reward
+  ppo, hirl's policy  the same PPO with the discover loop's policy (one actor network per option, inputs
+           normalised by the demos) and its intention wrapper drawing from the run's g(i|s): what the
+           defaults' architecture costs without the GAN (D, posterior, relabelling, BC, hirl's callback)
   discover hirl's IntentionGAN.learn: PPO + discriminator/posterior updates + reward relabelling, with its
            defaults (BC term on) and with --bc-coef 0 (the paper's loss)
 The learners (and the env alone) run in lockstep (two rollouts each in turn) and are timed by this process's CPU time,
@@ -35,8 +38,9 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import hirl  # noqa: F401
 from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
+from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace, IntentionWrapper
-from hirl.options.policies import policy_kwargs_of, sb3_policy_kwargs
+from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
 from hirl.options.trainer import IntentionGAN
 
 
@@ -80,6 +84,12 @@ def main() -> None:
     venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
     ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
               policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg)), gamma=cfg.gamma, seed=0, device="cpu")
+    obs_dim = int(demos.obs.shape[1])
+    opt_venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
+    opt_kw = policy_kwargs_of(cfg, obs_dim)
+    ppo_opt = PPO(policy_class_of(opt_kw), opt_venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+                  n_epochs=cfg.n_epochs, policy_kwargs=sb3_policy_kwargs(opt_kw), gamma=cfg.gamma, seed=0, device="cpu")
+    set_policy_normalizer(ppo_opt.policy, demos.obs)
     gans = {key: IntentionGAN(config=dataclasses.replace(cfg, out=Path(f"{tmp}/{key}"), steps=rounds * chunk,
                                                          bc_coef=bc), demos=demos)
             for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0))}
@@ -94,10 +104,18 @@ def main() -> None:
         for _ in range(chunk // args.n_envs):
             env_venv.step(act_rng.uniform(low, high, (args.n_envs, len(low))).astype(np.float32))
 
+    def ppo_options(r: int) -> None:
+        if r == 0:  # the discover run's g(i|s), from its E-step (its first chunk ran before this one)
+            prior = gans["discover"].prior
+            opt_venv.env_method("set_prior", None if prior is None else prior.numpy_fn(), cfg.termination,
+                                cfg.explore)
+        ppo_opt.learn(chunk, reset_num_timesteps=r == 0)
+
     learners: dict[str, Any] = {
         "env": env_only,
         "ppo": lambda r: ppo.learn(chunk, reset_num_timesteps=r == 0),
-        **{k: (lambda r, g=g: g.learn(steps=chunk, progress=False, checkpoint=False)) for k, g in gans.items()}}
+        **{k: (lambda r, g=g: g.learn(steps=chunk, progress=False, checkpoint=False)) for k, g in gans.items()},
+        "ppo_options": ppo_options}
     secs: dict[str, list[float]] = {k: [] for k in learners}
     for r in range(rounds):
         for key, learn in learners.items():
@@ -115,10 +133,14 @@ def main() -> None:
     print(f"hirl discover      {rate['discover']:9.0f} steps/s   (BC term {cfg.bc_coef}, batch {cfg.bc_batch}, "
           f"every {cfg.bc_every})")
     print(f"hirl discover, no BC {rate['discover_nobc']:7.0f} steps/s   (--bc-coef 0, the paper's loss)")
+    print(f"PPO, hirl's policy {rate['ppo_options']:9.0f} steps/s   (one actor per option, the intention wrapper, g)")
     for name, key in (("discover / PPO", "discover"), ("discover without BC / PPO", "discover_nobc")):
         med = float(np.median(per_round[key]))
         print(f"{name:<30} = {ratio[key]:.3f}   (overhead {100 * (1 - ratio[key]):.1f} %; median over rounds "
               f"{med:.3f}, quartiles {np.percentile(per_round[key], 25):.3f}-{np.percentile(per_round[key], 75):.3f})")
+    print(f"PPO with hirl's policy / PPO   = {rate['ppo_options'] / rate['ppo']:.3f}   (the architecture's cost)")
+    print(f"discover / PPO with hirl's policy = {rate['discover'] / rate['ppo_options']:.3f}   (the GAN loop's own "
+          f"cost; without BC {rate['discover_nobc'] / rate['ppo_options']:.3f})")
     print(f"PPO / raw simulator            = {rate['ppo'] / raw:.3f}")
     print(f"env alone, lockstep {rate['env']:9.0f} steps/s   (the same vec env, random actions, resets; CPU time)")
     print(f"discover / env alone           = {rate['discover'] / rate['env']:.3f}   (without BC "

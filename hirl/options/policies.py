@@ -95,7 +95,13 @@ class FoldedBCPolicy(ActorCriticPolicy):
 
 
 class OptionMlpExtractor(nn.Module):
-    """K actor MLPs over ``features[:, :obs_dim]`` selected by ``features[:, obs_dim:obs_dim + K]``; one critic."""
+    """K actor MLPs over ``features[:, :obs_dim]`` selected by ``features[:, obs_dim:obs_dim + K]``; one critic.
+
+    Without autograd (collecting rollouts, evaluating) the K actors run as one batched matrix product per layer
+    over weights stacked once per parameter update (cached by the parameters' version counters): the same
+    products, the same numbers, in three tensor operations per layer instead of K module calls. With autograd
+    (PPO's update) each actor runs as its own module, as it was built.
+    """
 
     def __init__(self, feature_dim: int, *, obs_dim: int, num_options: int, pi: list[int], vf: list[int],
                  activation_fn: type[nn.Module]):
@@ -117,15 +123,35 @@ class OptionMlpExtractor(nn.Module):
         last_pi = pi[-1] if pi else obs_dim
         self.latent_dim_pi = last_pi * num_options
         self.latent_dim_vf = vf[-1] if vf else feature_dim
+        self._actor_params = [p for net in self.actors for p in net.parameters()]
+        self._stacked: tuple[list[int], list[tuple[torch.Tensor, torch.Tensor, nn.Module]]] | None = None
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.forward_actor(features), self.forward_critic(features)
 
+    def _stacks(self) -> list[tuple[torch.Tensor, torch.Tensor, nn.Module]]:
+        """Per layer: the K weights stacked and transposed (a view), the K biases, the activation."""
+        versions = [p._version for p in self._actor_params]
+        if self._stacked is None or self._stacked[0] != versions:
+            layers = []
+            for j in range(0, len(self.actors[0]), 2):
+                lin = [net[j] for net in self.actors]
+                w = torch.stack([m.weight.detach() for m in lin])  # (K, out, in)
+                b = torch.stack([m.bias.detach() for m in lin]).unsqueeze(1)  # (K, 1, out)
+                layers.append((w.transpose(1, 2), b, self.actors[0][j + 1]))
+            self._stacked = (versions, layers)
+        return self._stacked[1]
+
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
         s = features[..., : self.obs_dim]
         code = features[..., self.obs_dim : self.obs_dim + self.num_options]
-        blocks = [code[..., k : k + 1] * net(s) for k, net in enumerate(self.actors)]
-        return torch.cat(blocks, dim=-1)
+        if torch.is_grad_enabled() or s.dim() != 2 or not len(self.actors[0]):
+            blocks = [code[..., k : k + 1] * net(s) for k, net in enumerate(self.actors)]
+            return torch.cat(blocks, dim=-1)
+        x = s.expand(self.num_options, *s.shape)
+        for w_t, b, act in self._stacks():
+            x = act(torch.baddbmm(b, x, w_t))
+        return (code.T.unsqueeze(-1) * x).transpose(0, 1).reshape(len(s), -1)
 
     def forward_critic(self, features: torch.Tensor) -> torch.Tensor:
         return self.critic(features)
