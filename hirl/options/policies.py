@@ -124,6 +124,10 @@ class OptionMlpExtractor(nn.Module):
         self.latent_dim_pi = last_pi * num_options
         self.latent_dim_vf = vf[-1] if vf else feature_dim
         self._actor_params = [p for net in self.actors for p in net.parameters()]
+        nets: list[nn.Sequential] = list(self.actors)  # type: ignore[arg-type]
+        # per hidden layer: the K options' linear maps and the activation after them
+        self._layers: list[tuple[list[nn.Linear], nn.Module]] = [
+            ([net[2 * j] for net in nets], nets[0][2 * j + 1]) for j in range(len(pi))]  # type: ignore[misc]
         self._stacked: tuple[list[int], list[tuple[torch.Tensor, torch.Tensor, nn.Module]]] | None = None
 
     def forward(self, features: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -134,18 +138,17 @@ class OptionMlpExtractor(nn.Module):
         versions = [p._version for p in self._actor_params]
         if self._stacked is None or self._stacked[0] != versions:
             layers = []
-            for j in range(0, len(self.actors[0]), 2):
-                lin = [net[j] for net in self.actors]
+            for lin, act in self._layers:
                 w = torch.stack([m.weight.detach() for m in lin])  # (K, out, in)
                 b = torch.stack([m.bias.detach() for m in lin]).unsqueeze(1)  # (K, 1, out)
-                layers.append((w.transpose(1, 2), b, self.actors[0][j + 1]))
+                layers.append((w.transpose(1, 2), b, act))
             self._stacked = (versions, layers)
         return self._stacked[1]
 
     def forward_actor(self, features: torch.Tensor) -> torch.Tensor:
         s = features[..., : self.obs_dim]
         code = features[..., self.obs_dim : self.obs_dim + self.num_options]
-        if torch.is_grad_enabled() or s.dim() != 2 or not len(self.actors[0]):
+        if torch.is_grad_enabled() or s.dim() != 2 or not self._layers:
             blocks = [code[..., k : k + 1] * net(s) for k, net in enumerate(self.actors)]
             return torch.cat(blocks, dim=-1)
         x = s.expand(self.num_options, *s.shape)
