@@ -26,10 +26,11 @@ import itertools
 
 import matplotlib.pyplot as plt
 import numpy as np
+import torch
 
 from hirl.evaluate import format_table
 from hirl.options.library import OptionLibrary
-from hirl.rollouts import run_policy_batch
+from hirl.rollouts import EnvPool, run_policy_batch
 
 COLORS = list(plt.get_cmap("tab10").colors)  # type: ignore[attr-defined]
 
@@ -71,14 +72,27 @@ def _square(ax, pts: np.ndarray, pad: float = 0.1) -> None:
     ax.set_yticks([])
 
 
+def _pools(libs: list[OptionLibrary]) -> dict[int, EnvPool]:
+    """One pool of envs per env spec (id and kwargs), for every library on it: a robosuite env costs ~0.2 s to
+    build and as much to close, and the figures run a dozen batches. Exact: each episode starts from a seeded
+    reset."""
+    by_spec: dict[str, EnvPool] = {}
+    pools: dict[int, EnvPool] = {}
+    for lib in libs:
+        spec = json.dumps([lib.env_id, lib.env_kwargs], sort_keys=True, default=str)
+        pools[id(lib)] = by_spec.setdefault(spec, EnvPool(lib.make_env))
+    return pools
+
+
 def final_positions(libs: list[OptionLibrary], path: Path, *, scenes: int = 3, episodes: int = 8,
-                    seed: int = 20_000) -> Path:
+                    seed: int = 20_000, pools: dict[int, EnvPool] | None = None) -> Path:
     fig, axes = plt.subplots(scenes, len(libs), figsize=(3.2 * len(libs), 3.2 * scenes), squeeze=False)
     for col, lib in enumerate(libs):
         codes = _codes(lib)
         for row in range(scenes):
             ax = axes[row, col]
-            r = run_policy_batch(lib.make_env, _stochastic(lib), codes, episodes, seed + row, same_scene=True)
+            r = run_policy_batch(pools[id(lib)] if pools else lib.make_env, _stochastic(lib), codes, episodes,
+                                 seed + row, same_scene=True)
             tg = np.asarray(r.scenes[0].get("targets", []))
             for j, t in enumerate(tg):
                 ax.scatter(t[0], t[1], marker="x", s=90, color="k", zorder=3)
@@ -131,9 +145,10 @@ def rewards_per_intention(libs: list[OptionLibrary], path: Path, bins: int = 30)
     return path
 
 
-def heatmap(lib: OptionLibrary, path: Path, *, episodes: int = 40, seed: int = 20_000) -> Path:
+def heatmap(lib: OptionLibrary, path: Path, *, episodes: int = 40, seed: int = 20_000,
+            pool: EnvPool | None = None) -> Path:
     codes = lib.intention.evaluation_points(per_dim=3)
-    r = run_policy_batch(lib.make_env, _stochastic(lib), codes, episodes, seed, same_scene=True)
+    r = run_policy_batch(pool or lib.make_env, _stochastic(lib), codes, episodes, seed, same_scene=True)
     eff = r.effector
     finite = eff[np.isfinite(eff).all(-1)]
     lo, hi = finite.min(0) - 0.02, finite.max(0) + 0.02
@@ -189,14 +204,24 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
     for d in library_dirs:
         d = Path(d)
         libs.append(OptionLibrary.load(d / "library" if (d / "library" / "library.json").exists() else d))
-    figs: list[tuple[str, Path | None]] = [
-        ("Final positions per intention (paper Fig. 3)", final_positions(libs, out / "final_positions.png",
-                                                                          episodes=episodes, seed=seed)),
-        ("True reward per intention over training (paper Fig. 4 left)",
-         rewards_per_intention(libs, out / "rewards_per_intention.png")),
-        ("Effector heatmap per intention (paper Fig. 4 right)", heatmap(libs[0], out / "heatmap.png", seed=seed)),
-        ("Instability signs", training_curves(libs, out / "training.png")),
-    ]
+    pools = _pools(libs)
+    # the figures' stochastic rollouts draw from torch's RNG: seeded here (the caller's state kept), so the
+    # same libraries give the same figures
+    try:
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            figs: list[tuple[str, Path | None]] = [
+                ("Final positions per intention (paper Fig. 3)",
+                 final_positions(libs, out / "final_positions.png", episodes=episodes, seed=seed, pools=pools)),
+                ("True reward per intention over training (paper Fig. 4 left)",
+                 rewards_per_intention(libs, out / "rewards_per_intention.png")),
+                ("Effector heatmap per intention (paper Fig. 4 right)",
+                 heatmap(libs[0], out / "heatmap.png", seed=seed, pool=pools[id(libs[0])])),
+                ("Instability signs", training_curves(libs, out / "training.png")),
+            ]
+    finally:
+        for pool in {id(p): p for p in pools.values()}.values():
+            pool.close()
     from hirl.switching import full_task_kwargs, manual_switch
 
     switch: dict[str, Any] | None = None

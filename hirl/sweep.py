@@ -384,6 +384,8 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial]) -> dict[str, 
         env_vars["PYTHONPATH"] = os.environ["PYTHONPATH"]
     local = cfg.address is None
     cores = os.cpu_count() or 1
+    if local:  # the local Ray's workers (the trials) at this command's own priority; Ray's default adds 15
+        os.environ.setdefault("RAY_worker_niceness", "0")
     try:
         ray.init(address=cfg.address, num_cpus=cores if local else None, include_dashboard=False,
                  log_to_driver=False, logging_level=logging.ERROR, runtime_env={"env_vars": env_vars})
