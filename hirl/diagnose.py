@@ -15,6 +15,9 @@ run scored itself, are the env's):
 - **intentions that overlap in behaviour** (where the run scored itself): one intention succeeds at several
   skills (it does the whole task, not one option of it), or two succeed at the same skill while another
   skill has none that succeeds at it.
+- **an intention that mixes skills** (where the run scored itself): its episodes succeed at one skill in
+  most of them but under 90 %, and at another in 10 % or more: the labelling put two skills' demos in one
+  intention (on Reacher-3 with K = 3 the E-step does, on every seed; nothing in the likelihoods shows it).
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ ALIKE_ON_ROLLOUTS = 0.5
 """Its final loss on the rollouts, as a fraction of log K, over which it cannot tell the intentions apart."""
 UNUSED_SHARE = 0.25
 """An intention the demos' labelling gives under this fraction of 1/K is 'unused'."""
+MIXED_SECOND = 0.1
+"""An intention whose episodes succeed at a second skill this often (and at its first under 90 %) mixes skills."""
 
 REMEDY = ("remedies: more --steps; --prior state with --segment episodes (demos of one skill each) or --segment "
           "switches (demos that chain skills), the default labelling; a --bc-steps warm start; another --seed")
@@ -95,4 +100,14 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
         shared = [n for n, c in zip(m["skills"], s.sum(0), strict=True) if c >= 2]
         if uncovered and shared:
             out.append(f"intentions overlap: several succeed at {shared}, none at {uncovered}")
+        rates = np.asarray(m["success_matrix"], float)
+        mixed = []
+        for i, row in enumerate(rates):
+            first, second = np.argsort(row)[::-1][:2] if len(row) > 1 else (0, 0)
+            if i not in several and row[first] < 0.9 and len(row) > 1 and row[second] >= MIXED_SECOND:
+                mixed.append(f"intention {i}: {m['skills'][first]} in {row[first]:.0%} and {m['skills'][second]} "
+                             f"in {row[second]:.0%} of its episodes")
+        if mixed:
+            out.append("an intention mixes skills: " + "; ".join(mixed) + " (its demos hold two skills; try more "
+                       "intentions than skills, e.g. --intentions 2K: the E-step merges those the demos do not need)")
     return out
