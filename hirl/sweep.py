@@ -325,17 +325,28 @@ def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
         done = sum(r["status"] == "ok" for r in rows)
         _say(f"sweep: {done}/{len(rows)} trials done so far; tables: {out / 'results.md'}, {out / 'results.csv'}")
         return {"trials": rows, "failed": []}
+    # the trials of the Tune experiment: all of them; on a resume, the old experiment's (restored); where the
+    # resume adds trials, a new experiment over those not done
+    tune_trials, restore = [t.name for t in trials], False
     if plan_file.exists():
         if not (cfg.resume or cfg.force):
             raise HirlError(f"{out} holds a sweep; pass --resume to continue it or --force to start over")
         if cfg.resume:
-            _refuse_changed_plan(json.loads(plan_file.read_text()), plan, plan_file)
+            old = json.loads(plan_file.read_text())
+            added = _refuse_changed_plan(old, plan, plan_file)
+            if added:
+                _say(f"--resume: the sweep file adds {len(added)} trial(s) ({', '.join(added[:4])}"
+                     f"{', ...' if len(added) > 4 else ''}); the trials done are kept, the others run or continue")
+                tune_trials = [t.name for t in trials if not (out / "trials" / t.name / "metrics.json").exists()]
+            else:
+                tune_trials, restore = old.get("tune_trials", tune_trials), True
+    plan["tune_trials"] = tune_trials
     if cfg.force:
         for p in ("tune", "trials"):
             shutil.rmtree(out / p, ignore_errors=True)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(plan_file, json.dumps(plan, indent=1, default=str).encode())
-    statuses = _run_on_tune(cfg, out, trials)
+    statuses = _run_on_tune(cfg, out, trials, tune_trials, restore=restore)
     rows = collect(out, trials, statuses)
     write_tables(out, trials, rows)
     unfinished = [r["trial"] for r in rows if r["status"] == "unfinished"]
@@ -351,28 +362,36 @@ def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
     return {"trials": rows, "failed": failed}
 
 
-def _refuse_changed_plan(old: dict[str, Any], new: dict[str, Any], where: Path, flag: str = "--resume") -> None:
+def _refuse_changed_plan(old: dict[str, Any], new: dict[str, Any], where: Path, flag: str = "--resume") -> list[str]:
+    """The names of the trials ``new`` adds to the sweep ``old``; a :class:`HirlError` where it drops one of
+    ``old``'s trials or changes a setting of one."""
     new = json.loads(json.dumps(new, default=str))
     if old["trials"] == new["trials"]:
-        return
-    names_old = [t["name"] for t in old["trials"]]
-    names_new = [t["name"] for t in new["trials"]]
-    if names_old != names_new:
-        first = next((f"{a!r} planned, {b!r} asked" for a, b in zip(names_old, names_new, strict=False) if a != b),
-                     f"{len(names_old)} trials planned, {len(names_new)} asked")
-        raise HirlError(f"{flag}: the sweep file gives other trials than the sweep in {where.parent} ({first}); "
-                        f"use its own file ({old['sweep_file']}) or --force")
-    for a, b in zip(old["trials"], new["trials"], strict=True):
+        return []
+    by_name = {t["name"]: t for t in new["trials"]}
+    for a in old["trials"]:
+        b = by_name.get(a["name"])
+        if b is None:
+            raise HirlError(f"{flag}: the sweep file drops trial {a['name']!r} of the sweep in {where.parent} "
+                            f"(a resume may add trials, not remove them); use its own file ({old['sweep_file']}) "
+                            "or --force")
         for s in sorted(set(a["values"]) | set(b["values"])):
             va, vb = a["values"].get(s, {}), b["values"].get(s, {})
             for k in sorted(set(va) | set(vb)):
                 if va.get(k) != vb.get(k):
                     raise HirlError(f"{flag}: the sweep file changes {s}.{k} ({va.get(k)!r} -> {vb.get(k)!r}) of "
                                     f"the sweep in {where.parent}; a resume continues the same sweep (or --force)")
+    planned = {t["name"] for t in old["trials"]}
+    return [t["name"] for t in new["trials"] if t["name"] not in planned]
 
 
-def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial]) -> dict[str, str]:
-    """Run the trials; {name: "ok" or the error's first line} for the trials Tune ran or kept."""
+def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial], names: list[str], *, restore: bool
+                 ) -> dict[str, str]:
+    """Run the trials ``names`` as one Tune experiment (``restore``: continue the one in ``out``, where there is
+    one); {name: "ok" or the error's first line} for the trials Tune ran or kept. Every trial continues its own
+    checkpoint where it has one."""
+    if not names:
+        return {}
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no network here, and nothing to report
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     import ray
@@ -405,12 +424,13 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial]) -> dict[str, 
         path = out / "tune"
         run_config = tune.RunConfig(storage_path=str(out), name="tune", verbose=0,
                                     failure_config=tune.FailureConfig(max_failures=0))
-        if cfg.resume and tune.Tuner.can_restore(str(path)):
+        space = {"trial": tune.grid_search(names)}
+        if restore and tune.Tuner.can_restore(str(path)):
             tuner = tune.Tuner.restore(str(path), trainable=fn, resume_unfinished=True, resume_errored=True,
-                                       param_space={"trial": tune.grid_search([t.name for t in trials])})
+                                       param_space=space)
         else:
             shutil.rmtree(path, ignore_errors=True)
-            tuner = tune.Tuner(fn, param_space={"trial": tune.grid_search([t.name for t in trials])},
+            tuner = tune.Tuner(fn, param_space=space,
                                tune_config=tune.TuneConfig(max_concurrent_trials=concurrent),
                                run_config=run_config)
         with _trial_bar(out, trials, cfg.progress):

@@ -170,6 +170,14 @@ def test_a_killed_sweep_resumes_and_finishes(tmp_path, pm_demos):
     assert all(float(rows[n]["train_env_steps"]) == 4096 for n in rows)
     rows0 = collect(out, load_plan(f), {})
     assert [r["status"] for r in rows0] == ["ok", "ok"]
+    # a resume that adds a seed runs that trial only; the two done are kept as they were
+    done = {n: (out / "trials" / n / "metrics.json").stat().st_mtime_ns for n in ("seed=0", "seed=1")}
+    more = _sweep_file(tmp_path / "s3.toml", f.read_text().replace("seed = [0, 1]", "seed = [0, 1, 2]"))
+    r = _hirl("sweep", more, "--out", out, "--resume", "--no-progress")
+    assert r.returncode == 0 and "adds 1 trial(s) (seed=2)" in r.stderr + r.stdout, r.stderr
+    rows = _rows(out)
+    assert [rows[n]["status"] for n in ("seed=0", "seed=1", "seed=2")] == ["ok"] * 3
+    assert {n: (out / "trials" / n / "metrics.json").stat().st_mtime_ns for n in done} == done
 
 
 def test_every_hirl_error_survives_pickling():
@@ -186,7 +194,7 @@ def test_every_hirl_error_survives_pickling():
         assert type(again) is type(e) and str(again) == str(e)
 
 
-def test_a_resume_with_other_trials_names_the_first_that_differs(tmp_path, pm_demos):
+def test_a_resume_may_add_trials_and_names_the_first_it_drops_or_changes(tmp_path, pm_demos):
     from hirl.errors import HirlError
     from hirl.sweep import _refuse_changed_plan
 
@@ -195,11 +203,13 @@ def test_a_resume_with_other_trials_names_the_first_that_differs(tmp_path, pm_de
         return json.loads(json.dumps({"sweep_file": "p.toml", "trials": [t.__dict__ for t in trials]}, default=str))
 
     old = plan("[grid]\nseed = [0, 1]\n")
-    _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1]\n"), tmp_path / "sweep.json")  # the same: accepted
-    with pytest.raises(HirlError, match="'seed=1' planned, 'seed=2' asked"):
+    assert _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1]\n"), tmp_path / "sweep.json") == []  # the same
+    assert _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1, 2]\n"), tmp_path / "sweep.json") == ["seed=2"]
+    with pytest.raises(HirlError, match="drops trial 'seed=1'"):
         _refuse_changed_plan(old, plan("[grid]\nseed = [0, 2]\n"), tmp_path / "sweep.json")
-    with pytest.raises(HirlError, match="2 trials planned, 3 asked"):
-        _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1, 2]\n"), tmp_path / "sweep.json")
+    with pytest.raises(HirlError, match=r"changes discover.steps \(2048 -> 1024\)"):
+        _refuse_changed_plan(old, json.loads(json.dumps(plan("[grid]\nseed = [0, 1]\n")).replace(
+            '"steps": 2048', '"steps": 1024')), tmp_path / "sweep.json")
 
 
 def test_the_tables_of_a_sweep_still_running(tmp_path, pm_demos):
