@@ -458,6 +458,7 @@ def _first_line(exc: BaseException) -> str:
 def collect(out: Path, trials: list[Trial], statuses: dict[str, str]) -> list[dict[str, Any]]:
     """One row per trial: its name, status, grid values and every metric (from its own metrics.json)."""
     rows = []
+    keys = {k for t in trials for k in t.params}  # a metric of that name is prefixed, not taken for the key
     for t in trials:
         done = out / "trials" / t.name / "metrics.json"
         row: dict[str, Any] = {"trial": t.name, **t.params}
@@ -466,7 +467,7 @@ def collect(out: Path, trials: list[Trial], statuses: dict[str, str]) -> list[di
             metrics = json.loads(done.read_text())
             row["code"] = metrics.pop("code", "")
             for k, v in flatten(metrics).items():
-                row[f"metrics.{k}" if k in t.params else k] = v  # e.g. the scoring's own seed
+                row[f"metrics.{k}" if k in keys else k] = v  # e.g. the scoring's own seed, its lambda_i
         else:
             row["status"] = statuses.get(t.name, "unfinished")
             if row["status"] == "ok":  # Tune stopped it (a signal) before it wrote its metrics

@@ -90,6 +90,21 @@ def test_flatten_and_the_summary_over_seeds():
     assert s[1]["failed"] == 1 and s[1]["coverage_mean"] == 2.0 and s[1]["coverage_std"] == 0.0
 
 
+def test_a_metric_named_like_another_trials_key_does_not_split_the_summary(tmp_path):
+    """The paper's entry sets no lambda_i, GAIL's does; the paper's scored trials (whose metrics hold their
+    lambda_i) and its unfinished one are one group."""
+    trials = [Trial(name=f"{label},seed={s}", params={"label": label, **extra, "seed": s}, values={"discover": {}})
+              for label, extra in (("paper", {}), ("gail", {"lambda_i": 0.0})) for s in (0, 1)]
+    for t in trials[:1] + trials[2:3]:
+        (tmp_path / "trials" / t.name).mkdir(parents=True)
+        (tmp_path / "trials" / t.name / "metrics.json").write_text(json.dumps(
+            {"discover": {"coverage": 2, "lambda_i": 0.2 if t.params["label"] == "paper" else 0.0}}))
+    rows = collect(tmp_path, trials, {})
+    assert rows[0]["metrics.lambda_i"] == 0.2 and "lambda_i" not in rows[0]
+    s = summarize(trials, rows)
+    assert [(x["label"], x["trials"], x["coverage_mean"]) for x in s] == [("paper", 2, 2.0), ("gail", 2, 2.0)]
+
+
 def _hirl(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "hirl.cli", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd, timeout=600)
