@@ -44,6 +44,19 @@ from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_
 from hirl.options.trainer import IntentionGAN
 
 
+def raw_steps_per_s(env_id: str, kw: dict[str, Any], seconds: float = 3.0) -> float:
+    """env.step with random actions (resets included) for ``seconds`` of wall time: the simulator bound."""
+    env = gym.make(env_id, **kw)
+    env.reset(seed=0)
+    n, t = 0, time.perf_counter()
+    while time.perf_counter() - t < seconds:
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        n += 1
+        if term or trunc:
+            env.reset()
+    return n / (time.perf_counter() - t)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", default="hirl/MultiReacher-v0")
@@ -66,15 +79,7 @@ def main() -> None:
                          **({} if args.bc_every is None else {"bc_every": args.bc_every}))
     space = IntentionSpace(num_intentions=2)
 
-    env = gym.make(args.env, **kw)
-    env.reset(seed=0)
-    n, t = 0, time.perf_counter()
-    while time.perf_counter() - t < 3.0:
-        _, _, term, trunc, _ = env.step(env.action_space.sample())
-        n += 1
-        if term or trunc:
-            env.reset()
-    raw = n / (time.perf_counter() - t)
+    raw = raw_steps_per_s(args.env, kw)
 
     # The three learners advance in lockstep, one chunk (2 rollouts) each in turn, so a drift in the
     # machine's speed (measured here: 2x within minutes) hits all three alike; the first chunk (set-up,

@@ -37,6 +37,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from discover_throughput import raw_steps_per_s  # (this script's directory is first on the import path)
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -126,15 +127,7 @@ def main() -> None:
                             policy_hidden=list(hp.policy_hidden), disc_hidden=list(hp.disc_hidden),
                             disc_batch=hp.disc_batch, disc_updates=hp.disc_updates, demo_episodes=50)["versions"]
         raw_peer = peer.ask("raw", seconds=3)["steps_per_s"]
-        env = gym.make(env_id, **kw)
-        env.reset(seed=0)
-        n, t = 0, time.perf_counter()
-        while time.perf_counter() - t < 3.0:
-            _, _, term, trunc, _ = env.step(env.action_space.sample())
-            n += 1
-            if term or trunc:
-                env.reset()
-        raw_hirl = n / (time.perf_counter() - t)
+        raw_hirl = raw_steps_per_s(env_id, kw)
 
         gan = IntentionGAN(config=dataclasses.replace(cfg, steps=rounds * chunk), demos=load_demos(demos_path))
         venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(env_id, **kw), IntentionSpace(2))] * args.n_envs)

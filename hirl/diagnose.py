@@ -102,9 +102,9 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
             out.append(f"intentions overlap: several succeed at {shared}, none at {uncovered}")
         rates = np.asarray(m["success_matrix"], float)
         mixed = []
-        for i, row in enumerate(rates):
-            first, second = np.argsort(row)[::-1][:2] if len(row) > 1 else (0, 0)
-            if i not in several and row[first] < 0.9 and len(row) > 1 and row[second] >= MIXED_SECOND:
+        for i, row in enumerate(rates if rates.shape[1] >= 2 else []):
+            second, first = np.argsort(row)[-2:]
+            if i not in several and row[first] < 0.9 and row[second] >= MIXED_SECOND:
                 mixed.append(f"intention {i}: {m['skills'][first]} in {row[first]:.0%} and {m['skills'][second]} "
                              f"in {row[second]:.0%} of its episodes")
         if mixed:

@@ -220,7 +220,7 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
                 ("Instability signs", training_curves(libs, out / "training.png")),
             ]
     finally:
-        for pool in {id(p): p for p in pools.values()}.values():
+        for pool in set(pools.values()):  # (libraries on one env spec share theirs)
             pool.close()
     from hirl.switching import full_task_kwargs, manual_switch
 
