@@ -1,5 +1,5 @@
-"""The robustness table: discovery on Reacher-N with N = 2..6 targets, K = N categorical intentions, every
-setting at its default, 3 seeds, and one extra column with half the demos.
+"""The robustness table: discovery on Reacher-N with N = 2..6 targets, ``--intentions N``, every other setting
+at its default, 3 seeds, and one extra column with half the demos.
 
     python benchmarks/robustness.py --out runs/robustness            # runs (or continues) every cell
     python benchmarks/robustness.py --out runs/robustness --table    # only the table of the cells done
@@ -10,8 +10,12 @@ demos`` (seed 0); the half-demos column uses the first half of them. Each cell i
 discover`` output directory run with ``--resume`` where it has a checkpoint, so a killed run continues
 where it stopped and a finished cell is skipped; cells run one after the other (one core).
 
-Writes ``OUT/robustness.md`` and ``OUT/robustness.csv``: per cell coverage, min per-target success,
-segmentation NMI, env steps and wall time, and the run's own end-of-run warnings (``hirl.diagnose``).
+By default the E-step starts from 2N intentions and the policy gets one per behaviour it keeps (the
+``intentions`` column); ``--estep-at-n`` passes ``--estep-clusters N`` (the E-step at N, the policy at N).
+
+Writes ``OUT/robustness.md`` and ``OUT/robustness.csv``: per cell the policy's intentions, coverage, min
+per-target success, segmentation NMI, env steps and wall time, and the run's own end-of-run warnings
+(``hirl.diagnose``).
 """
 
 from __future__ import annotations
@@ -79,6 +83,8 @@ def run_cell(c: dict, args: argparse.Namespace) -> None:
         return
     args_ = ["discover", "--demos", str(demos), "--intentions", str(n), "--steps", str(args.steps_per_target * n),
              "--seed", str(c["seed"]), "--eval-episodes", "50", "--out", str(run), "--no-progress"]
+    if args.estep_at_n:
+        args_ += ["--estep-clusters", str(n)]
     if (run / "checkpoint.pt").exists():
         args_.append("--resume")
     else:
@@ -102,7 +108,7 @@ def table(args: argparse.Namespace) -> None:
         lib = OptionLibrary.load(run / "library")
         m = lib.metrics
         demos = load_demos(lib.config["demos"])
-        rows.append({**c, "coverage": f"{m['coverage']}/{m['num_skills']}",
+        rows.append({**c, "intentions": lib.num_options, "coverage": f"{m['coverage']}/{m['num_skills']}",
                      "min_success": round(min(m["per_skill_success"]), 2),
                      "segmentation_nmi": round(m["segmentation_nmi"], 2),
                      "env_steps": m["train_env_steps"], "wall_time_min": round(m["train_wall_time_s"] / 60, 1),
@@ -114,11 +120,12 @@ def table(args: argparse.Namespace) -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    head = ("| targets | demos | seed | coverage | min success | segmentation NMI | env steps | wall time (min) "
-            "| warnings |")
-    lines = [head, "|" + "---|" * 9]
+    head = ("| targets | demos | seed | intentions | coverage | min success | segmentation NMI | env steps "
+            "| wall time (min) | warnings |")
+    lines = [head, "|" + "---|" * 10]
     for r in rows:
-        lines.append(f"| {r['targets']} | {r['demos']} | {r['seed']} | {r['coverage']} | {r['min_success']:.2f} | "
+        lines.append(f"| {r['targets']} | {r['demos']} | {r['seed']} | {r['intentions']} | {r['coverage']} | "
+                     f"{r['min_success']:.2f} | "
                      f"{r['segmentation_nmi']:.2f} | {r['env_steps']} | {r['wall_time_min']} | {r['warnings']} |")
     ok = {}
     for r in rows:
@@ -140,6 +147,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--steps-per-target", type=int, default=500_000)
     ap.add_argument("--demos-per-target", type=int, default=100)
+    ap.add_argument("--estep-at-n", action="store_true", help="the E-step at N intentions (--estep-clusters N)")
     ap.add_argument("--table", action="store_true", help="only write the table of the cells done")
     args = ap.parse_args()
     Path(args.out).mkdir(parents=True, exist_ok=True)

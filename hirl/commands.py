@@ -181,8 +181,13 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     demos = load_demos(cfg.demos, env=probe)
     probe.close()
     cfg.out.mkdir(parents=True, exist_ok=True)
+    gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)  # a refused resume stops here
     (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-    gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)
+    if gan.estep is not None:
+        k = gan.space.num_intentions
+        merged = "; ".join("+".join(map(str, g)) for g in gan.estep.merged)
+        _say(f"E-step: {cfg.estep_k} intentions over the demo episodes" + (f", merged {merged}" if merged else "")
+             + f": the policy has {k} intention{'s' if k != 1 else ''} (--intentions {cfg.intentions})")
     gan.learn(resume=cfg.resume)
     if gan.stopped:
         raise Interrupted(f"discover {cfg.out}: stopped by a signal, checkpoint {gan.checkpoint_path} written at env "
@@ -207,7 +212,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     if m:
         _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "
              f"segmentation NMI {m.get('segmentation_nmi', float('nan')):.2f}"
-             + (f", effective K {m['effective_k']} of {cfg.intentions}" if "effective_k" in m else ""))
+             + (f", effective K {m['effective_k']} of {lib.num_options}" if "effective_k" in m else ""))
     warnings = split_warnings(lib, demos)
     for w in warnings:
         _say(f"warning: the split looks incomplete: {w}")

@@ -52,8 +52,12 @@ def posterior_entropy(posterior: Any, obs: np.ndarray, actions: np.ndarray) -> f
 
 
 def merged_away(library: Any) -> set[int]:
-    """The intentions the run's E-step merged into another (all of each merged group but its first)."""
-    text = (library.history.get("segment_stats") or {}).get("estep/merged") or ""
+    """The intentions the run's E-step merged into another (all of each merged group but its first); none where
+    the policy got one intention per group left (libraries that record ``estep/clusters``)."""
+    stats = library.history.get("segment_stats") or {}
+    if "estep/clusters" in stats:
+        return set()
+    text = stats.get("estep/merged") or ""
     return {int(i) for g in text.split(",") if g.strip() for i in g.strip().split("+")[1:]}
 
 
@@ -108,6 +112,7 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
                 mixed.append(f"intention {i}: {m['skills'][first]} in {row[first]:.0%} and {m['skills'][second]} "
                              f"in {row[second]:.0%} of its episodes")
         if mixed:
-            out.append("an intention mixes skills: " + "; ".join(mixed) + " (its demos hold two skills; try more "
-                       "intentions than skills, e.g. --intentions 2K: the E-step merges those the demos do not need)")
+            out.append("an intention mixes skills: " + "; ".join(mixed) + " (its demos hold two skills; let the "
+                       "E-step start from more intentions, e.g. --estep-clusters 3K: it merges those the demos do "
+                       "not need)")
     return out

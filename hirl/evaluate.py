@@ -8,6 +8,10 @@
   **coverage** = skills whose matched intention succeeds in at least half its episodes / skills;
   **per-skill success** = success rate of the matched intention; **normalized return** =
   (R - R_random) / (R_expert - R_random) of the matched intention, and its **minimum** over skills;
+  where a skill is done by several intentions (one per style of its demos) and the library has a prior
+  g(i|s), **per-skill success, g's pick** = the success of the intention g(i|s_0) prefers at each episode's
+  start among those whose best skill it is (the matched one and any other that succeeds at it more than at
+  any other skill): the skill as the library serves it when the state chooses the style;
   **generation NMI** between intention and outcome over all rollouts; **behaviour NMI** the same with
   each rollout labelled by the skill it scores the highest normalised return on, pass or fail.
 - Segmentation: argmax p(i|s,a) on the demonstration pairs vs their hidden labels: NMI and
@@ -257,9 +261,42 @@ def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, det
         "lambda_i": library.config.get("lambda_i"), "generator": library.generator,
         "train_env_steps": library.history.get("env_steps"), "train_wall_time_s": library.history.get("wall_time"),
     }
+    by_prior = success_by_prior(library, r, matched, seed)
+    if by_prior is not None:
+        metrics["per_skill_success_by_prior"] = by_prior
     if demos is not None:
         metrics.update(segmentation_scores(library, demos.obs, demos.actions, demos.labels, demos.episode))
     return metrics
+
+
+def success_by_prior(library: OptionLibrary, r: Rollouts, matched: dict[int, int], seed: int) -> list[float] | None:
+    """Per skill, the success rate of the intention g(i|s_0) prefers at each episode's start among the skill's
+    intentions (module docstring), from the same episodes as the success matrix; None without a prior, with
+    continuous intentions, or where no skill has more than one intention (it would equal the per-skill
+    success)."""
+    if library.prior is None or not library.intention.categorical:
+        return None
+    P, E, K = r.success.shape
+    S = r.success.mean(1)
+    groups = [sorted({p for p in range(P) if S[p].argmax() == k and S[p, k] > 0}
+                     | ({matched[k]} if k in matched else set())) for k in range(K)]
+    if all(len(g) <= 1 for g in groups):
+        return None
+    env = library.make_env()
+    try:
+        starts = skill_starts(env)
+        out = []
+        for k, g in enumerate(groups):
+            if not g:
+                out.append(0.0)
+                continue
+            options = starts[k] if starts is not None else None
+            s0 = np.stack([env.reset(seed=seed + e, options=options)[0] for e in range(E)])
+            pick = np.asarray(g)[library.prior_probs(s0)[:, g].argmax(1)]
+            out.append(float(r.success[pick, np.arange(E), k].mean()))
+    finally:
+        env.close()
+    return out
 
 
 def format_table(m: dict[str, Any]) -> str:
@@ -279,6 +316,9 @@ def format_table(m: dict[str, Any]) -> str:
         mi = m["matched_intention"][k]
         lines.append(s[:12].ljust(12) + str(mi).rjust(9) + f"{m['per_skill_success'][k]:9.2f}"
                      + f"{m['normalized_return'][k]:10.2f}")
+    if "per_skill_success_by_prior" in m:
+        lines.append("success per skill when g(i|s_0) picks among the intentions that do it: "
+                     + ", ".join(f"{s} {v:.2f}" for s, v in zip(skills, m["per_skill_success_by_prior"], strict=True)))
     lines.append("")
     lines.append(f"coverage {m['coverage']}/{m['num_skills']}   min normalized return "
                  f"{m['min_normalized_return']:.2f}   generation NMI {m['generation_nmi']:.2f}"

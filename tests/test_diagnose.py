@@ -54,7 +54,7 @@ def test_each_sign_of_an_incomplete_split_is_named_and_a_sound_split_is_quiet():
     # one intention mixes two goals (Reacher-3, K = 3, seed 0: the E-step put two targets' demos in it)
     lumped = [[1.0, 0.0, 0.0], [0.0, 0.16, 0.72], [0.0, 0.76, 0.0]]
     (w,) = split_warnings(_library(loss=0.01, labels=even, success=lumped, sharp=True), demos)
-    assert "intention 1: goal2 in 72% and goal1 in 16%" in w and "--intentions 2K" in w
+    assert "intention 1: goal2 in 72% and goal1 in 16%" in w and "--estep-clusters 3K" in w
     # a weaker but separate split is not a mix
     sloppy = [[0.85, 0.05, 0.0], [0.0, 0.8, 0.02], [0.0, 0.0, 0.95]]
     assert split_warnings(_library(loss=0.01, labels=even, success=sloppy, sharp=True), demos) == []

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import gymnasium as gym
 import numpy as np
 from discover_configs import default_config
 
+import hirl.envs  # noqa: F401  (registers the envs)
 from hirl.demos import load_demos
-from hirl.evaluate import rollout_options, score
+from hirl.evaluate import Rollouts, rollout_options, score
 from hirl.options.trainer import IntentionGAN
 
 
@@ -47,3 +49,41 @@ def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos):
     r5, r6 = rollout_options(lib, episodes=4, seed=5), rollout_options(lib, episodes=4, seed=6)
     np.testing.assert_array_equal(r5.effector, rollout_options(lib, episodes=4, seed=5).effector)
     assert not np.allclose(r5.effector, r6.effector, equal_nan=True)
+
+
+def test_a_skill_done_by_two_intentions_is_scored_with_gs_pick_at_the_start():
+    """Two intentions reach goal 0 from different halves of the starts (one style each) and g(i|s_0) says
+    which half: the matched intention alone succeeds on its half only, g's pick on every start. Where every
+    skill has one intention there is nothing to add (None)."""
+    from types import SimpleNamespace
+
+    from hirl.evaluate import success_by_prior
+    from hirl.options.intention import IntentionSpace
+
+    episodes, seed = 20, 100
+    env = gym.make("hirl/PointMass-v0")
+    right = np.array([env.reset(seed=seed + e)[0][0] > 0 for e in range(episodes)])
+    env.close()
+    assert 0 < right.sum() < episodes
+    success = np.zeros((3, episodes, 2), bool)
+    success[0, :, 1] = True  # intention 0: goal 1 everywhere
+    success[1, right, 0] = True  # intention 1: goal 0 from the right-hand starts
+    success[2, ~right, 0] = True  # intention 2: goal 0 from the others
+    r = Rollouts(codes=np.eye(3), success=success, returns=success.astype(float),
+                 effector=np.zeros((3, episodes, 1, 2)), scenes=[{}] * episodes)
+
+    def prior_probs(obs):
+        p = np.full((len(obs), 3), 0.1)
+        p[obs[:, 0] > 0, 1] = 0.8
+        p[obs[:, 0] <= 0, 2] = 0.8
+        return p
+
+    lib = SimpleNamespace(prior=object(), intention=IntentionSpace(num_intentions=3), prior_probs=prior_probs,
+                          make_env=lambda: gym.make("hirl/PointMass-v0"))
+    matched = {0: 1 if right.mean() >= 0.5 else 2, 1: 0}
+    assert success_by_prior(lib, r, matched, seed) == [1.0, 1.0]
+    flipped = SimpleNamespace(**{**vars(lib), "prior_probs": lambda obs: prior_probs(-obs)})
+    assert success_by_prior(flipped, r, matched, seed) == [0.0, 1.0]  # g picks the wrong style every time
+    one_each = Rollouts(codes=np.eye(3), success=success[[0, 1]], returns=success[[0, 1]].astype(float),
+                        effector=np.zeros((2, episodes, 1, 2)), scenes=[{}] * episodes)
+    assert success_by_prior(lib, one_each, {0: 1, 1: 0}, seed) is None

@@ -108,12 +108,13 @@ def three_goal_demos(demo_file_factory):
 @pytest.mark.timeout(900)
 def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
     """A guard beyond the two-skill cases: the point mass with 3 goals, 90 unlabelled demos, every setting at
-    its default, 40k env steps. Measured: coverage 3/3 at 1.00 per goal and segmentation NMI 1.00 on seeds
-    0, 1 and 2 (at 30k, seed 1 reached one goal in 0.40 of its episodes); with λ_I = 0, 1/3. The run's own
-    end-of-run diagnosis (hirl.diagnose) finds nothing to warn of."""
+    its default, 60k env steps. Measured: segmentation NMI 1.00 and 3 intentions (the E-step over 6 merged in
+    pairs) on seeds 0-4; coverage 3/3 at 1.00 per goal on seeds 0-3, seed 4 one goal at 0.25 (at 40k: seeds
+    0 and 4 short of one goal, also with the E-step at K = 3 on seed 4). The run's own end-of-run diagnosis
+    (hirl.diagnose) finds nothing to warn of."""
     from hirl.diagnose import split_warnings
 
-    cfg = DiscoverConfig(demos=three_goal_demos, out=tmp_path / "pm3", intentions=3, steps=40_000, seed=0,
+    cfg = DiscoverConfig(demos=three_goal_demos, out=tmp_path / "pm3", intentions=3, steps=60_000, seed=0,
                          progress=False, eval_episodes=0)
     demos = load_demos(three_goal_demos)
     lib = IntentionGAN(config=cfg, demos=demos).learn().to_library()
@@ -127,18 +128,17 @@ def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
 @pytest.mark.timeout(900)
 def test_more_intentions_than_skills_find_the_number_of_skills(pm_demos, tmp_path):
     """K = 4 intentions for the point mass's 2 goals, every other setting at its default, 30k env steps: the
-    E-step merges the intentions that split one goal, so the demos use 2, and the evaluation counts 2 effective
-    intentions that cover both goals. Measured at seed 0: coverage 2/2 at 1.00 per goal; with the merge off
-    (merge_threshold 0), the demos use all 4. The 3-goal point mass with K = 6, 40k steps: effective K 3,
-    coverage 3/3 at 1.00 (seed 0)."""
+    E-step (over 2 K = 8) merges the intentions that split one goal, so the policy gets 2 intentions and both
+    goals are covered. Measured at seed 0: coverage 2/2 at 1.00 per goal."""
     from hirl.diagnose import split_warnings
 
     cfg = DiscoverConfig(demos=pm_demos, out=tmp_path / "k4", intentions=4, steps=30_000, seed=0, progress=False,
                          eval_episodes=0)
     demos = load_demos(pm_demos)
     gan = IntentionGAN(config=cfg, demos=demos).learn()
-    assert gan.segment_stats["estep/intentions_used"] == 2, gan.segment_stats
+    assert gan.segment_stats["estep/clusters"] == 8 and gan.segment_stats["estep/intentions_used"] == 2
     lib = gan.to_library()
+    assert lib.num_options == 2
     m = score(lib, episodes=20, demos=demos)
     assert m["effective_k"] == 2 and len(m["intentions_used"]) == 2, m
     assert m["coverage"] == 2 and min(m["per_skill_success"]) >= 0.9, m["success_matrix"]

@@ -14,7 +14,7 @@ from hirl.demos import load_demos
 from hirl.evaluate import boundary_error
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.prior import IntentionPrior
-from hirl.options.segmentation import LinearOptions, episode_bounds, infer_intentions, viterbi
+from hirl.options.segmentation import EStep, LinearOptions, _OptionBC, episode_bounds, infer_intentions, viterbi
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +71,57 @@ def test_more_intentions_than_skills_merge_to_the_skills(alike):
     assert {i for g in seg.merged for i in g} | set(used.tolist()) == {0, 1, 2, 3}
     plain = infer_intentions(d.obs, d.actions, d.episode, 4, seed=0, fit_steps=150)
     assert len(np.unique(plain.labels)) == 4 and plain.merged == []
+
+
+def test_models_fitted_together_get_the_steps_each_would_get_alone(alike):
+    """The E-step fits its intentions' BC policies in one batched step; each ends where it would alone (same
+    minibatches, its own loss), a model without pairs is left untouched, and unequal minibatches (a model
+    with fewer pairs than a batch) are each averaged over their own rows."""
+    import torch
+
+    d = alike
+    est = EStep(d.obs, d.actions, d.episode, 3, seed=0, fit_steps=20)
+    idx = [np.arange(0, 400), np.array([], np.int64), np.arange(500, 600)]  # 100 < the batch of 256
+    torch.manual_seed(0)
+    together = [_OptionBC(est.x.shape[1], est.a.shape[1], est.hidden) for _ in idx]
+    alone = [_OptionBC(est.x.shape[1], est.a.shape[1], est.hidden) for _ in idx]
+    for a, b in zip(alone, together, strict=True):
+        a.load_state_dict(b.state_dict())
+    before = [{k: v.clone() for k, v in m.state_dict().items()} for m in together]
+    est._fit_many(together, est._optimizer(together), idx)
+    est.rng = np.random.default_rng(np.random.SeedSequence([0, 0xE57]))  # the draws again, one model at a time
+    for m, ix in zip(alone, idx, strict=True):
+        est._fit_many([m], est._optimizer([m]), [ix])
+    for a, b in zip(alone, together, strict=True):
+        for (k, x), y in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+            torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-5, msg=k)
+    for k, v in together[1].state_dict().items():
+        assert torch.equal(v, before[1][k]), k
+    assert not torch.equal(together[0].log_std, before[0]["log_std"])
+
+
+def test_a_runs_estep_sets_its_intentions_and_is_read_back_on_resume(alike, tmp_path, monkeypatch):
+    """label_episodes: the E-step over 2 K (K = 2 here), merged, renumbered 0..K'-1, so the policy gets one
+    intention per behaviour; kept in --out and read back (not rerun) while the settings and demos match."""
+    from hirl.config import DiscoverSettings
+    from hirl.options import structure
+
+    s = DiscoverSettings(intentions=2, seed=0)
+    assert s.estep_k == 4 and dataclasses.replace(s, estep_clusters=2).estep_k == 2
+    assert dataclasses.replace(s, prior="uniform").estep_k == 2  # no E-step over the episodes: K
+    seg = structure.label_episodes(s, alike, tmp_path)
+    assert sorted(np.unique(seg.labels).tolist()) == [0, 1] and nmi(alike.labels, seg.labels) > 0.95
+    assert len(seg.merged) == 2 and (tmp_path / structure.ESTEP_FILE).exists()
+
+    def no_rerun(*a, **k):
+        raise AssertionError("the E-step ran again")
+
+    monkeypatch.setattr("hirl.options.segmentation.infer_intentions", no_rerun)
+    again = structure.label_episodes(s, alike, tmp_path)
+    np.testing.assert_array_equal(again.labels, seg.labels)
+    assert again.merged == seg.merged and again.log_likelihood == seg.log_likelihood
+    with pytest.raises(AssertionError, match="ran again"):  # other settings: not the cached labelling
+        structure.label_episodes(dataclasses.replace(s, merge_threshold=0.5), alike, tmp_path)
 
 
 @pytest.mark.parametrize("env_id, env_kwargs, episodes", [

@@ -33,7 +33,9 @@ class DiscoverSettings:
     """The method's hyper-parameters: what a discover run trains."""
 
     intentions: int = 2
-    """Number of categorical intentions K (ignored with --continuous)."""
+    """Number of categorical intentions K (ignored with --continuous). With --segment episodes (the default
+    with --prior state) the skills expected: the policy gets one intention per behaviour the E-step finds
+    (see --estep-clusters), which may be more or fewer."""
     continuous: bool = False
     """Use one continuous intention, uniform on [-1, 1], instead of K categories."""
     lambda_i: float = 0.2
@@ -125,6 +127,11 @@ class DiscoverSettings:
     """--segment episodes: after the E-step, merge two intentions whose policies are interchangeable on each
     other's held-out demo episodes (log-likelihood lost either way below this, in nats per pair and action
     dimension), so that with more intentions than skills the demos use the effective number; 0: no merging."""
+    estep_clusters: int | None = None
+    """--segment episodes: the intentions the E-step starts from (default: 2 K). Those interchangeable on each
+    other's demos are merged (--merge-threshold), and the policy gets one intention per group left: as many as
+    the demos hold distinct behaviours, e.g. 4 for 3 targets where one is reached in two styles. Pass K for an
+    E-step at K (the policy then has K intentions unless some merge)."""
     bc_coef: float = 0.5
     """Weight of a behaviour-cloning term in the generator's actor loss (0 = off: the paper's method). Every
     gradient step adds bc_coef * NLL(a_E | s_E, i*) on an expert minibatch, i* = the posterior's guess
@@ -172,6 +179,8 @@ class DiscoverSettings:
              "option_networks", "separate networks need categorical intentions and ppo or trpo")
         need(self.switch_cost >= 0, "switch_cost", f"must be >= 0, got {self.switch_cost}")
         need(self.merge_threshold >= 0, "merge_threshold", f"must be >= 0, got {self.merge_threshold}")
+        need(self.estep_clusters is None or self.estep_clusters >= 1, "estep_clusters",
+             f"must be >= 1, got {self.estep_clusters}")
         need(self.generator in ("ppo", "trpo", "sac"), "generator", f"ppo, trpo or sac, got {self.generator!r}")
         need(self.reward_form in ("gail", "logd", "logit"), "reward_form", f"gail, logd or logit, got "
              f"{self.reward_form!r}")
@@ -199,6 +208,13 @@ class DiscoverSettings:
         if self.segment is None:
             return "episodes" if self.prior == "state" else "none"
         return self.segment
+
+    @property
+    def estep_k(self) -> int:
+        """The E-step's number of intentions: --estep-clusters, default resolved (--segment episodes), else K."""
+        if self.segment_mode == "episodes":
+            return self.estep_clusters or 2 * self.intentions
+        return self.intentions
 
     @property
     def separate_networks(self) -> bool:

@@ -29,8 +29,10 @@ def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: Intention
     return IntentionWrapper(make_env(env_id, **env_kwargs), space)
 
 
-def build_learner(config: DiscoverSettings, venv: VecEnv, tb_dir: str | None, obs_dim: int) -> BaseAlgorithm:
-    pk = policy_kwargs_of(config, obs_dim)
+def build_learner(config: DiscoverSettings, venv: VecEnv, tb_dir: str | None, obs_dim: int,
+                  space: IntentionSpace | None = None) -> BaseAlgorithm:
+    """The SB3 learner of ``config`` (``space``: the run's intentions, default ``intention_space_of(config)``)."""
+    pk = policy_kwargs_of(config, obs_dim, space)
     policy_cls = policy_class_of(pk)
     common: dict[str, Any] = {"seed": config.seed, "device": "cpu", "verbose": 0, "tensorboard_log": tb_dir,
                               "policy_kwargs": sb3_policy_kwargs(pk),

@@ -77,7 +77,7 @@ class OptionLibrary:
     @classmethod
     def from_trainer(cls, gan: Any) -> OptionLibrary:
         obs_space = gan.space.augment(gan.env_observation_space)
-        pk = policy_kwargs_of(gan.settings, gan.obs_dim)
+        pk = policy_kwargs_of(gan.settings, gan.obs_dim, gan.space)
         policy = build_policy(gan.settings.generator, obs_space, gan.env_action_space, pk)
         policy.load_state_dict(gan.learner.policy.state_dict())
         disc = Discriminator(gan.obs_dim, gan.act_dim, gan.settings.disc_hidden)

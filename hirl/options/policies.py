@@ -33,6 +33,7 @@ from torch import nn
 from hirl.config import DiscoverSettings
 from hirl.errors import HirlError
 from hirl.options.features import DemoNormalizedExtractor
+from hirl.options.intention import IntentionSpace
 
 
 class BCTerm(Protocol):
@@ -181,15 +182,18 @@ class OptionActorCriticPolicy(FoldedBCPolicy):
         return data
 
 
-def policy_kwargs_of(config: DiscoverSettings, obs_dim: int | None = None) -> dict[str, Any]:
-    """JSON-able policy kwargs (the library rebuilds the policy from these; see :func:`sb3_policy_kwargs`)."""
+def policy_kwargs_of(config: DiscoverSettings, obs_dim: int | None = None,
+                     space: IntentionSpace | None = None) -> dict[str, Any]:
+    """JSON-able policy kwargs (the library rebuilds the policy from these; see :func:`sb3_policy_kwargs`);
+    ``space``: the run's intentions (default: K of ``config``)."""
     arch = list(config.policy_hidden)
     kw: dict[str, Any] = {"net_arch": arch} if config.generator == "sac" else {
         "net_arch": {"pi": arch, "vf": arch}, "log_std_init": config.log_std_init}
     if config.normalize_obs and obs_dim is not None:
         kw["features_extractor"] = {"name": "DemoNormalizedExtractor", "obs_dim": int(obs_dim)}
     if config.separate_networks and obs_dim is not None:
-        kw["option_networks"] = {"obs_dim": int(obs_dim), "num_options": int(config.intentions)}
+        k = space.num_intentions if space is not None else config.intentions
+        kw["option_networks"] = {"obs_dim": int(obs_dim), "num_options": int(k)}
     return kw
 
 

@@ -24,7 +24,7 @@ from hirl.checkpoint import (
 )
 from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
-from hirl.errors import CheckpointError
+from hirl.errors import CheckpointError, ConfigError
 from hirl.learner_state import learner_state, restore_learner_state
 from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory
@@ -101,8 +101,9 @@ class RunCheckpoint:
         save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
         return path
 
-    def load_checkpoint(self, path: Path) -> None:
-        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+    def check_checkpoint(self, ck: dict[str, Any], path: Path) -> None:
+        """Refuse to resume the checkpoint ``ck`` (read from ``path``) where this run is not its continuation:
+        another env, other settings, other demos, or a budget it is already past."""
         if ck["env_id"] != self.env_id or json.loads(ck["env_kwargs"]) != self.env_kwargs:
             raise CheckpointError(
                 f"{path}: made for env {ck['env_id']} {ck['env_kwargs']}, not {self.env_id} "
@@ -111,6 +112,17 @@ class RunCheckpoint:
         if "demos_sha256" in ck and ck["demos_sha256"] != self.demos.sha256():
             raise CheckpointError(f"{path}: was trained on other demonstrations than {self.demos.path} (their "
                                   "pairs differ); resume with the demos it was trained on, or use a fresh --out")
+        c = self.config
+        done = int(ck["num_timesteps"])
+        # the learner trains in whole rollouts, so a finished run may be up to one rollout past its --steps
+        chunk = c.n_envs * (c.n_steps if c.generator in ("ppo", "trpo") else 1)
+        if done >= c.steps + chunk:
+            raise ConfigError(f"steps: the checkpoint {path} is at {done} env steps, past --steps {c.steps}; pass "
+                              f"--steps {done} to score it as it is, or more to train on")
+
+    def load_checkpoint(self, path: Path) -> None:
+        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+        self.check_checkpoint(ck, path)
         set_learner_parameters(self.learner, ck["learner"], path)
         try:
             self.discriminator.load_state_dict(ck["discriminator"])

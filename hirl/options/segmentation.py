@@ -151,12 +151,15 @@ class EStep:
     def _new_models(self) -> list[_OptionBC]:
         return [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in range(self.k)]
 
-    def fit(self, models: Sequence[_OptionBC], opts: Sequence[torch.optim.Optimizer], labels: np.ndarray) -> None:
+    def fit(self, models: Sequence[_OptionBC], opt: torch.optim.Optimizer, labels: np.ndarray) -> None:
         """``fit_steps`` Adam steps of each intention's BC policy on the pairs labelled with it."""
-        for j, (model, opt) in enumerate(zip(models, opts, strict=True)):
-            idx = np.flatnonzero(labels == j)
-            if len(idx):
-                self._fit_one(model, opt, idx)
+        self._fit_many(models, opt, [np.flatnonzero(labels == j) for j in range(len(models))])
+
+    @staticmethod
+    def _optimizer(models: Sequence[_OptionBC]) -> torch.optim.Optimizer:
+        """One Adam over every model's parameters: the same steps as one Adam per model (a model that gets
+        no pairs gets no gradient, and Adam leaves its parameters and their step count alone)."""
+        return torch.optim.Adam([p for m in models for p in m.parameters()], lr=1e-3, foreach=True)
 
     @torch.no_grad()
     def pair_log_likelihood(self, models: list[_OptionBC]) -> np.ndarray:
@@ -173,10 +176,10 @@ class EStep:
     def refine(self, labels: np.ndarray) -> tuple[np.ndarray, int]:
         """Hard EM from ``labels`` until no pair changes (or ``max_iterations``)."""
         models = self._new_models()
-        opts = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in models]
+        opt = self._optimizer(models)
         it = 0
         for it in range(1, self.max_iterations + 1):  # noqa: B007 (the count is returned)
-            self.fit(models, opts, labels)
+            self.fit(models, opt, labels)
             new = self.assign(self.pair_log_likelihood(models))
             if len(np.unique(new)) < min(self.k, len(self.bounds)):
                 new = self._reseed_empty(new, self.pair_log_likelihood(models))
@@ -205,9 +208,9 @@ class EStep:
         """Log-likelihood of the demo actions under fresh BC fits of ``labels`` (equal budget for every
         labelling, so restarts compare fairly)."""
         models = self._new_models()
-        opts = [torch.optim.Adam(m.parameters(), lr=1e-3) for m in models]
+        opt = self._optimizer(models)
         for _ in range(3):
-            self.fit(models, opts, labels)
+            self.fit(models, opt, labels)
         ll = self.pair_log_likelihood(models)
         return float(ll[np.arange(len(labels)), labels].sum())
 
@@ -258,14 +261,16 @@ class EStep:
             seen[j] = seen.get(j, 0) + 1
         groups = {j: [j] for j in np.unique(labels).tolist() if ((labels == j) & held).any() and seen[j] >= 2}
 
-        def fitted(j: int) -> _OptionBC:  # on the intention's other half, with score()'s budget
-            m = _OptionBC(self.x.shape[1], self.a.shape[1], self.hidden)
-            opt = torch.optim.Adam(m.parameters(), lr=1e-3)
+        def fitted(js: list[int]) -> dict[int, _OptionBC]:  # each on its intention's other half, score()'s budget
+            if not js:  # no intention has two episodes to hold one out: nothing to compare
+                return {}
+            ms = [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in js]
+            opt = self._optimizer(ms)
             for _ in range(3):
-                self._fit_one(m, opt, np.flatnonzero(~held & (labels == j)))
-            return m
+                self._fit_many(ms, opt, [np.flatnonzero(~held & (labels == j)) for j in js])
+            return dict(zip(js, ms, strict=True))
 
-        models = {j: fitted(j) for j in groups}
+        models = fitted(list(groups))
         for j in np.unique(labels).tolist():  # one episode cannot be held out: it goes where it is best explained
             if j not in groups and models:
                 ll = {i: m.log_prob(self.x[labels == j], self.a[labels == j]).sum().item() for i, m in models.items()}
@@ -280,17 +285,48 @@ class EStep:
             labels[labels == j] = i
             groups[i] += groups.pop(j)
             del models[j]
-            models[i] = fitted(i)
+            models.update(fitted([i]))
         return labels, [sorted(g) for g in groups.values() if len(g) > 1]
 
-    def _fit_one(self, model: _OptionBC, opt: torch.optim.Optimizer, idx: np.ndarray) -> None:
-        """``fit_steps`` Adam steps of one BC policy on the pairs ``idx``."""
-        for _ in range(self.fit_steps):
-            b = torch.as_tensor(self.rng.choice(idx, size=min(self.batch, len(idx))))
-            loss = -model.log_prob(self.x[b], self.a[b]).mean()
+    def _fit_many(self, models: Sequence[_OptionBC], opt: torch.optim.Optimizer,
+                  idx: Sequence[np.ndarray]) -> None:
+        """``fit_steps`` Adam steps of each model on its pairs ``idx[j]`` (a model without pairs is left as
+        it is). The models step together: their layers stacked, one batched product per layer, each model's
+        loss the mean over its own minibatch, so each gets the gradient it would get alone."""
+        active = [j for j, ix in enumerate(idx) if len(ix)]
+        if not active:
+            return
+        # the minibatches, drawn model by model as one model at a time would draw them
+        draws = [[self.rng.choice(idx[j], size=min(self.batch, len(idx[j]))) for _ in range(self.fit_steps)]
+                 for j in active]
+        sizes = torch.as_tensor([len(d[0]) for d in draws], dtype=torch.float32)
+        width = int(sizes.max())
+        weight = (torch.arange(width)[None, :] < sizes[:, None]).float() / sizes[:, None]  # (M, width)
+        layers = [_linears(models[j]) for j in active]
+        for step in range(self.fit_steps):
+            rows = np.zeros((len(active), width), np.int64)
+            for m, d in enumerate(draws):
+                rows[m, : len(d[step])] = d[step]
+            r = torch.as_tensor(rows)
+            h, a = self.x[r], self.a[r]  # (M, width, .)
+            for depth in range(len(layers[0])):
+                w = torch.stack([ls[depth].weight for ls in layers])
+                b = torch.stack([ls[depth].bias for ls in layers])
+                h = torch.baddbmm(b[:, None, :], h, w.transpose(1, 2))
+                if depth < len(layers[0]) - 1:
+                    h = torch.tanh(h)
+            log_std = torch.stack([models[j].log_std for j in active])[:, None, :]
+            z = (a - h) / log_std.exp()
+            log_prob = (-0.5 * z.pow(2) - log_std).sum(-1)  # (M, width): as _OptionBC.log_prob
+            loss = -(weight * log_prob).sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
+
+
+def _linears(model: _OptionBC) -> list[nn.Linear]:
+    """The linear layers of a BC policy's mean network, in order (tanh between them)."""
+    return [m for m in model.net.modules() if isinstance(m, nn.Linear)]
 
 
 @dataclass(frozen=True)

@@ -3,6 +3,9 @@
 
 from __future__ import annotations
 
+import io
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,6 +18,42 @@ from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
+from hirl.options.segmentation import Segmentation
+
+ESTEP_FILE = "estep.npz"
+"""The E-step's labels in a run's --out (written once, atomically; a resume reads them instead of rerunning)."""
+
+
+def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None = None) -> Segmentation:
+    """The E-step of ``--segment episodes`` over ``settings.estep_k`` intentions, merged, its labels renumbered
+    0..K'-1 (K' the groups left: the policy's number of intentions). Cached in ``out/estep.npz`` under a key of
+    the settings and demos it depends on. Leaves torch's random state as it found it."""
+    from hirl.checkpoint import atomic_write_bytes
+    from hirl.options.segmentation import infer_intentions
+
+    key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "seed": settings.seed,
+                      "merge_threshold": settings.merge_threshold})
+    path = out / ESTEP_FILE if out is not None else None
+    if path is not None and path.exists():
+        with np.load(path) as f:
+            if str(f["key"]) == key:
+                meta = json.loads(str(f["meta"]))
+                return Segmentation(labels=f["labels"].astype(np.int64), log_likelihood=meta["log_likelihood"],
+                                    iterations=meta["iterations"], restart_scores=meta["restart_scores"],
+                                    merged=meta["merged"])
+    with torch.random.fork_rng():
+        seg = infer_intentions(demos.obs, demos.actions, demos.episode, settings.estep_k, seed=settings.seed,
+                               merge_threshold=settings.merge_threshold)
+    used = np.unique(seg.labels)
+    seg = Segmentation(labels=np.searchsorted(used, seg.labels).astype(np.int64), log_likelihood=seg.log_likelihood,
+                       iterations=seg.iterations, restart_scores=seg.restart_scores, merged=seg.merged)
+    if path is not None:
+        buf = io.BytesIO()
+        meta = {"log_likelihood": seg.log_likelihood, "iterations": seg.iterations,
+                "restart_scores": seg.restart_scores, "merged": seg.merged}
+        np.savez(buf, labels=seg.labels, key=np.array(key), meta=np.array(json.dumps(meta)))
+        atomic_write_bytes(path, buf.getvalue())
+    return seg
 
 
 class DemoStructure:
@@ -39,6 +78,7 @@ class DemoStructure:
     bc_curve: list[float]
     _structured: bool
     _posterior_version: int
+    estep: Segmentation | None
 
     expert_act_learner: torch.Tensor
 
@@ -53,13 +93,16 @@ class DemoStructure:
         if mode in ("episodes", "switches"):
             from hirl.options.segmentation import infer_intentions
 
-            seg = infer_intentions(self.demos.obs, self.demos.actions, self.demos.episode,
-                                   self.space.num_intentions, seed=c.seed, switches=mode == "switches",
-                                   switch_cost=c.switch_cost, merge_threshold=c.merge_threshold)
+            seg = self.estep if mode == "episodes" else None  # the constructor's (it sets K)
+            if seg is None:
+                seg = infer_intentions(self.demos.obs, self.demos.actions, self.demos.episode,
+                                       self.space.num_intentions, seed=c.seed, switches=mode == "switches",
+                                       switch_cost=c.switch_cost, merge_threshold=c.merge_threshold)
             self.segment_labels = seg.labels
             stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
+                          "estep/clusters": float(c.estep_k),
                           "estep/intentions_used": float(len(np.unique(seg.labels)))})
-            if seg.merged:  # e.g. "0+3, 1+2+5": the intentions merged into the first of each group
+            if seg.merged:  # e.g. "0+3, 1+2+5": the E-step's clusters merged into the first of each group
                 stats["estep/merged"] = ", ".join("+".join(map(str, g)) for g in seg.merged)  # type: ignore[assignment]
         elif mode == "gmm":
             from hirl.options.warmstart import gmm_segments

@@ -29,19 +29,20 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from hirl.checkpoint import stop_on_signal
+from hirl.checkpoint import load_checkpoint, stop_on_signal
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
 from hirl.envs import make_env
-from hirl.errors import CheckpointError, ConfigError, NonFiniteError
+from hirl.errors import CheckpointError, NonFiniteError
 from hirl.options.bc import BCTerm
 from hirl.options.callback import GANCallback
 from hirl.options.features import set_policy_normalizer
+from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory, build_learner, intention_space_of, make_intention_env
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.reward import LearnedReward, RelabelingReplayBuffer
 from hirl.options.run_checkpoint import CHECKPOINT_KIND, RunCheckpoint
-from hirl.options.structure import DemoStructure
+from hirl.options.structure import DemoStructure, label_episodes
 
 __all__ = ["CHECKPOINT_KIND", "IntentionGAN", "TrainingHistory", "build_learner", "intention_space_of",
            "make_intention_env"]
@@ -63,10 +64,17 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self.env_id = env_id or config.env or demos.env_id
         kw = env_kwargs if env_kwargs is not None else config.env_kwargs_dict()
         self.env_kwargs = dict(demos.env_kwargs if kw is None else kw)
-        self.space = intention_space_of(hp)
         self.out = Path(config.out)
         torch.set_num_threads(config.torch_threads)
         self._seed_everything(hp.seed)
+        self.estep = None
+        """--segment episodes: the E-step's labelling, made here as it sets the number of intentions."""
+        self.space = intention_space_of(hp)
+        if config.resume and self.checkpoint_path.exists():  # a refused resume costs no E-step and writes nothing
+            self.check_checkpoint(load_checkpoint(self.checkpoint_path, kind=CHECKPOINT_KIND), self.checkpoint_path)
+        if hp.segment_mode == "episodes":
+            self.estep = label_episodes(hp, demos, self.out)
+            self.space = IntentionSpace(num_intentions=int(self.estep.labels.max()) + 1)
 
         probe = make_env(self.env_id, **self.env_kwargs)
         demos.check_env(probe)
@@ -81,7 +89,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self.venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
         self.venv.seed(hp.seed)
         tb = str(self.out / "tb")
-        self.learner = build_learner(hp, self.venv, tb, self.obs_dim)
+        self.learner = build_learner(hp, self.venv, tb, self.obs_dim, self.space)
         if hp.normalize_obs:
             set_policy_normalizer(self.learner.policy, demos.obs)
 
@@ -231,11 +239,6 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
             self.load_checkpoint(self.checkpoint_path)
         done = self.learner.num_timesteps
-        # the learner trains in whole rollouts, so a finished run may be up to one rollout past its --steps
-        chunk = c.n_envs * (c.n_steps if c.generator in ("ppo", "trpo") else 1)
-        if resume and done >= c.steps + chunk:
-            raise ConfigError(f"steps: the checkpoint {self.checkpoint_path} is at {done} env steps, past --steps "
-                              f"{c.steps}; pass --steps {done} to score it as it is, or more to train on")
         if not resume and done == 0:
             if not self._structured:
                 self.infer_structure()
