@@ -14,7 +14,8 @@ By default the E-step starts from 2N intentions and the policy gets one per beha
 ``intentions`` column); ``--estep-at-n`` passes ``--estep-clusters N`` (the E-step at N, the policy at N).
 
 Writes ``OUT/robustness.md`` and ``OUT/robustness.csv``: per cell the policy's intentions, coverage, min
-per-target success, segmentation NMI, env steps and wall time, and the run's own end-of-run warnings
+per-target success (by the matched intention, and where a target has several intentions by g's pick among
+them at each start: ``hirl.evaluate``), segmentation NMI, env steps and wall time, and the run's own end-of-run warnings
 (``hirl.diagnose``).
 """
 
@@ -110,6 +111,8 @@ def table(args: argparse.Namespace) -> None:
         demos = load_demos(lib.config["demos"])
         rows.append({**c, "intentions": lib.num_options, "coverage": f"{m['coverage']}/{m['num_skills']}",
                      "min_success": round(min(m["per_skill_success"]), 2),
+                     "min_success_by_prior": round(min(m.get("per_skill_success_by_prior", m["per_skill_success"])),
+                                                   2),
                      "segmentation_nmi": round(m["segmentation_nmi"], 2),
                      "env_steps": m["train_env_steps"], "wall_time_min": round(m["train_wall_time_s"] / 60, 1),
                      "warnings": " / ".join(split_warnings(lib, demos)) or "-"})
@@ -120,22 +123,23 @@ def table(args: argparse.Namespace) -> None:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    head = ("| targets | demos | seed | intentions | coverage | min success | segmentation NMI | env steps "
-            "| wall time (min) | warnings |")
-    lines = [head, "|" + "---|" * 10]
+    head = ("| targets | demos | seed | intentions | coverage | min success | min success, g's pick "
+            "| segmentation NMI | env steps | wall time (min) | warnings |")
+    lines = [head, "|" + "---|" * 11]
     for r in rows:
         lines.append(f"| {r['targets']} | {r['demos']} | {r['seed']} | {r['intentions']} | {r['coverage']} | "
-                     f"{r['min_success']:.2f} | "
+                     f"{r['min_success']:.2f} | {r['min_success_by_prior']:.2f} | "
                      f"{r['segmentation_nmi']:.2f} | {r['env_steps']} | {r['wall_time_min']} | {r['warnings']} |")
-    ok = {}
-    for r in rows:
-        if r["demos"] == "all":
-            n = r["targets"]
-            good = r["coverage"] == f"{n}/{n}" and r["min_success"] >= 0.8 and r["segmentation_nmi"] >= 0.9
-            ok.setdefault(n, []).append(good)
     lines.append("")
-    lines.append("target met (coverage N/N, min success >= 0.8, NMI >= 0.9) on: "
-                 + ", ".join(f"N={n}: {sum(v)}/{len(v)} seeds" for n, v in sorted(ok.items())))
+    for key, what in (("min_success", "the matched intention's"), ("min_success_by_prior", "g's pick")):
+        ok: dict[int, list[bool]] = {}
+        for r in rows:
+            if r["demos"] == "all":
+                n = r["targets"]
+                ok.setdefault(n, []).append(r["coverage"] == f"{n}/{n}" and r[key] >= 0.8
+                                            and r["segmentation_nmi"] >= 0.9)
+        lines.append(f"target met (coverage N/N, min success >= 0.8 by {what}, NMI >= 0.9) on: "
+                     + ", ".join(f"N={n}: {sum(v)}/{len(v)} seeds" for n, v in sorted(ok.items())))
     (root / "robustness.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

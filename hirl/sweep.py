@@ -183,10 +183,15 @@ def _check(trial: Trial, src: str) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- one trial
+def done_marker(trial_dir: Path) -> Path:
+    """A trial's metrics file, written last: it marks the trial done."""
+    return trial_dir / "metrics.json"
+
+
 def run_trial(trial: Trial, root: Path) -> dict[str, Any]:
     """Train and score one trial in ``root`` (resuming what an earlier, interrupted attempt left); its metrics,
-    also written to ``root/metrics.json`` last, which marks the trial done."""
-    done = root / "metrics.json"
+    also written to :func:`done_marker` last."""
+    done = done_marker(root)
     if done.exists():
         return json.loads(done.read_text())
     root.mkdir(parents=True, exist_ok=True)
@@ -291,7 +296,7 @@ def _trial_bar(out: Path, trials: list[Trial], show: bool) -> Any:
     bar = tqdm(total=len(trials), desc="sweep", unit="trial", disable=not show, dynamic_ncols=True)
 
     def count() -> int:
-        return sum((out / "trials" / t.name / "metrics.json").exists() for t in trials)
+        return sum(done_marker(out / "trials" / t.name).exists() for t in trials)
 
     def watch() -> None:
         while not stop.wait(2.0):
@@ -319,7 +324,7 @@ def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
     if cfg.table:  # the trials done so far, no Ray
         if not plan_file.exists():
             raise HirlError(f"--table: {out} holds no sweep (no {PLAN}); run the sweep first")
-        _refuse_changed_plan(json.loads(plan_file.read_text()), plan, plan_file, flag="--table")
+        _added_trials(json.loads(plan_file.read_text()), plan, plan_file, flag="--table")
         rows = collect(out, trials, {})
         write_tables(out, trials, rows)
         done = sum(r["status"] == "ok" for r in rows)
@@ -333,11 +338,11 @@ def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
             raise HirlError(f"{out} holds a sweep; pass --resume to continue it or --force to start over")
         if cfg.resume:
             old = json.loads(plan_file.read_text())
-            added = _refuse_changed_plan(old, plan, plan_file)
+            added = _added_trials(old, plan, plan_file)
             if added:
                 _say(f"--resume: the sweep file adds {len(added)} trial(s) ({', '.join(added[:4])}"
                      f"{', ...' if len(added) > 4 else ''}); the trials done are kept, the others run or continue")
-                tune_trials = [t.name for t in trials if not (out / "trials" / t.name / "metrics.json").exists()]
+                tune_trials = [t.name for t in trials if not done_marker(out / "trials" / t.name).exists()]
             else:
                 tune_trials, restore = old.get("tune_trials", tune_trials), True
     plan["tune_trials"] = tune_trials
@@ -362,7 +367,7 @@ def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
     return {"trials": rows, "failed": failed}
 
 
-def _refuse_changed_plan(old: dict[str, Any], new: dict[str, Any], where: Path, flag: str = "--resume") -> list[str]:
+def _added_trials(old: dict[str, Any], new: dict[str, Any], where: Path, flag: str = "--resume") -> list[str]:
     """The names of the trials ``new`` adds to the sweep ``old``; a :class:`HirlError` where it drops one of
     ``old``'s trials or changes a setting of one."""
     new = json.loads(json.dumps(new, default=str))
@@ -460,7 +465,7 @@ def collect(out: Path, trials: list[Trial], statuses: dict[str, str]) -> list[di
     rows = []
     keys = {k for t in trials for k in t.params}  # a metric of that name is prefixed, not taken for the key
     for t in trials:
-        done = out / "trials" / t.name / "metrics.json"
+        done = done_marker(out / "trials" / t.name)
         row: dict[str, Any] = {"trial": t.name, **t.params}
         if done.exists():
             row["status"] = "ok"
