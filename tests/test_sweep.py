@@ -211,19 +211,19 @@ def test_every_hirl_error_survives_pickling():
 
 def test_a_resume_may_add_trials_and_names_the_first_it_drops_or_changes(tmp_path, pm_demos):
     from hirl.errors import HirlError
-    from hirl.sweep import _refuse_changed_plan
+    from hirl.sweep import _added_trials
 
     def plan(grid):
         trials = load_plan(_sweep_file(tmp_path / "p.toml", _toml(pm_demos, grid)))
         return json.loads(json.dumps({"sweep_file": "p.toml", "trials": [t.__dict__ for t in trials]}, default=str))
 
     old = plan("[grid]\nseed = [0, 1]\n")
-    assert _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1]\n"), tmp_path / "sweep.json") == []  # the same
-    assert _refuse_changed_plan(old, plan("[grid]\nseed = [0, 1, 2]\n"), tmp_path / "sweep.json") == ["seed=2"]
+    assert _added_trials(old, plan("[grid]\nseed = [0, 1]\n"), tmp_path / "sweep.json") == []  # the same
+    assert _added_trials(old, plan("[grid]\nseed = [0, 1, 2]\n"), tmp_path / "sweep.json") == ["seed=2"]
     with pytest.raises(HirlError, match="drops trial 'seed=1'"):
-        _refuse_changed_plan(old, plan("[grid]\nseed = [0, 2]\n"), tmp_path / "sweep.json")
+        _added_trials(old, plan("[grid]\nseed = [0, 2]\n"), tmp_path / "sweep.json")
     with pytest.raises(HirlError, match=r"changes discover.steps \(2048 -> 1024\)"):
-        _refuse_changed_plan(old, json.loads(json.dumps(plan("[grid]\nseed = [0, 1]\n")).replace(
+        _added_trials(old, json.loads(json.dumps(plan("[grid]\nseed = [0, 1]\n")).replace(
             '"steps": 2048', '"steps": 1024')), tmp_path / "sweep.json")
 
 
