@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -184,6 +185,11 @@ def test_every_user_mistake_is_one_line_exit_2_and_leaves_nothing(bad, libraries
     _, files = bad
     out = tmp_path / "out"
     failures = []
+
+    def contents(d):  # every file of a run folder, byte for byte
+        return {str(p.relative_to(d)): p.read_bytes() for p in sorted(Path(d).rglob("*")) if p.is_file()}
+
+    trained = contents(files["trained"])  # refused resumes of it must leave it as it was
     for name, argv, word in _cases(files, str(out)):
         rc = main(argv)
         err = capsys.readouterr().err
@@ -202,6 +208,8 @@ def test_every_user_mistake_is_one_line_exit_2_and_leaves_nothing(bad, libraries
             shutil.rmtree(out)
         if why:
             failures.append(f"{name}: {', '.join(why)}: {lines[-1] if lines else ''}")
+    changed = [k for k, v in contents(files["trained"]).items() if trained.get(k) != v]
     assert not failures, "\n".join(failures)
+    assert not changed, f"refused runs rewrote {changed} in {files['trained']}"
 
 
