@@ -165,6 +165,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     from hirl.demos import load_demos
     from hirl.diagnose import REMEDY, split_warnings
     from hirl.evaluate import score
+    from hirl.options.segmentation import groups_text
     from hirl.options.trainer import IntentionGAN
 
     lib_dir = cfg.out / "library"
@@ -185,7 +186,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     if gan.estep is not None:
         k = gan.space.num_intentions
-        merged = "; ".join("+".join(map(str, g)) for g in gan.estep.merged)
+        merged = groups_text(gan.estep.merged)
         _say(f"E-step: {cfg.estep_k} intentions over the demo episodes" + (f", merged {merged}" if merged else "")
              + f": the policy has {k} intention{'s' if k != 1 else ''} (--intentions {cfg.intentions})")
     gan.learn(resume=cfg.resume)

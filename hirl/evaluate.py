@@ -36,6 +36,7 @@ from sklearn.metrics import normalized_mutual_info_score
 from hirl.envs import make_env
 from hirl.envs.base import skill_info
 from hirl.options.library import OptionLibrary
+from hirl.options.segmentation import groups_text
 from hirl.rollouts import (  # the batched rollouts scoring runs on, re-exported
     MAX_PARALLEL_ENVS,
     EnvPool,
@@ -330,7 +331,7 @@ def format_table(m: dict[str, Any]) -> str:
                      f"matched accuracy {m['segmentation_accuracy']:.2f}"
                      + (f"   per pair by p(i|s,a): NMI {m['pair_nmi']:.2f}" if "pair_nmi" in m else ""))
     if "effective_k" in m:
-        merged = "; ".join("+".join(map(str, g)) for g in m["merged_intentions"]) or "none"
+        merged = groups_text(m["merged_intentions"]) or "none"
         lines.append(f"effective K {m['effective_k']} of {len(m['intentions'])}: the demos' labelling uses "
                      f"intentions {m['intentions_used']}; merged as alike: {merged}")
     return "\n".join(lines)

@@ -64,6 +64,7 @@ class RunCheckpoint:
     _structured: bool
     _segment_onehot: torch.Tensor | None
     _posterior_version: int
+    _read_checkpoint: dict[str, Any] | None
 
     @property
     def checkpoint_path(self) -> Path:
@@ -121,7 +122,9 @@ class RunCheckpoint:
                               f"--steps {done} to score it as it is, or more to train on")
 
     def load_checkpoint(self, path: Path) -> None:
-        ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+        ck, self._read_checkpoint = self._read_checkpoint, None  # the constructor's read of it, once
+        if ck is None or path != self.checkpoint_path:
+            ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
         self.check_checkpoint(ck, path)
         set_learner_parameters(self.learner, ck["learner"], path)
         try:

@@ -85,8 +85,18 @@ class _OptionBC(nn.Module):
         self.log_std = nn.Parameter(torch.full((act_dim,), -1.0))
 
     def log_prob(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        z = (a - self.net(x)) / self.log_std.exp()
-        return (-0.5 * z.pow(2) - self.log_std).sum(-1)
+        return _gaussian_log_prob(a, self.net(x), self.log_std)
+
+
+def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """log N(a; mean, exp(log_std)^2) summed over the action dimensions, without the constant."""
+    z = (a - mean) / log_std.exp()
+    return (-0.5 * z.pow(2) - log_std).sum(-1)
+
+
+def groups_text(groups: Sequence[Sequence[int]], sep: str = "; ") -> str:
+    """Merged groups of intentions as text, e.g. ``"0+3; 1+2+5"``."""
+    return sep.join("+".join(map(str, g)) for g in groups)
 
 
 def viterbi(ll: np.ndarray, switch_cost: float) -> np.ndarray:
@@ -302,13 +312,13 @@ class EStep:
         sizes = torch.as_tensor([len(d[0]) for d in draws], dtype=torch.float32)
         width = int(sizes.max())
         weight = (torch.arange(width)[None, :] < sizes[:, None]).float() / sizes[:, None]  # (M, width)
+        rows = np.zeros((self.fit_steps, len(active), width), np.int64)  # the padding rows weigh 0
+        for m, d in enumerate(draws):
+            rows[:, m, : len(d[0])] = np.stack(d)
+        rows_t = torch.as_tensor(rows)
         layers = [_linears(models[j]) for j in active]
         for step in range(self.fit_steps):
-            rows = np.zeros((len(active), width), np.int64)
-            for m, d in enumerate(draws):
-                rows[m, : len(d[step])] = d[step]
-            r = torch.as_tensor(rows)
-            h, a = self.x[r], self.a[r]  # (M, width, .)
+            h, a = self.x[rows_t[step]], self.a[rows_t[step]]  # (M, width, .)
             for depth in range(len(layers[0])):
                 w = torch.stack([ls[depth].weight for ls in layers])
                 b = torch.stack([ls[depth].bias for ls in layers])
@@ -316,9 +326,7 @@ class EStep:
                 if depth < len(layers[0]) - 1:
                     h = torch.tanh(h)
             log_std = torch.stack([models[j].log_std for j in active])[:, None, :]
-            z = (a - h) / log_std.exp()
-            log_prob = (-0.5 * z.pow(2) - log_std).sum(-1)  # (M, width): as _OptionBC.log_prob
-            loss = -(weight * log_prob).sum()
+            loss = -(weight * _gaussian_log_prob(a, h, log_std)).sum()
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -37,20 +38,14 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
     if path is not None and path.exists():
         with np.load(path) as f:
             if str(f["key"]) == key:
-                meta = json.loads(str(f["meta"]))
-                return Segmentation(labels=f["labels"].astype(np.int64), log_likelihood=meta["log_likelihood"],
-                                    iterations=meta["iterations"], restart_scores=meta["restart_scores"],
-                                    merged=meta["merged"])
+                return Segmentation(labels=f["labels"].astype(np.int64), **json.loads(str(f["meta"])))
     with torch.random.fork_rng():
         seg = infer_intentions(demos.obs, demos.actions, demos.episode, settings.estep_k, seed=settings.seed,
                                merge_threshold=settings.merge_threshold)
-    used = np.unique(seg.labels)
-    seg = Segmentation(labels=np.searchsorted(used, seg.labels).astype(np.int64), log_likelihood=seg.log_likelihood,
-                       iterations=seg.iterations, restart_scores=seg.restart_scores, merged=seg.merged)
+    seg = dataclasses.replace(seg, labels=np.searchsorted(np.unique(seg.labels), seg.labels).astype(np.int64))
     if path is not None:
         buf = io.BytesIO()
-        meta = {"log_likelihood": seg.log_likelihood, "iterations": seg.iterations,
-                "restart_scores": seg.restart_scores, "merged": seg.merged}
+        meta = {f.name: getattr(seg, f.name) for f in dataclasses.fields(seg) if f.name != "labels"}
         np.savez(buf, labels=seg.labels, key=np.array(key), meta=np.array(json.dumps(meta)))
         atomic_write_bytes(path, buf.getvalue())
     return seg
@@ -91,19 +86,21 @@ class DemoStructure:
         mode = c.segment_mode
         stats: dict[str, float] = {}
         if mode in ("episodes", "switches"):
-            from hirl.options.segmentation import infer_intentions
+            from hirl.options.segmentation import groups_text, infer_intentions
 
-            seg = self.estep if mode == "episodes" else None  # the constructor's (it sets K)
-            if seg is None:
+            if mode == "episodes":  # the constructor's (it sets K)
+                assert self.estep is not None
+                seg = self.estep
+            else:
                 seg = infer_intentions(self.demos.obs, self.demos.actions, self.demos.episode,
-                                       self.space.num_intentions, seed=c.seed, switches=mode == "switches",
-                                       switch_cost=c.switch_cost, merge_threshold=c.merge_threshold)
+                                       self.space.num_intentions, seed=c.seed, switches=True,
+                                       switch_cost=c.switch_cost)
             self.segment_labels = seg.labels
             stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
                           "estep/clusters": float(c.estep_k),
                           "estep/intentions_used": float(len(np.unique(seg.labels)))})
             if seg.merged:  # e.g. "0+3, 1+2+5": the E-step's clusters merged into the first of each group
-                stats["estep/merged"] = ", ".join("+".join(map(str, g)) for g in seg.merged)  # type: ignore[assignment]
+                stats["estep/merged"] = groups_text(seg.merged, ", ")  # type: ignore[assignment]
         elif mode == "gmm":
             from hirl.options.warmstart import gmm_segments
 

@@ -70,8 +70,10 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self.estep = None
         """--segment episodes: the E-step's labelling, made here as it sets the number of intentions."""
         self.space = intention_space_of(hp)
+        self._read_checkpoint: dict[str, Any] | None = None  # read for --resume's checks, loaded by learn()
         if config.resume and self.checkpoint_path.exists():  # a refused resume costs no E-step and writes nothing
-            self.check_checkpoint(load_checkpoint(self.checkpoint_path, kind=CHECKPOINT_KIND), self.checkpoint_path)
+            self._read_checkpoint = load_checkpoint(self.checkpoint_path, kind=CHECKPOINT_KIND)
+            self.check_checkpoint(self._read_checkpoint, self.checkpoint_path)
         if hp.segment_mode == "episodes":
             self.estep = label_episodes(hp, demos, self.out)
             self.space = IntentionSpace(num_intentions=int(self.estep.labels.max()) + 1)
@@ -234,6 +236,8 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         ``checkpoint``: write the checkpoint at the end of the call (periodic ones are written anyway).
         """
         c = self.config
+        if not resume:  # the constructor's read of a checkpoint is for a resume only (and may go stale)
+            self._read_checkpoint = None
         if resume:
             if not self.checkpoint_path.exists():
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
