@@ -3,18 +3,22 @@
 Prints env steps/s of
   1. stock robosuite Lift (Panda, OSC_POSITION, 20 Hz control, 2 ms physics, no cameras, hard_reset=False),
   2. the gripper-pusher on robosuite's stock controller path (fast_control=False),
-  3. the gripper-pusher's gymnasium env as training uses it (held-matrix OSC, direct observations),
+  3. the gripper-pusher's gymnasium env on the fast path (held-matrix OSC, direct observations), every reset
+     running its start mode's set-up (as demos and scoring do),
+  4. the same env with the training envs' start cache (``--slots`` settled starts per mode, every slot filled
+     beforehand: the rate once a training run has set each slot up),
 with the ratios to (1); then the end-effector deviation of the fast path from the stock one on a fixed
 100-step scripted action sequence (same seed, same start), and the scripted experts' success on both paths.
 
-Rates include the resets (every 100 steps; the gym env's reset also runs its start mode's set-up
-steps, uncounted). ``--repeats R`` measures the three R times in turn and prints the medians and the
-median of the per-round ratios (a busy machine moves all three together).
+The gym envs run the main job's env kwargs (mixed starts, in-hand starts carried 30 steps from 1-11 cm).
+Rates include the resets (every ``--episode`` steps, default 80, the env's horizon; the gym env's reset also
+runs its start mode's set-up steps, uncounted). ``--repeats R`` measures the four R times in turn and prints
+the medians and the median of the per-round ratios (a busy machine moves all four together).
 
 ``--library DIR`` also scores a learned option library's intentions from each skill's own start on both
 paths (``--library-episodes`` seeded episodes each, the same seeds on both).
 
-    python benchmarks/gripper_pusher_speed.py [--steps 600] [--episodes 20] [--repeats 3] [--library DIR]
+    python benchmarks/gripper_pusher_speed.py [--steps 2400] [--episode 80] [--repeats 3] [--library DIR]
 """
 
 from __future__ import annotations
@@ -87,7 +91,9 @@ def options_success(library: str, episodes: int, seed: int = 10_000) -> dict[str
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--steps", type=int, default=2400)
+    ap.add_argument("--episode", type=int, default=80, help="steps between resets")
+    ap.add_argument("--slots", type=int, default=256, help="start cache slots per start mode")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--library", default=None, help="an option library of hirl/GripperPusher-v0 to score")
@@ -96,32 +102,48 @@ def main() -> None:
 
     import robosuite
 
+    from hirl.config import MAIN_JOB_KWARGS
     from hirl.envs.gripper_pusher import GripperPusher
     from hirl.envs.gripper_pusher_gym import GripperPusherEnv
     from hirl.envs.held_osc import osc_position_config
+    from hirl.envs.start_cache import StartCache
 
     common = {"robots": "Panda", "has_renderer": False, "has_offscreen_renderer": False, "use_camera_obs": False,
               "hard_reset": False, "ignore_done": True, "control_freq": 20, "seed": 0}
+    kw = MAIN_JOB_KWARGS["hirl/GripperPusher-v0"]
     lift = robosuite.make("Lift", controller_configs=osc_position_config(), **common)
     stock = GripperPusher(**common)
-    gym_env = GripperPusherEnv(horizon=10**9)
-    for label, episode in (("with a reset every 100 steps", 100), ("step() only, no resets", 10**9)):
+    fresh = GripperPusherEnv(horizon=10**9, **kw)
+    cached = GripperPusherEnv(horizon=10**9, **kw)
+    cache = StartCache(args.slots, 0)
+    cached.sim_env.use_start_cache(cache)
+    fresh.reset(seed=0)
+    cached.reset(seed=0)
+    t = time.perf_counter()
+    while cache.filled < 2 * args.slots:
+        cached.reset()
+    print(f"start cache: {2 * args.slots} slots set up in {time.perf_counter() - t:.1f} s "
+          f"({cache.filled + cache.restored} resets)")
+    for label, episode in ((f"with a reset every {args.episode} steps", args.episode),
+                           ("step() only, no resets", 10**9)):
         rounds = []
         for _ in range(args.repeats):
             rounds.append((rate(lift.step, lift.reset, args.steps, episode),
                            rate(stock.step, stock.reset, args.steps, episode),
-                           rate(gym_env.step, lambda: gym_env.reset(seed=0), args.steps, episode)))
+                           rate(fresh.step, fresh.reset, args.steps, episode),
+                           rate(cached.step, cached.reset, args.steps, episode)))
         r = np.array(rounds)
-        r_lift, r_stock, r_fast = np.median(r, axis=0)
-        q_stock, q_fast = np.median(r[:, 1] / r[:, 0]), np.median(r[:, 2] / r[:, 0])
-        print(f"{label}: {args.repeats} rounds of {args.steps} steps; per-round fast/Lift ratios "
-              f"{', '.join(f'{x:.2f}' for x in r[:, 2] / r[:, 0])}")
-        print(f"  stock robosuite Lift (OSC_POSITION)        {r_lift:8.0f} steps/s   1.00x")
-        print(f"  gripper-pusher, stock controller path      {r_stock:8.0f} steps/s   {q_stock:.2f}x")
-        print(f"  gripper-pusher gym env, fast path          {r_fast:8.0f} steps/s   {q_fast:.2f}x")
-    lift.close()
-    stock.close()
-    gym_env.close()
+        med = np.median(r, axis=0)
+        q = [np.median(r[:, j] / r[:, 0]) for j in range(4)]
+        print(f"{label}: {args.repeats} rounds of {args.steps} steps; per-round ratios to Lift, fresh set-ups "
+              f"{', '.join(f'{x:.2f}' for x in r[:, 2] / r[:, 0])}; start cache "
+              f"{', '.join(f'{x:.2f}' for x in r[:, 3] / r[:, 0])}")
+        names = ("stock robosuite Lift (OSC_POSITION)", "gripper-pusher, stock controller path",
+                 "gripper-pusher gym env, fast path", f"  the same, start cache ({args.slots} per mode)")
+        for name, m, x in zip(names, med, q, strict=True):
+            print(f"  {name:<44} {m:8.0f} steps/s   {x:.2f}x")
+    for env in (lift, stock, fresh, cached):
+        env.close()
 
     acts = scripted_actions(100)
     dev = np.linalg.norm(eef_path(False, acts) - eef_path(True, acts), axis=1)

@@ -16,7 +16,7 @@ RUNS = [
     ("discover_throughput.py", ["--steps", "8192"]),
     ("discover_profile.py", ["--steps", "4096", "--episodes", "20"]),
     ("labelled_reacher.py", ["--algo", "ppo", "--steps", "2048", "--episodes", "5"]),
-    ("gripper_pusher_speed.py", ["--steps", "100", "--episodes", "2", "--repeats", "1"]),
+    ("gripper_pusher_speed.py", ["--steps", "100", "--episodes", "2", "--repeats", "1", "--slots", "4"]),
     ("memory.py", ["--steps", "4096", "--compose-steps", "8192"]),
     ("robustness.py", ["--targets", "2", "--seeds", "0", "--steps-per-target", "2048", "--demos-per-target", "5",
                        "--out", "{tmp}"]),

@@ -90,6 +90,72 @@ def test_in_hand_start_height_is_a_setting():
         GripperPusherEnv(carry_height=(0.1, 0.05))
 
 
+def _rollout(env: GripperPusherEnv, actions: np.ndarray) -> np.ndarray:
+    return np.stack([env.step(a.astype(np.float32))[0] for a in actions])
+
+
+def test_a_settled_start_restores_exactly():
+    """The start state holds everything the next steps depend on: from a restored start the same actions give
+    the same observations, bit for bit (both start modes)."""
+    env = GripperPusherEnv()
+    e = env.sim_env
+    for mode in ("table", "in_hand"):
+        env.reset(seed=4, options={"start": mode})
+        snap = e._start_state()
+        first = _rollout(env, scripted(15))
+        e._restore_start(snap)
+        np.testing.assert_array_equal(_rollout(env, scripted(15)), first)
+
+
+def test_start_cache_slots_do_not_depend_on_who_filled_them():
+    """A slot's start is a function of the cache's seed and the slot alone: two envs fill their caches after
+    different episodes (other arm noise, other placements) and start the same slot identically, down to the
+    steps after it; a cache with another seed starts elsewhere."""
+    from hirl.envs.start_cache import StartCache
+
+    firsts = []
+    for env_seed, cache_seed in ((0, 3), (11, 3), (0, 4)):
+        env = GripperPusherEnv()
+        env.reset(seed=env_seed)  # an episode before the cache: its own controller and rng state
+        env.sim_env.use_start_cache(StartCache(1, cache_seed))
+        obs = []
+        for mode in ("in_hand", "table", "in_hand"):
+            o, info = env.reset(options={"start": mode})
+            assert info["start"] == mode
+            obs.append(np.concatenate([o[:14], _rollout(env, scripted(10))[:, :14].ravel()]))
+        c = env.sim_env.start_cache
+        assert (c.filled, c.restored) == (2, 1)
+        firsts.append(np.stack(obs))
+    np.testing.assert_array_equal(firsts[0], firsts[1])
+    np.testing.assert_array_equal(firsts[0][0], firsts[0][2])  # a restored slot is its fill's start
+    assert not np.allclose(firsts[0][:, :14], firsts[2][:, :14])
+
+
+def test_start_cache_keeps_the_start_distribution():
+    """Starts from a cache of 48 slots per mode against fresh set-ups, 80 resets each: per start mode, no
+    coordinate of the start (hand, fingers, block, goal) tells them apart (two-sample KS, p > 0.001); the goal
+    stays a fresh draw at every reset."""
+    from scipy.stats import ks_2samp
+
+    from hirl.envs.start_cache import StartCache
+
+    fresh, cached = GripperPusherEnv(), GripperPusherEnv()
+    cached.sim_env.use_start_cache(StartCache(48, 0))
+    fresh.reset(seed=1)
+    cached.reset(seed=2)
+    starts: dict[str, dict[str, list[np.ndarray]]] = {"fresh": {}, "cached": {}}
+    for name, env in (("fresh", fresh), ("cached", cached)):
+        for _ in range(80):
+            o, info = env.reset()
+            starts[name].setdefault(info["start"], []).append(o)
+    for mode in ("table", "in_hand"):
+        a, b = np.stack(starts["fresh"][mode]), np.stack(starts["cached"][mode])
+        for col in (0, 1, 2, 6, 8, 9, 10, 14, 15):
+            p = ks_2samp(a[:, col], b[:, col]).pvalue
+            assert p > 1e-3, (mode, col, p)
+        assert len(np.unique(b[:, 14])) == len(b)  # goal x: fresh at every reset
+
+
 def test_fast_controller_is_faithful_to_the_stock_one():
     def path(fast: bool) -> np.ndarray:
         env = GripperPusherEnv(start="table", fast_control=fast)
@@ -313,3 +379,25 @@ def test_report_writes_time_lapse_and_video(tiny_gp_library, tmp_path):
     assert png.stat().st_size > 10_000
     gif = Image.open(tmp_path / "switch.gif")
     assert gif.n_frames > 50  # 160 steps, a frame every 2
+
+
+@pytest.mark.xdist_group("tiny_gp_library")  # trained once, on one worker
+def test_discover_trains_on_the_start_cache_and_scores_on_fresh_set_ups(tiny_gp_library, tmp_path):
+    from pathlib import Path
+
+    from hirl.config import DiscoverConfig
+    from hirl.demos import load_demos
+    from hirl.options.trainer import IntentionGAN
+
+    demos = Path(tiny_gp_library.config["demos"])
+    for slots in (8, 0):
+        cfg = DiscoverConfig(demos=demos, out=tmp_path / str(slots), steps=256, n_steps=128, progress=False,
+                             eval_episodes=0, start_cache=slots, seed=3)
+        gan = IntentionGAN(config=cfg, demos=load_demos(demos))
+        caches = [env.unwrapped.sim_env.start_cache for env in gan.venv.envs]
+        if slots:
+            assert caches[0] is caches[1] and (caches[0].slots, caches[0].seed) == (8, 3)  # one per run
+        else:
+            assert caches == [None, None]
+        gan.venv.close()
+    assert tiny_gp_library.make_env().unwrapped.sim_env.start_cache is None  # scoring: fresh set-ups

@@ -46,6 +46,11 @@ class DiscoverSettings:
     """RL learner of the policy: ppo, trpo (sb3-contrib, as in the paper) or sac (off-policy, relabelled)."""
     n_envs: int = 2
     """Parallel environments."""
+    start_cache: int = 256
+    """Settled starts per start mode that the training envs reset from, for envs whose reset spends control
+    steps on its set-up (the gripper-pusher's in-hand start carries the block ~30 steps): each slot is set up
+    once, from its own seed, then restored; the goal stays a fresh draw (hirl.envs.start_cache). 0 = every
+    training reset runs its own set-up. Demos, scoring and figures always do."""
     reward_form: RewardForm = "gail"
     """GAIL reward from D: gail = -log(1-D), logd = log D, logit = log D - log(1-D)."""
     policy_hidden: tuple[int, ...] = (64, 64)
@@ -164,6 +169,7 @@ class DiscoverSettings:
         need(self.intentions >= 1, "intentions", f"K must be >= 1, got {self.intentions}")
         need(self.lambda_i >= 0, "lambda_i", f"must be >= 0 (0 is the GAIL baseline), got {self.lambda_i}")
         need(self.n_envs >= 1, "n_envs", f"must be >= 1, got {self.n_envs}")
+        need(self.start_cache >= 0, "start_cache", f"must be >= 0 (0 = off), got {self.start_cache}")
         need(self.prior in ("state", "uniform"), "prior", f"state or uniform, got {self.prior!r}")
         need(self.segment in (None, "episodes", "switches", "none", "gmm"), "segment",
              f"episodes, switches, none or gmm, got {self.segment!r}")

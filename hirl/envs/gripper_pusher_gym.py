@@ -18,6 +18,7 @@ block minus end effector, goal xy, goal minus block xy. Action: ``[dx, dy, dz, g
 
 from __future__ import annotations
 
+import json
 import os
 from typing import Any
 
@@ -26,6 +27,7 @@ import numpy as np
 
 from hirl.envs.base import Expert, check_skill
 from hirl.envs.gripper_pusher_spec import START_MODES, TASK_KWARGS
+from hirl.envs.start_cache import shared_start_cache
 
 SKILLS = ("grasp", "push")
 SKILL_START = {0: "table", 1: "in_hand"}
@@ -80,6 +82,8 @@ class GripperPusherEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
         self._t = 0
         self._seeded = False
+        self._start_key = json.dumps({"fast_control": fast_control, **robosuite_kwargs}, sort_keys=True, default=str)
+        """The settings that shape a settled start (what a start cache is shared over)."""
 
     # -- gymnasium API --------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -135,6 +139,11 @@ class GripperPusherEnv(gym.Env):
     def skill_reset_options(self, skill: int) -> dict[str, Any]:
         """Each skill's start: grasp from the table, push from the block in hand."""
         return {"start": SKILL_START[check_skill(skill, SKILLS)]}
+
+    def use_start_cache(self, slots: int, seed: int) -> None:
+        """Training envs: reset from ``slots`` settled starts per start mode (:mod:`hirl.envs.start_cache`),
+        shared with this process's other envs of the same settings and ``seed``."""
+        self.sim_env.use_start_cache(shared_start_cache(self._start_key, slots, seed))
 
     def make_expert(self, skill: int, rng: np.random.Generator) -> Expert:
         check_skill(skill, SKILLS)

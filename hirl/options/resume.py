@@ -16,7 +16,7 @@ from hirl.config.discover import RUN_OPTIONS
 from hirl.config.rules import refuse_changed_settings
 
 LEGACY_VALUES: dict[str, Any] = {"prior": "uniform", "termination": 0.1, "explore": 0.0, "switch_cost": 20.0,
-                                 "option_networks": None}
+                                 "option_networks": None, "start_cache": 0}
 """What a checkpoint from before a setting existed ran with (the paper's configuration)."""
 
 

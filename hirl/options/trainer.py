@@ -87,7 +87,9 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self.obs_dim = int(obs_space.shape[0])
         self.act_dim = int(act_space.shape[0])
 
-        fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space) for _ in range(hp.n_envs)]
+        cache = (hp.start_cache, hp.seed)
+        fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space, start_cache=cache)
+               for _ in range(hp.n_envs)]
         self.venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
         self.venv.seed(hp.seed)
         tb = str(self.out / "tb")
