@@ -5,7 +5,10 @@
 Measures, on the same env (hirl/MultiReacher-v0 with the intention wrapper), the same PPO
 hyper-parameters and network sizes, one torch thread:
   raw      env.step with random actions (the simulator bound; wall time, before the lockstep)
-  env      the learners' vec env stepped alone with random actions, resets included, in the lockstep
+  env      the learners' vec env stepped alone with random actions, resets included, in the lockstep (each
+           reset runs its own set-up, as plain PPO's envs do); ``env, start cache`` the same with the
+           training envs' cache of settled starts that discover turns on (hirl.envs.start_cache; its own
+           cache, not the discover runs'), for envs that offer one (the gripper-pusher)
   ppo      SB3 PPO.learn on the env's own (zero) reward
   ppo, hirl's policy  the same PPO with the discover loop's policy (one actor network per option, inputs
            normalised by the demos) and its intention wrapper drawing from the run's g(i|s): what the
@@ -38,6 +41,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 import hirl  # noqa: F401
 from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
+from hirl.envs.start_cache import use_start_cache
 from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
@@ -101,13 +105,17 @@ def main() -> None:
     env_venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
     env_venv.seed(0)
     env_venv.reset()
+    cached_venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
+    has_cache = all(use_start_cache(e, cfg.start_cache, cfg.seed + 1) for e in cached_venv.envs)
+    cached_venv.seed(0)
+    cached_venv.reset()
     act_rng = np.random.default_rng(0)
     low, high = env_venv.action_space.low, env_venv.action_space.high
 
-    def env_only(r: int) -> None:
+    def env_only(r: int, venv: DummyVecEnv = env_venv) -> None:
         """The same vec env stepped alone with uniform random actions (resets included), as a learner's chunk."""
         for _ in range(chunk // args.n_envs):
-            env_venv.step(act_rng.uniform(low, high, (args.n_envs, len(low))).astype(np.float32))
+            venv.step(act_rng.uniform(low, high, (args.n_envs, len(low))).astype(np.float32))
 
     def ppo_options(r: int) -> None:
         if r == 0:  # the discover run's g(i|s), from its E-step (its first chunk ran before this one)
@@ -118,6 +126,7 @@ def main() -> None:
 
     learners: dict[str, Any] = {
         "env": env_only,
+        **({"env_cached": lambda r: env_only(r, cached_venv)} if has_cache else {}),
         "ppo": lambda r: ppo.learn(chunk, reset_num_timesteps=r == 0),
         **{k: (lambda r, g=g: g.learn(steps=chunk, progress=False, checkpoint=False)) for k, g in gans.items()},
         "ppo_options": ppo_options}
@@ -150,6 +159,10 @@ def main() -> None:
     print(f"env alone, lockstep {rate['env']:9.0f} steps/s   (the same vec env, random actions, resets; CPU time)")
     print(f"discover / env alone           = {rate['discover'] / rate['env']:.3f}   (without BC "
           f"{rate['discover_nobc'] / rate['env']:.3f}; PPO {rate['ppo'] / rate['env']:.3f})")
+    if has_cache:
+        print(f"env alone, start cache {rate['env_cached']:6.0f} steps/s   ({cfg.start_cache} settled starts per mode, "
+              "filled as it goes, as in discover)")
+        print(f"discover / env alone with the start cache = {rate['discover'] / rate['env_cached']:.3f}")
 
 
 if __name__ == "__main__":
