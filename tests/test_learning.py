@@ -111,7 +111,9 @@ def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
     its default, 60k env steps. Measured: segmentation NMI 1.00 and 3 intentions (the E-step over 6 merged in
     pairs) on seeds 0-4; coverage 3/3 at 1.00 per goal on seeds 0-3, seed 4 one goal at 0.25 (at 40k: seeds
     0 and 4 short of one goal, also with the E-step at K = 3 on seed 4). The run's own end-of-run diagnosis
-    (hirl.diagnose) finds nothing to warn of."""
+    (hirl.diagnose) finds nothing to warn of. 60k is at the edge: the same intentions numbered in another
+    order fell short of a goal on 3 of 5 seeds (docs/results.md, "Three goals"), so a change to the E-step's
+    numbering can fail this test without breaking the method."""
     from hirl.diagnose import split_warnings
 
     cfg = DiscoverConfig(demos=three_goal_demos, out=tmp_path / "pm3", intentions=3, steps=60_000, seed=0,
