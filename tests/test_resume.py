@@ -88,3 +88,17 @@ def test_a_resume_refuses_every_setting_that_changes_the_run(tmp_path):
         refused.append(f.name)
     assert {"lambda_i", "seed", "intentions", "prior", "segment", "switch_cost", "policy_hidden"} <= set(refused)
     assert len(refused) >= 40 and len(invalid) <= 3, (len(refused), invalid, refused)
+
+
+def test_a_checkpoint_from_before_the_start_cache_resumes_where_the_cache_does_nothing(tmp_path):
+    """A checkpoint whose settings lack start_cache ran with every start set up: on the gripper-pusher a resume
+    must ask for --start-cache 0; on an env without the cache (point mass, Reacher) the key does not matter."""
+    import hirl.envs  # noqa: F401  (registers the envs)
+
+    base = DiscoverConfig(demos=tmp_path / "d.hdf5", out=tmp_path)
+    old = {k: v for k, v in base.to_dict().items() if k != "start_cache"}
+    for env_id in ("hirl/PointMass-v0", "hirl/MultiReacher-v0"):
+        check_resume_config(base, old, "ck.pt", env_id=env_id)
+    with pytest.raises(CheckpointError, match=r"start_cache=0.*--start-cache 0"):
+        check_resume_config(base, old, "ck.pt", env_id="hirl/GripperPusher-v0")
+    check_resume_config(dataclasses.replace(base, start_cache=0), old, "ck.pt", env_id="hirl/GripperPusher-v0")

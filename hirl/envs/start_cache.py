@@ -61,6 +61,16 @@ def shared_start_cache(key: str, slots: int, seed: int) -> StartCache:
     return _SHARED.setdefault((key, int(slots), int(seed)), StartCache(slots, seed))
 
 
+def offers_start_cache(env_id: str) -> bool:
+    """Whether the env registered as ``env_id`` has a start cache to turn on (its class defines
+    ``use_start_cache``), known without building one."""
+    try:
+        creator = gym.envs.registration.load_env_creator(gym.spec(env_id).entry_point)  # type: ignore[arg-type]
+    except (gym.error.Error, ImportError, AttributeError, ValueError):
+        return False
+    return callable(getattr(creator, "use_start_cache", None))
+
+
 def use_start_cache(env: gym.Env, slots: int, seed: int) -> bool:
     """Turn the start cache on for a training env that offers one (``use_start_cache(slots, seed)`` on the
     unwrapped env); True where it did. ``slots`` 0 leaves every reset to its own set-up."""

@@ -109,7 +109,7 @@ class RunCheckpoint:
             raise CheckpointError(
                 f"{path}: made for env {ck['env_id']} {ck['env_kwargs']}, not {self.env_id} "
                 f"{json.dumps(self.env_kwargs)}; use a fresh --out or the same --env/--env-kwargs")
-        check_resume_config(self.config, json.loads(ck["config"]), path)
+        check_resume_config(self.config, json.loads(ck["config"]), path, env_id=self.env_id)
         if "demos_sha256" in ck and ck["demos_sha256"] != self.demos.sha256():
             raise CheckpointError(f"{path}: was trained on other demonstrations than {self.demos.path} (their "
                                   "pairs differ); resume with the demos it was trained on, or use a fresh --out")
