@@ -197,6 +197,11 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     if done > cfg.steps:
         _say(f"note: trained to {done} env steps for --steps {cfg.steps}: {cfg.generator} learns in whole rollouts "
              f"(--n-steps {cfg.n_steps} x --n-envs {cfg.n_envs})")
+    starts = gan.start_cache_counts()
+    if starts is not None:
+        slots, set_up, restored = starts
+        _say(f"training resets: {set_up} starts set up, {restored} restored from the start cache ({slots} per start "
+             "mode; --start-cache 0 sets every one up)")
     if gan.segment_stats:  # how the labelling of the demos (--segment) and g(i|s) came out
         st = gan.segment_stats
         (cfg.out / "segment.json").write_text(json.dumps(st, indent=1))

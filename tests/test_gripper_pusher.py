@@ -397,7 +397,12 @@ def test_discover_trains_on_the_start_cache_and_scores_on_fresh_set_ups(tiny_gp_
         caches = [env.unwrapped.sim_env.start_cache for env in gan.venv.envs]
         if slots:
             assert caches[0] is caches[1] and (caches[0].slots, caches[0].seed) == (8, 3)  # one per run
+            gan.venv.reset()
+            for _ in range(3):
+                gan.venv.env_method("reset")
+            c = caches[0]
+            assert gan.start_cache_counts() == (8, c.filled, c.restored) and c.filled + c.restored == 8
         else:
-            assert caches == [None, None]
+            assert caches == [None, None] and gan.start_cache_counts() is None
         gan.venv.close()
     assert tiny_gp_library.make_env().unwrapped.sim_env.start_cache is None  # scoring: fresh set-ups

@@ -145,6 +145,12 @@ class GripperPusherEnv(gym.Env):
         shared with this process's other envs of the same settings and ``seed``."""
         self.sim_env.use_start_cache(shared_start_cache(self._start_key, slots, seed))
 
+    def start_cache_counts(self) -> tuple[tuple[int, int], int, int, int] | None:
+        """``(the cache's identity in its process, slots per mode, starts set up, starts restored)``, or None
+        without a cache: what the training envs' resets did (envs sharing a cache report it once)."""
+        c = self.sim_env.start_cache
+        return None if c is None else ((os.getpid(), id(c)), c.slots, c.filled, c.restored)
+
     def make_expert(self, skill: int, rng: np.random.Generator) -> Expert:
         check_skill(skill, SKILLS)
         table = self.sim_env.table_height

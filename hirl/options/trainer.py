@@ -278,6 +278,17 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         return self._callback is not None and self._callback.halted
 
     # -- checkpoints ---------------------------------------------------------------------------------------
+    def start_cache_counts(self) -> tuple[int, int, int] | None:
+        """The training envs' start caches since this process built them: ``(slots per start mode, starts set
+        up, starts restored)``, or None where the env has no cache or it is off (hirl.envs.start_cache)."""
+        if not self.venv.has_attr("start_cache_counts"):
+            return None
+        caches = {c[0]: c[1:] for c in self.venv.env_method("start_cache_counts") if c is not None}
+        if not caches:
+            return None
+        slots = next(iter(caches.values()))[0]
+        return slots, sum(c[1] for c in caches.values()), sum(c[2] for c in caches.values())
+
     def to_library(self):
         """The trained policy, frozen, with D, the posterior and metadata: an option library."""
         from hirl.options.library import OptionLibrary
