@@ -8,9 +8,9 @@ function of the cache's seed and the slot alone, whichever env or episode filled
 ``slots`` independent draws of the env's start distribution per mode, and a run is the same whether its envs
 share a cache or fill their own.
 
-Only training uses it (``hirl discover`` and ``hirl compose`` turn it on for their own training envs, see
-:func:`use_start_cache`); demos, scoring and every figure reset from a fresh set-up, so what is measured
-never starts where training did by construction.
+Only training uses it (``hirl discover`` turns it on for its own training envs, see :func:`use_start_cache`);
+demos, scoring, composition and every figure reset from a fresh set-up, so what is measured never starts
+where training did by construction.
 """
 
 from __future__ import annotations
