@@ -240,7 +240,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         c = self.config
         if not resume:  # the constructor's read of a checkpoint is for a resume only (and may go stale)
             self._read_checkpoint = None
-        if resume:
+        else:
             if not self.checkpoint_path.exists():
                 raise CheckpointError(f"--resume: no checkpoint at {self.checkpoint_path}; run without --resume")
             self.load_checkpoint(self.checkpoint_path)
@@ -277,7 +277,6 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         rollout boundary (the steps of the rollout it broke off are not counted there), --resume continues."""
         return self._callback is not None and self._callback.halted
 
-    # -- checkpoints ---------------------------------------------------------------------------------------
     def start_cache_counts(self) -> tuple[int, int, int] | None:
         """The training envs' start caches since this process built them: ``(slots per start mode, starts set
         up, starts restored)``, or None where the env has no cache or it is off (hirl.envs.start_cache)."""
@@ -289,6 +288,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         slots = next(iter(caches.values()))[0]
         return slots, sum(c[1] for c in caches.values()), sum(c[2] for c in caches.values())
 
+    # -- checkpoints ---------------------------------------------------------------------------------------
     def to_library(self):
         """The trained policy, frozen, with D, the posterior and metadata: an option library."""
         from hirl.options.library import OptionLibrary
