@@ -36,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import hirl  # noqa: F401
@@ -61,6 +62,25 @@ def raw_steps_per_s(env_id: str, kw: dict[str, Any], seconds: float = 3.0) -> fl
     return n / (time.perf_counter() - t)
 
 
+class RolloutClock(BaseCallback):
+    """CPU time spent collecting (each rollout's start to its end, the discover loop's D, posterior and
+    relabelling at the end included); the rest of a learner's time is PPO's update."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.collect = 0.0
+        self._t = 0.0
+
+    def _on_rollout_start(self) -> None:
+        self._t = time.process_time()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self.collect += time.process_time() - self._t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", default="hirl/MultiReacher-v0")
@@ -81,7 +101,6 @@ def main() -> None:
                          steps=args.steps, n_envs=args.n_envs, progress=False, eval_episodes=0,
                          checkpoint_every=10**9, **({} if args.bc_batch is None else {"bc_batch": args.bc_batch}),
                          **({} if args.bc_every is None else {"bc_every": args.bc_every}))
-    space = IntentionSpace(num_intentions=2)
 
     raw = raw_steps_per_s(args.env, kw)
 
@@ -90,18 +109,19 @@ def main() -> None:
     # first rollout) is not timed. Ratios: total time over the timed chunks, and the median per round.
     chunk = 2 * cfg.n_steps * args.n_envs
     rounds = max(2, args.steps // chunk)
+    gans = {key: IntentionGAN(config=dataclasses.replace(cfg, out=Path(f"{tmp}/{key}"), steps=rounds * chunk,
+                                                         bc_coef=bc), demos=demos)
+            for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0))}
+    space = gans["discover"].space  # the intentions its E-step found; every learner's env has as many
     venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
     ppo = PPO("MlpPolicy", venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size, n_epochs=cfg.n_epochs,
               policy_kwargs=sb3_policy_kwargs(policy_kwargs_of(cfg)), gamma=cfg.gamma, seed=0, device="cpu")
     obs_dim = int(demos.obs.shape[1])
     opt_venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
-    opt_kw = policy_kwargs_of(cfg, obs_dim)
+    opt_kw = policy_kwargs_of(cfg, obs_dim, space)
     ppo_opt = PPO(policy_class_of(opt_kw), opt_venv, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
                   n_epochs=cfg.n_epochs, policy_kwargs=sb3_policy_kwargs(opt_kw), gamma=cfg.gamma, seed=0, device="cpu")
     set_policy_normalizer(ppo_opt.policy, demos.obs)
-    gans = {key: IntentionGAN(config=dataclasses.replace(cfg, out=Path(f"{tmp}/{key}"), steps=rounds * chunk,
-                                                         bc_coef=bc), demos=demos)
-            for key, bc in (("discover", cfg.bc_coef), ("discover_nobc", 0.0))}
     env_venv = DummyVecEnv([lambda: IntentionWrapper(gym.make(args.env, **kw), space)] * args.n_envs)
     env_venv.seed(0)
     env_venv.reset()
@@ -124,19 +144,24 @@ def main() -> None:
                                 cfg.explore)
         ppo_opt.learn(chunk, reset_num_timesteps=r == 0)
 
+    clocks = {k: RolloutClock() for k in ("ppo", *gans)}
     learners: dict[str, Any] = {
         "env": env_only,
         **({"env_cached": lambda r: env_only(r, cached_venv)} if has_cache else {}),
-        "ppo": lambda r: ppo.learn(chunk, reset_num_timesteps=r == 0),
-        **{k: (lambda r, g=g: g.learn(steps=chunk, progress=False, checkpoint=False)) for k, g in gans.items()},
+        "ppo": lambda r: ppo.learn(chunk, reset_num_timesteps=r == 0, callback=clocks["ppo"]),
+        **{k: (lambda r, g=g, k=k: g.learn(steps=chunk, progress=False, checkpoint=False, callback=clocks[k]))
+           for k, g in gans.items()},
         "ppo_options": ppo_options}
     secs: dict[str, list[float]] = {k: [] for k in learners}
+    collect = dict.fromkeys(clocks, 0.0)
     for r in range(rounds):
         for key, learn in learners.items():
-            t = time.process_time()
+            t, c0 = time.process_time(), clocks[key].collect if key in clocks else 0.0
             learn(r)
             if r:
                 secs[key].append(time.process_time() - t)
+                if key in clocks:
+                    collect[key] += clocks[key].collect - c0
     rate = {k: (rounds - 1) * chunk / sum(v) for k, v in secs.items()}
     ratio = {k: rate[k] / rate["ppo"] for k in gans}
     per_round = {k: [p / d for p, d in zip(secs["ppo"], secs[k], strict=True)] for k in gans}
@@ -159,6 +184,14 @@ def main() -> None:
     print(f"env alone, lockstep {rate['env']:9.0f} steps/s   (the same vec env, random actions, resets; CPU time)")
     print(f"discover / env alone           = {rate['discover'] / rate['env']:.3f}   (without BC "
           f"{rate['discover_nobc'] / rate['env']:.3f}; PPO {rate['ppo'] / rate['env']:.3f})")
+    timed = (rounds - 1) * chunk
+    print("per env step (CPU µs): collecting (D, posterior, relabelling included) + PPO's update")
+    for key in clocks:
+        c, u = 1e6 * collect[key] / timed, 1e6 * (sum(secs[key]) - collect[key]) / timed
+        print(f"  {key:<15} {c:6.1f} + {u:6.1f} = {c + u:6.1f}")
+    env_us, upd_us = 1e6 / rate["env"], 1e6 * (sum(secs["discover"]) - collect["discover"]) / timed
+    print(f"ceiling of the discover loop with its own update, if collecting cost only the env alone: "
+          f"{1e6 / (env_us + upd_us):.0f} steps/s ({env_us:.1f} + {upd_us:.1f} µs per step)")
     if has_cache:
         print(f"env alone, start cache {rate['env_cached']:6.0f} steps/s   ({cfg.start_cache} settled starts per mode, "
               "filled as it goes, as in discover)")

@@ -48,3 +48,46 @@ def test_each_option_block_comes_from_its_own_network_only():
     assert torch.equal(after[:, :8], before[:, :8])  # option 0's block untouched
     assert torch.equal(after[rows0, 8:], before[rows0, 8:])  # zero where option 1 is not running
     assert not torch.equal(after[~rows0, 8:], before[~rows0, 8:])
+
+
+@pytest.mark.parametrize("options", [False, True])
+@pytest.mark.parametrize("deterministic", [False, True])
+def test_rollout_forward_gives_sb3s_actions_values_and_log_probs_exactly(options, deterministic):
+    """The no-autograd forward pass (plain tensor operations) against SB3's path through the distribution
+    objects: the same actions, values and log-probabilities bit for bit, and the same draws from torch's
+    generator, so a run's rollouts are what they were."""
+    import gymnasium as gym
+    import numpy as np
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    from hirl.options.features import DemoNormalizedExtractor
+    from hirl.options.policies import FoldedBCPolicy, OptionActorCriticPolicy
+
+    obs_dim, k, act_dim = 7, 3, 2
+    obs_space = gym.spaces.Box(-np.inf, np.inf, (obs_dim + k,), np.float32)
+    act_space = gym.spaces.Box(-1.0, 1.0, (act_dim,), np.float32)
+    kw = dict(net_arch={"pi": [16, 16], "vf": [16, 16]}, log_std_init=-0.7,
+              features_extractor_class=DemoNormalizedExtractor, features_extractor_kwargs={"obs_dim": obs_dim})
+    torch.manual_seed(0)
+    policy = (OptionActorCriticPolicy(obs_space, act_space, lambda _: 1e-3, option_obs_dim=obs_dim, num_options=k,
+                                      **kw) if options else FoldedBCPolicy(obs_space, act_space, lambda _: 1e-3, **kw))
+    with torch.no_grad():
+        policy.log_std.add_(torch.tensor([0.3, -0.2]))  # distinct per dimension
+        policy.features_extractor.mean[:obs_dim] = torch.randn(obs_dim)
+    codes = torch.eye(k)[torch.randint(k, (64,))]
+    obs = torch.cat([3 * torch.randn(64, obs_dim), codes], 1)
+    for batch in (1, 2, 64):
+        torch.manual_seed(batch)
+        with torch.no_grad():
+            fast = policy(obs[:batch], deterministic=deterministic)
+        after_fast = torch.get_rng_state()
+        torch.manual_seed(batch)
+        with torch.no_grad():
+            slow = ActorCriticPolicy.forward(policy, obs[:batch], deterministic=deterministic)
+        assert torch.equal(torch.get_rng_state(), after_fast)
+        for a, b in zip(fast, slow, strict=True):
+            assert a.shape == b.shape and torch.equal(a, b)
+    # with autograd the forward pass is SB3's own
+    torch.manual_seed(0)
+    actions, _, log_prob = policy(obs)
+    assert log_prob.requires_grad

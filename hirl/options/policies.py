@@ -24,9 +24,11 @@ backward, gradient clip and optimizer step cover both. Without one they are SB3'
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol
 
 import torch
+from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
@@ -34,6 +36,8 @@ from hirl.config import DiscoverSettings
 from hirl.errors import HirlError
 from hirl.options.features import DemoNormalizedExtractor
 from hirl.options.intention import IntentionSpace
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch.distributions.Normal.log_prob writes it
 
 
 class BCTerm(Protocol):
@@ -69,6 +73,30 @@ class FoldedBCPolicy(ActorCriticPolicy):
     of the loop's throughput."""
 
     bc_term: BCTerm | None = None
+
+    def forward(self, obs: torch.Tensor, deterministic: bool = False
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """SB3's forward pass (actions, values, log-probabilities). Without autograd and with a diagonal
+        Gaussian (the rollouts' case) it runs as plain tensor operations, without the distribution objects
+        (their argument checks and bookkeeping were half the call): the same operations in the same order as
+        ``torch.distributions.Normal``'s ``rsample`` and ``log_prob``, so the same numbers and the same draws
+        from torch's generator (tested against SB3's path)."""
+        if (torch.is_grad_enabled() or self.use_sde or not self.share_features_extractor
+                or not isinstance(self.action_dist, DiagGaussianDistribution) or not isinstance(obs, torch.Tensor)):
+            return super().forward(obs, deterministic)
+        features = self.extract_features(obs)
+        assert isinstance(features, torch.Tensor)
+        latent_pi, latent_vf = self.mlp_extractor(features)
+        values = self.value_net(latent_vf)
+        mean = self.action_net(latent_pi)
+        scale = torch.ones_like(mean) * self.log_std.exp()  # DiagGaussianDistribution.proba_distribution
+        if deterministic:
+            actions = mean
+        else:  # Normal.rsample: loc + eps * scale, eps from empty(...).normal_()
+            actions = mean + torch.empty(mean.shape, dtype=mean.dtype).normal_() * scale
+        # Normal.log_prob, then the sum over the action's dimensions (SB3's sum_independent_dims)
+        log_prob = (-((actions - mean) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(dim=1)
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob
 
     def evaluate_actions(self, obs: torch.Tensor | dict[str, torch.Tensor], actions: torch.Tensor
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
