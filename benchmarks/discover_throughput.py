@@ -44,7 +44,7 @@ from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
 from hirl.envs.start_cache import use_start_cache
 from hirl.options.features import set_policy_normalizer
-from hirl.options.intention import IntentionSpace, IntentionWrapper
+from hirl.options.intention import IntentionWrapper
 from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
 from hirl.options.trainer import IntentionGAN
 

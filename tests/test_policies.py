@@ -89,5 +89,5 @@ def test_rollout_forward_gives_sb3s_actions_values_and_log_probs_exactly(options
             assert a.shape == b.shape and torch.equal(a, b)
     # with autograd the forward pass is SB3's own
     torch.manual_seed(0)
-    actions, _, log_prob = policy(obs)
+    _, _, log_prob = policy(obs)
     assert log_prob.requires_grad

@@ -96,7 +96,7 @@ class FoldedBCPolicy(ActorCriticPolicy):
             actions = mean + torch.empty(mean.shape, dtype=mean.dtype).normal_() * scale
         # Normal.log_prob, then the sum over the action's dimensions (SB3's sum_independent_dims)
         log_prob = (-((actions - mean) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI).sum(dim=1)
-        return actions.reshape((-1, *self.action_space.shape)), values, log_prob
+        return actions.reshape((-1, *self.action_space.shape)), values, log_prob  # type: ignore[misc]
 
     def evaluate_actions(self, obs: torch.Tensor | dict[str, torch.Tensor], actions: torch.Tensor
                          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
