@@ -7,7 +7,7 @@ Every setting at its default (BC term on, state-dependent intentions). Parts, by
 functions that do them (each part's own callees included, the parts disjoint):
   setup        before the loop: the E-step's labels of the demos and g(i|s) (a fixed cost per run)
   env          the vec env's step_wait (the simulator, the intention wrapper, g's option ends)
-  policy       the policy's forward pass while collecting rollouts (SB3's ActorCriticPolicy.forward)
+  policy       the policy's forward pass while collecting rollouts (hirl's FoldedBCPolicy.forward)
   ppo update   SB3's train(): the PPO epochs, the folded BC rows included
   D, posterior the discriminator's and the posterior's updates
   relabel      the learned reward written into the rollout buffer
@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import inspect
 import json
 import pstats
 import tempfile
@@ -31,7 +32,17 @@ import torch
 
 from hirl.config import DiscoverConfig
 from hirl.demos import collect_demos, load_demos, write_demos
+from hirl.options.policies import FoldedBCPolicy
 from hirl.options.trainer import IntentionGAN
+
+
+def _policy_forward(stats: pstats.Stats) -> float:
+    """Cumulative seconds of the policy's forward pass: hirl's (FoldedBCPolicy.forward, which runs SB3's where
+    it does not run its own), else SB3's ActorCriticPolicy.forward."""
+    file, line = inspect.getsourcefile(FoldedBCPolicy.forward), inspect.getsourcelines(FoldedBCPolicy.forward)[1]
+    hirl_forward = sum(ct for (f, ln, name), (_, _, _, ct, _) in stats.stats.items()  # type: ignore[attr-defined]
+                       if f == file and ln == line and name == "forward")
+    return hirl_forward or _cum(stats, "common/policies.py", "forward")
 
 
 def _cum(stats: pstats.Stats, file: str, func: str, caller: tuple[str, str] | None = None) -> float:
@@ -78,7 +89,7 @@ def main() -> None:
     parts = {
         "setup": _cum(stats, "structure.py", "infer_structure"),
         "env": _cum(stats, "dummy_vec_env.py", "step_wait"),
-        "policy": _cum(stats, "common/policies.py", "forward"),
+        "policy": _policy_forward(stats),
         "ppo update": _cum(stats, "ppo.py", "train"),
         "D, posterior": _cum(stats, "trainer.py", "update_networks"),
         "relabel": _cum(stats, "reward.py", "__call__"),
