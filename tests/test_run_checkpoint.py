@@ -75,3 +75,31 @@ def test_periodic_checkpoint_keeps_the_wall_time(tmp_path, pm_demos):
     gan.save_checkpoint = spy  # type: ignore[method-assign]
     gan.learn()
     assert len(seen) >= 2 and seen[0] > 0 and seen == sorted(seen)
+
+
+def test_a_resume_keeps_its_estep_labels_whatever_the_estep_gives_now(tmp_path, pm_demos, monkeypatch):
+    """A resume takes the demo labels (and so the number of intentions) from its checkpoint: no E-step runs,
+    so a change to the E-step since the run began cannot change the run."""
+    import numpy as np
+    from discover_configs import default_config
+
+    from hirl.options import structure
+
+    demos = load_demos(pm_demos)
+    cfg = default_config(tmp_path / "run", pm_demos, steps=512)
+    gan = IntentionGAN(config=cfg, demos=demos).learn()
+    assert gan.estep is not None and gan.segment_labels is not None
+    (cfg.out / structure.ESTEP_FILE).unlink()  # no cached labelling either
+
+    def no_estep(*a, **k):
+        raise AssertionError("the E-step ran on a resume")
+
+    monkeypatch.setattr("hirl.options.segmentation.infer_intentions", no_estep)
+    again = IntentionGAN(config=default_config(tmp_path / "run", pm_demos, steps=1024, resume=True), demos=demos)
+    assert again.space == gan.space
+    assert again.estep is not None and again.estep.merged == gan.estep.merged
+    np.testing.assert_array_equal(again.estep.labels, gan.segment_labels)
+    again.learn(resume=True)
+    np.testing.assert_array_equal(again.segment_labels, gan.segment_labels)
+    with pytest.raises(AssertionError, match="ran on a resume"):  # a fresh run does run it
+        IntentionGAN(config=default_config(tmp_path / "other", pm_demos, steps=512), demos=demos)

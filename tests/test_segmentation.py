@@ -73,6 +73,24 @@ def test_more_intentions_than_skills_merge_to_the_skills(alike):
     assert len(np.unique(plain.labels)) == 4 and plain.merged == []
 
 
+def test_merging_joins_groups_only_where_every_pair_across_them_is_close():
+    """Complete linkage: a chain of close pairs (0-1, 1-2, 2-3) with far ends does not join into one group, as
+    a merged group scored by one policy fitted on all of it did (Reacher-5 and -6: one target after another);
+    groups join the closest first, and nothing joins at or over the threshold."""
+    from hirl.options.segmentation import complete_linkage
+
+    costs = {(0, 1): 0.1, (1, 2): 0.2, (2, 3): 0.3, (0, 2): 1.5, (1, 3): 1.5, (0, 3): 3.0,
+             (0, 4): 2.0, (1, 4): 2.0, (2, 4): 2.0, (3, 4): 2.0}
+    assert complete_linkage(costs, [0, 1, 2, 3, 4], 1.0) == [[0, 1], [2, 3], [4]]
+    assert complete_linkage(costs, [4, 3, 2, 1, 0], 1.0) == [[0, 1], [2, 3], [4]]
+    near = {(0, 1): 0.5, (1, 2): 0.4, (0, 2): 0.9}
+    assert complete_linkage(near, [0, 1, 2], 0.8) == [[0], [1, 2]]  # the closest pair first, not 0+1
+    assert complete_linkage(near, [0, 1, 2], 1.0) == [[0, 1, 2]]  # then 0 joins: its farthest pair is 0.9
+    assert complete_linkage(costs, [0, 1, 2, 3, 4], 0.1) == [[0], [1], [2], [3], [4]]
+    assert complete_linkage(costs, [0, 1, 2, 3, 4], 10.0) == [[0, 1, 2, 3, 4]]
+    assert complete_linkage({}, [7], 1.0) == [[7]]
+
+
 def test_models_fitted_together_get_the_steps_each_would_get_alone(alike):
     """The E-step fits its intentions' BC policies in one batched step; each ends where it would alone (same
     minibatches, its own loss), a model without pairs is left untouched, and unequal minibatches (a model

@@ -12,10 +12,13 @@ demo file still says which pairs follow each other within one demo, and that is 
   policy gives its actions the highest log-likelihood, until no episode moves. Restarts from random episode
   labellings are scored by the log-likelihood of fresh fits, so the best labelling wins on its own terms.
   Then, with ``merge_threshold`` > 0, intentions that are one skill split in two are merged: each
-  intention's policy is fitted on half of its episodes, and two intentions whose policies explain each
-  other's held-out episodes as well as their own (less than ``merge_threshold`` nats lost per pair and
-  action dimension, whichever way round) become one, the cheapest pair first, until no pair is that close.
-  With more intentions than skills, the demos end up labelled with the effective number of intentions.
+  intention's policy is fitted once on half of its episodes, two intentions are close when either one's
+  policy explains the other's held-out episodes as well as the other's own (less than ``merge_threshold``
+  nats lost per pair and action dimension), and groups of intentions join, the closest first, while every
+  pair across the two groups is close (complete linkage). A merged group is never refitted and scored as
+  one policy: a policy fitted on two skills' episodes explains a third one's more cheaply than either
+  skill's own does, so merges scored that way chain one target into the next (Reacher-5, -6). With more
+  intentions than skills, the demos end up labelled with the effective number of intentions.
 - **segments with switches** (``switches=True``, demos that chain skills in one trajectory): hard EM where
   the E-step is a Viterbi path per episode through the per-pair log-likelihoods with a sticky transition (a
   switch costs ``switch_cost`` nats). Each option is a linear policy fitted in closed form (so a fit is
@@ -116,6 +119,24 @@ def viterbi(ll: np.ndarray, switch_cost: float) -> np.ndarray:
     for t in range(t_len - 1, 0, -1):
         path[t - 1] = back[t, path[t]]
     return path
+
+
+def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], threshold: float) -> list[list[int]]:
+    """Agglomerative clustering of ``items`` by complete linkage: start from one group per item and join the
+    two groups whose farthest pair (``costs[(i, j)]``, ``i < j``) is the closest, while that is under
+    ``threshold``. Returns the groups, each sorted, ordered by their first item."""
+    groups = [[int(i)] for i in sorted(items)]
+
+    def link(a: list[int], b: list[int]) -> float:
+        return max(costs[(min(i, j), max(i, j))] for i in a for j in b)
+
+    while len(groups) > 1:
+        cost, x, y = min((link(groups[x], groups[y]), x, y) for x in range(len(groups))
+                         for y in range(x + 1, len(groups)))
+        if cost >= threshold:
+            break
+        groups[x] = sorted(groups[x] + groups.pop(y))
+    return sorted(groups)
 
 
 class EStep:
@@ -269,34 +290,29 @@ class EStep:
             j = int(labels[s])
             held[s:e] = seen.get(j, 0) % 2 == 1
             seen[j] = seen.get(j, 0) + 1
-        groups = {j: [j] for j in np.unique(labels).tolist() if ((labels == j) & held).any() and seen[j] >= 2}
-
-        def fitted(js: list[int]) -> dict[int, _OptionBC]:  # each on its intention's other half, score()'s budget
-            if not js:  # no intention has two episodes to hold one out: nothing to compare
-                return {}
-            ms = [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in js]
-            opt = self._optimizer(ms)
-            for _ in range(3):
-                self._fit_many(ms, opt, [np.flatnonzero(~held & (labels == j)) for j in js])
-            return dict(zip(js, ms, strict=True))
-
-        models = fitted(list(groups))
+        scored = [j for j in np.unique(labels).tolist() if ((labels == j) & held).any() and seen[j] >= 2]
+        if not scored:  # no intention has two episodes to hold one out: nothing to compare
+            return labels, []
+        ms = [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in scored]
+        opt = self._optimizer(ms)
+        for _ in range(3):  # each on its intention's other half, score()'s budget
+            self._fit_many(ms, opt, [np.flatnonzero(~held & (labels == j)) for j in scored])
+        models = dict(zip(scored, ms, strict=True))
+        extra: dict[int, list[int]] = {j: [] for j in scored}
         for j in np.unique(labels).tolist():  # one episode cannot be held out: it goes where it is best explained
-            if j not in groups and models:
+            if j not in models:
                 ll = {i: m.log_prob(self.x[labels == j], self.a[labels == j]).sum().item() for i, m in models.items()}
                 best = max(ll, key=lambda i: ll[i])
                 labels[labels == j] = best
-                groups[best].append(j)
-        while len(models) > 1:
-            costs = self.merge_costs(labels, held, models)
-            (i, j), cost = min(costs.items(), key=lambda kv: kv[1])
-            if cost >= self.merge_threshold:
-                break
-            labels[labels == j] = i
-            groups[i] += groups.pop(j)
-            del models[j]
-            models.update(fitted([i]))
-        return labels, [sorted(g) for g in groups.values() if len(g) > 1]
+                extra[best].append(j)
+        groups = complete_linkage(self.merge_costs(labels, held, models), scored, self.merge_threshold)
+        out = []
+        for g in groups:
+            members = sorted(g + [x for j in g for x in extra[j]])
+            labels[np.isin(labels, members)] = members[0]  # each group into its first
+            if len(members) > 1:
+                out.append(members)
+        return labels, out
 
     def _fit_many(self, models: Sequence[_OptionBC], opt: torch.optim.Optimizer,
                   idx: Sequence[np.ndarray]) -> None:

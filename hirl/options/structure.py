@@ -25,6 +25,27 @@ ESTEP_FILE = "estep.npz"
 """The E-step's labels in a run's --out (written once, atomically; a resume reads them instead of rerunning)."""
 
 
+MERGE_RULE = "complete linkage"
+"""Part of the E-step cache's key: labels merged by an earlier rule (each merged group refitted and scored as
+one policy) are not read back by a new run. A resume takes its labels from its checkpoint, whatever the rule
+(:func:`checkpoint_segmentation`)."""
+
+
+def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
+    """The E-step's labels a checkpoint trained with (None: it has none), so a resume keeps the run's
+    intentions whatever the E-step would give today."""
+    if "segment_labels" not in ck:
+        return None
+    from hirl.options.segmentation import Segmentation
+
+    stats = json.loads(ck.get("segment_stats") or "{}")
+    text = str(stats.get("estep/merged", ""))
+    merged = [[int(i) for i in g.split("+")] for g in text.replace(";", ",").split(",") if g.strip()]
+    return Segmentation(labels=ck["segment_labels"].numpy().astype(np.int64),
+                        log_likelihood=float(stats.get("estep/log_likelihood", float("nan"))),
+                        iterations=int(stats.get("estep/iterations", 0)), merged=merged)
+
+
 def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None = None) -> Segmentation:
     """The E-step of ``--segment episodes`` over ``settings.estep_k`` intentions, merged, its labels renumbered
     0..K'-1 (K' the groups left: the policy's number of intentions). Cached in ``out/estep.npz`` under a key of
@@ -33,7 +54,7 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
     from hirl.options.segmentation import infer_intentions
 
     key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "seed": settings.seed,
-                      "merge_threshold": settings.merge_threshold})
+                      "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE})
     path = out / ESTEP_FILE if out is not None else None
     if path is not None and path.exists():
         with np.load(path) as f:

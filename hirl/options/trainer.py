@@ -42,7 +42,7 @@ from hirl.options.learners import TrainingHistory, build_learner, intention_spac
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.reward import LearnedReward, RelabelingReplayBuffer
 from hirl.options.run_checkpoint import CHECKPOINT_KIND, RunCheckpoint
-from hirl.options.structure import DemoStructure, label_episodes
+from hirl.options.structure import DemoStructure, checkpoint_segmentation, label_episodes
 
 __all__ = ["CHECKPOINT_KIND", "IntentionGAN", "TrainingHistory", "build_learner", "intention_space_of",
            "make_intention_env"]
@@ -75,7 +75,9 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             self._read_checkpoint = load_checkpoint(self.checkpoint_path, kind=CHECKPOINT_KIND)
             self.check_checkpoint(self._read_checkpoint, self.checkpoint_path)
         if hp.segment_mode == "episodes":
-            self.estep = label_episodes(hp, demos, self.out)
+            ck = self._read_checkpoint  # a resume keeps the labels it trained with
+            self.estep = (checkpoint_segmentation(ck) if ck is not None else None) or label_episodes(
+                hp, demos, self.out)
             self.space = IntentionSpace(num_intentions=int(self.estep.labels.max()) + 1)
 
         probe = make_env(self.env_id, **self.env_kwargs)
