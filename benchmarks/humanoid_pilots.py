@@ -109,11 +109,11 @@ def measure(model: Any, norm: Any, skill: int, episodes: int) -> dict[str, float
             "falls": float(np.mean(falls))}
 
 
-def save(d: Path, name: str, model: Any, norm: Any, state: dict[str, Any]) -> None:
+def save(d: Path, model: Any, norm: Any, state: dict[str, Any]) -> None:
     """The learner (+ replay buffer / normaliser) and the curve, each written to a temporary name first."""
     model.save(d / "model.tmp.zip")
     os.replace(d / "model.tmp.zip", d / "model.zip")
-    if hasattr(model, "replay_buffer") and name != "ppo":
+    if hasattr(model, "replay_buffer"):  # the off-policy candidates
         model.save_replay_buffer(d / "replay.tmp.pkl")
         os.replace(d / "replay.tmp.pkl", d / "replay.pkl")
     if norm is not None:
@@ -158,7 +158,7 @@ def run(name: str, args: argparse.Namespace, skill: int) -> None:
             m = measure(model, norm, skill, args.eval_episodes)
             point = {"cpu_min": round(state["cpu_s"] / 60, 2), "env_steps": int(model.num_timesteps), **m}
             state["points"].append(point)
-            save(d, name, model, norm, state)
+            save(d, model, norm, state)
             print(f"{name:9s} {point['cpu_min']:6.1f} CPU min {point['env_steps']:8d} steps  return "
                   f"{m['return']:8.1f}  success {m['success']:.2f}  length {m['length']:6.1f}  falls {m['falls']:.2f}  "
                   f"(measured in {time.perf_counter() - t:.0f} s)", flush=True)
@@ -171,7 +171,7 @@ def run(name: str, args: argparse.Namespace, skill: int) -> None:
     if state["points"][-1]["cpu_min"] * 60 < state["cpu_s"] - 1:  # the budget's end, measured once
         m = measure(model, norm, skill, args.eval_episodes)
         state["points"].append({"cpu_min": round(state["cpu_s"] / 60, 2), "env_steps": int(model.num_timesteps), **m})
-        save(d, name, model, norm, state)
+        save(d, model, norm, state)
 
 
 def table(out: Path) -> str:

@@ -102,6 +102,11 @@ def groups_text(groups: Sequence[Sequence[int]], sep: str = "; ") -> str:
     return sep.join("+".join(map(str, g)) for g in groups)
 
 
+def groups_of_text(text: str) -> list[list[int]]:
+    """:func:`groups_text`'s groups back from its text (either separator, ``"; "`` or ``", "``)."""
+    return [[int(i) for i in g.split("+")] for g in text.replace(";", ",").split(",") if g.strip()]
+
+
 def viterbi(ll: np.ndarray, switch_cost: float) -> np.ndarray:
     """The most likely label path through per-step log-likelihoods ``ll`` (T, K) when every change of label
     costs ``switch_cost`` nats."""

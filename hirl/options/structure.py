@@ -36,14 +36,13 @@ def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
     intentions whatever the E-step would give today."""
     if "segment_labels" not in ck:
         return None
-    from hirl.options.segmentation import Segmentation
+    from hirl.options.segmentation import Segmentation, groups_of_text
 
     stats = json.loads(ck.get("segment_stats") or "{}")
-    text = str(stats.get("estep/merged", ""))
-    merged = [[int(i) for i in g.split("+")] for g in text.replace(";", ",").split(",") if g.strip()]
     return Segmentation(labels=ck["segment_labels"].numpy().astype(np.int64),
                         log_likelihood=float(stats.get("estep/log_likelihood", float("nan"))),
-                        iterations=int(stats.get("estep/iterations", 0)), merged=merged)
+                        iterations=int(stats.get("estep/iterations", 0)),
+                        merged=groups_of_text(str(stats.get("estep/merged", ""))))
 
 
 def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None = None) -> Segmentation:
