@@ -73,6 +73,60 @@ def test_more_intentions_than_skills_merge_to_the_skills(alike):
     assert len(np.unique(plain.labels)) == 4 and plain.merged == []
 
 
+def _mirrored_episodes(n: int = 40, length: int = 30) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Two skills that mirror each other in time: out one way, back past the start, home (+, -, + and -, +, -).
+    Over a whole episode both have the same mean state and action; their thirds differ."""
+    rng = np.random.default_rng(0)
+    obs, act, ep, lab = [], [], [], []
+    t = np.arange(length)
+    for i in range(n):
+        sign = 1.0 if i % 2 == 0 else -1.0
+        v = sign * np.where(t < length // 3, 3.0, np.where(t < 2 * length // 3, -6.0, 3.0)) / length
+        x = np.concatenate([[0.0], np.cumsum(v)[:-1]])
+        obs.append(np.stack([x, t / length, *rng.normal(size=(3, length))], 1))
+        act.append(v[:, None] * length / 6 + 0.05 * rng.normal(size=(length, 1)))
+        ep.append(np.full(length, i))
+        lab.append(np.full(length, int(sign < 0)))
+    return np.concatenate(obs), np.concatenate(act), np.concatenate(ep), np.concatenate(lab)
+
+
+def test_the_kmeans_start_over_thirds_tells_apart_skills_with_the_same_mean():
+    obs, act, ep, lab = _mirrored_episodes()
+    es = EStep(obs, act, ep, 2, seed=0)
+    assert nmi(lab, es.kmeans_labels(1)) < 0.2  # the whole-episode means are alike: k-means splits the noise
+    assert nmi(lab, es.kmeans_labels(3)) == 1.0
+    assert es.summary_parts == (1, 3)  # the default: both starts
+    with pytest.raises(ValueError, match="summary_parts"):
+        EStep(obs, act, ep, 2, summary_parts=(0,))
+
+
+def test_each_start_is_scored_and_one_that_loses_changes_nothing_that_follows(monkeypatch):
+    """The E-step refines every start and keeps the best-scoring labels; when the first start wins, the
+    result and the random state the merge goes on from are those of the first start alone."""
+    obs, act, ep, _ = _mirrored_episodes()
+    kw = dict(seed=0, fit_steps=60, merge_threshold=1.0)
+    alone = EStep(obs, act, ep, 4, summary_parts=(1,), **kw)
+    seg_alone = alone.run()
+    both = EStep(obs, act, ep, 4, **kw)
+    real_score = EStep.score
+    calls: list[float] = []
+
+    def first_wins(self, labels):
+        calls.append(real_score(self, labels))
+        return calls[-1] - 1e6 * (len(calls) - 1)  # every later start scores lower
+
+    monkeypatch.setattr(EStep, "score", first_wins)
+    seg_both = both.run()
+    assert len(seg_both.restart_scores) == 2 and len(calls) == 2
+    np.testing.assert_array_equal(seg_both.labels, seg_alone.labels)
+    assert seg_both.merged == seg_alone.merged
+    assert both.rng.bit_generator.state == alone.rng.bit_generator.state
+    order = iter([0.0, 1.0])  # the second start scored higher: its labelling is kept
+    monkeypatch.setattr(EStep, "score", lambda self, labels: next(order))
+    seg = EStep(obs, act, ep, 2, seed=0, fit_steps=60).run()
+    assert seg.restart_scores == [0.0, 1.0] and seg.log_likelihood == 1.0
+
+
 def test_merging_joins_groups_only_where_every_pair_across_them_is_close():
     """Complete linkage: a chain of close pairs (0-1, 1-2, 2-3) with far ends does not join into one group, as
     a merged group scored by one policy fitted on all of it did (Reacher-5 and -6: one target after another);

@@ -5,12 +5,17 @@ intention drawn once per episode independently of the state carries no informati
 the policy's own rollouts, so a posterior p(i|s,a) trained on them cannot label the demos by skill. The
 demo file still says which pairs follow each other within one demo, and that is enough:
 
-- **one intention per demo episode** (``switches=False``, demos that each hold one skill): each episode is
-  summarised by the mean of its standardised (s, a) pairs; k-means over those summaries gives the first
-  labelling; then hard EM: one small Gaussian BC policy per intention (its own network: the options compete
-  for the episodes) is fitted to the pairs of its episodes, and every episode moves to the intention whose
-  policy gives its actions the highest log-likelihood, until no episode moves. Restarts from random episode
-  labellings are scored by the log-likelihood of fresh fits, so the best labelling wins on its own terms.
+- **one intention per demo episode** (``switches=False``, demos that each hold one skill): k-means over a
+  summary of each episode gives a first labelling; then hard EM: one small Gaussian BC policy per intention
+  (its own network: the options compete for the episodes) is fitted to the pairs of its episodes, and every
+  episode moves to the intention whose policy gives its actions the highest log-likelihood, until no episode
+  moves. Hard EM keeps the groups it starts from where one policy can fit two skills (their episodes apart
+  in state after the first steps), so the start matters. There are two k-means starts: the mean of the
+  episode's standardised (s, a) pairs, and the means of its three thirds side by side (its beginning,
+  middle and end: two skills that share their way out but end apart, like Reacher-5's target 1 and target 2
+  reached the same way round, have close means and distinct ends). Each start, and any restarts from random
+  episode labellings, is refined and scored by the log-likelihood of fresh fits, and the best labelling wins
+  on its own terms.
   Then, with ``merge_threshold`` > 0, intentions that are one skill split in two are merged: each
   intention's policy is fitted once on half of its episodes, two intentions are close when either one's
   policy explains the other's held-out episodes as well as the other's own (less than ``merge_threshold``
@@ -35,6 +40,7 @@ Nothing here reads a demo's hidden skill label, start mode or success test (test
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -149,10 +155,13 @@ class EStep:
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
-                 restarts: int = 0, merge_threshold: float = 0.0):
+                 restarts: int = 0, merge_threshold: float = 0.0, summary_parts: Sequence[int] = (1, 3)):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
+        if not summary_parts or min(summary_parts) < 1:
+            raise ValueError(f"summary_parts must be one or more part counts >= 1, got {summary_parts}")
         self.k, self.seed = int(k), int(seed)
+        self.summary_parts = tuple(int(p) for p in summary_parts)
         self.hidden, self.fit_steps, self.batch = int(hidden), int(fit_steps), int(batch)
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.merge_threshold = float(merge_threshold)
@@ -165,11 +174,16 @@ class EStep:
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
     # -- initial labellings --------------------------------------------------------------------------------------
-    def kmeans_labels(self) -> np.ndarray:
-        """k-means (10 starts) over the mean standardised (s, a) of each episode."""
+    def kmeans_labels(self, parts: int = 1) -> np.ndarray:
+        """k-means (10 starts) over a summary of each episode: the mean standardised (s, a) of each of ``parts``
+        consecutive equal parts of it, side by side (an episode shorter than ``parts`` repeats its pairs)."""
         from sklearn.cluster import KMeans
 
-        feats = np.stack([self.z[s:e].mean(0) for s, e in self.bounds])
+        def summary(s: int, e: int) -> np.ndarray:
+            cuts = np.linspace(s, e, parts + 1).round().astype(int)
+            return np.concatenate([self.z[a: max(b, a + 1)].mean(0) for a, b in itertools.pairwise(cuts)])
+
+        feats = np.stack([summary(s, e) for s, e in self.bounds])
         n_clusters = min(self.k, len(self.bounds))
         unit_labels = KMeans(n_clusters, n_init=10, random_state=self.seed).fit_predict(feats)
         return self._spread(unit_labels)
@@ -252,16 +266,19 @@ class EStep:
 
     def run(self) -> Segmentation:
         torch.manual_seed(self.seed)
-        starts = [self.kmeans_labels()] + [self.random_labels() for _ in range(self.restarts)]
-        best: tuple[float, np.ndarray, int] | None = None
+        starts = [self.kmeans_labels(p) for p in self.summary_parts] + [self.random_labels()
+                                                                         for _ in range(self.restarts)]
+        best: tuple[float, np.ndarray, int, Any, torch.Tensor] | None = None
         scores: list[float] = []
         for init in starts:
             labels, iters = self.refine(init)
             sc = self.score(labels)
             scores.append(sc)
-            if best is None or sc > best[0]:
-                best = (sc, labels, iters)
+            if best is None or sc > best[0]:  # with the random states it left: the merge goes on from them
+                best = (sc, labels, iters, self.rng.bit_generator.state, torch.get_rng_state())
         assert best is not None
+        self.rng.bit_generator.state = best[3]  # so a later start that loses changes nothing that follows
+        torch.set_rng_state(best[4])
         with torch.random.fork_rng():  # the merge's fits leave torch's random state as the E-step left it
             labels, merged = (self.merge(best[1]) if self.merge_threshold > 0 else (best[1], []))
         return Segmentation(labels=labels, log_likelihood=best[0], iterations=best[2], restart_scores=scores,

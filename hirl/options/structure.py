@@ -26,9 +26,12 @@ ESTEP_FILE = "estep.npz"
 
 
 MERGE_RULE = "complete linkage"
-"""Part of the E-step cache's key: labels merged by an earlier rule (each merged group refitted and scored as
-one policy) are not read back by a new run. A resume takes its labels from its checkpoint, whatever the rule
-(:func:`checkpoint_segmentation`)."""
+"""Part of the E-step cache's key, with :data:`ESTEP_STARTS`: labels merged by an earlier rule (each merged group
+refitted and scored as one policy) are not read back by a new run. A resume takes its labels from its
+checkpoint, whatever the rule (:func:`checkpoint_segmentation`)."""
+
+ESTEP_STARTS = "k-means over episode means and over thirds"
+"""Part of the E-step cache's key: labels from the whole-episode k-means start alone are not read back."""
 
 
 def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
@@ -53,7 +56,8 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
     from hirl.options.segmentation import infer_intentions
 
     key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "seed": settings.seed,
-                      "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE})
+                      "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE,
+                      "starts": ESTEP_STARTS})
     path = out / ESTEP_FILE if out is not None else None
     if path is not None and path.exists():
         with np.load(path) as f:
