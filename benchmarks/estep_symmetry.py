@@ -3,7 +3,8 @@
 For each demo file (and K = the number of skills it holds) it prints the NMI against the hidden labels
 (scoring only) of:
 
-- ``kmeans``: hirl's default start (k-means over the episodes' mean standardised (s, a)), then hard EM;
+- ``kmeans``: the first of hirl's two default starts (k-means over the episodes' mean standardised (s, a);
+  the other is over the means of their thirds), then hard EM;
 - ``random r``: hard EM from a random episode labelling (seeds 1..R), with its fresh-fit log-likelihood,
   so you can see whether the likelihood would have picked the skill split;
 - ``no episodes``: hard EM where every pair is its own unit (the demo structure thrown away: the paper's

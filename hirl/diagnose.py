@@ -15,6 +15,9 @@ run scored itself, are the env's):
 - **intentions that overlap in behaviour** (where the run scored itself): one intention succeeds at several
   skills (it does the whole task, not one option of it), or two succeed at the same skill while another
   skill has none that succeeds at it.
+- **a skill that has no option** (where the run scored itself): no intention succeeds at it in half its
+  episodes, and no other skill has two (Reacher-5 with one E-step start: one intention ends at target 1 in
+  32 % of its episodes and nowhere in 62 %).
 - **an intention that mixes skills** (where the run scored itself): its episodes succeed at one skill in
   most of them but under 90 %, and at another in 10 % or more: the labelling put two skills' demos in one
   intention (on Reacher-3 with K = 3 the E-step does, on every seed; nothing in the likelihoods shows it).
@@ -102,9 +105,14 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
                        + " (an option should do one skill)")
         uncovered = [n for n, hit in zip(m["skills"], s.any(0), strict=True) if not hit]
         shared = [n for n, c in zip(m["skills"], s.sum(0), strict=True) if c >= 2]
+        rates = np.asarray(m["success_matrix"], float)
         if uncovered and shared:
             out.append(f"intentions overlap: several succeed at {shared}, none at {uncovered}")
-        rates = np.asarray(m["success_matrix"], float)
+        elif uncovered:
+            best = {n: int(rates[:, j].argmax()) for j, n in enumerate(m["skills"]) if n in uncovered}
+            out.append("a skill has no option: no intention succeeds at " + "; ".join(
+                f"{n} in half its episodes (the best, intention {i}, in {rates[i, m['skills'].index(n)]:.0%})"
+                for n, i in best.items()) + " (more --steps, or another --seed)")
         mixed = []
         for i, row in enumerate(rates if rates.shape[1] >= 2 else []):
             second, first = np.argsort(row)[-2:]

@@ -47,6 +47,10 @@ def test_each_sign_of_an_incomplete_split_is_named_and_a_sound_split_is_quiet():
     overlap = [[1.0, 0.0, 0.0], [0.9, 0.0, 0.0], [0.0, 1.0, 0.0]]
     (w,) = split_warnings(_library(loss=0.01, labels=even, success=overlap, sharp=True), demos)
     assert "['goal0']" in w and "['goal2']" in w
+    # no intention reaches goal 1 half the time, and no goal has two (Reacher-5, one E-step start, seed 0)
+    missing = [[1.0, 0.0, 0.0], [0.0, 0.32, 0.06], [0.0, 0.0, 0.8]]
+    (w,) = split_warnings(_library(loss=0.01, labels=even, success=missing, sharp=True), demos)
+    assert "no intention succeeds at goal1" in w and "intention 1, in 32%" in w
     # one intention does two skills (the paper's configuration on the gripper-pusher)
     both = [[1.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]]
     (w,) = split_warnings(_library(loss=0.01, labels=even, success=both, sharp=True), demos)
