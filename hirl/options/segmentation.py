@@ -20,7 +20,9 @@ demo file still says which pairs follow each other within one demo, and that is 
   intention's policy is fitted once on half of its episodes, two intentions are close when either one's
   policy explains the other's held-out episodes as well as the other's own (less than ``merge_threshold``
   nats lost per pair and action dimension), and groups of intentions join, the closest first, while every
-  pair across the two groups is close (complete linkage). A merged group is never refitted and scored as
+  pair across the two groups is close (complete linkage). An intention with under 4 episodes is not scored
+  (a policy fitted on one episode explains even the same skill's next one poorly): it joins the group whose
+  policies explain its episodes best. A merged group is never refitted and scored as
   one policy: a policy fitted on two skills' episodes explains a third one's more cheaply than either
   skill's own does, so merges scored that way chain one target into the next (Reacher-5, -6). With more
   intentions than skills, the demos end up labelled with the effective number of intentions.
@@ -148,6 +150,10 @@ def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], 
             break
         groups[x] = sorted(groups[x] + groups.pop(y))
     return sorted(groups)
+
+
+MERGE_MIN_HALF = 2
+"""Episodes each half of an intention needs for the merge to score it (module docstring)."""
 
 
 class EStep:
@@ -312,7 +318,11 @@ class EStep:
             j = int(labels[s])
             held[s:e] = seen.get(j, 0) % 2 == 1
             seen[j] = seen.get(j, 0) + 1
-        scored = [j for j in np.unique(labels).tolist() if ((labels == j) & held).any() and seen[j] >= 2]
+        # an intention is scored on its held-out half where each half has MERGE_MIN_HALF episodes (a policy fitted
+        # on one episode explains its own twin's poorly: the point mass's 40 demos at K = 8 kept three groups);
+        # with no intention that large, where it has any episode held out
+        scored = [j for j in np.unique(labels).tolist() if seen[j] >= 2 * MERGE_MIN_HALF] or \
+            [j for j in np.unique(labels).tolist() if seen[j] >= 2]
         if not scored:  # no intention has two episodes to hold one out: nothing to compare
             return labels, []
         ms = [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in scored]
@@ -321,7 +331,7 @@ class EStep:
             self._fit_many(ms, opt, [np.flatnonzero(~held & (labels == j)) for j in scored])
         models = dict(zip(scored, ms, strict=True))
         extra: dict[int, list[int]] = {j: [] for j in scored}
-        for j in np.unique(labels).tolist():  # one episode cannot be held out: it goes where it is best explained
+        for j in np.unique(labels).tolist():  # one too small to score goes where it is best explained
             if j not in models:
                 ll = {i: m.log_prob(self.x[labels == j], self.a[labels == j]).sum().item() for i, m in models.items()}
                 best = max(ll, key=lambda i: ll[i])

@@ -25,7 +25,7 @@ ESTEP_FILE = "estep.npz"
 """The E-step's labels in a run's --out (written once, atomically; a resume reads them instead of rerunning)."""
 
 
-MERGE_RULE = "complete linkage"
+MERGE_RULE = "complete linkage over intentions of 4 or more episodes"
 """Part of the E-step cache's key, with :data:`ESTEP_STARTS`: labels merged by an earlier rule (each merged group
 refitted and scored as one policy) are not read back by a new run. A resume takes its labels from its
 checkpoint, whatever the rule (:func:`checkpoint_segmentation`)."""
