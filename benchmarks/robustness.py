@@ -60,9 +60,10 @@ def _half(src: Path, dst: Path) -> None:
 def cells(args: argparse.Namespace) -> list[dict]:
     out = []
     for n in args.targets:
-        for seed in args.seeds:
-            out.append({"targets": n, "seed": seed, "demos": "all"})
-        out.append({"targets": n, "seed": args.seeds[0], "demos": "half"})
+        if "all" in args.columns:
+            out += [{"targets": n, "seed": seed, "demos": "all"} for seed in args.seeds]
+        if "half" in args.columns:
+            out.append({"targets": n, "seed": args.seeds[0], "demos": "half"})
     return out
 
 
@@ -149,6 +150,8 @@ def main() -> None:
     ap.add_argument("--out", default="runs/robustness")
     ap.add_argument("--targets", type=int, nargs="+", default=[2, 3, 4, 5, 6])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    ap.add_argument("--columns", nargs="+", default=["all", "half"], choices=["all", "half"],
+                    help="which demo columns to run or tabulate: all the demos (each seed), half (the first seed)")
     ap.add_argument("--steps-per-target", type=int, default=500_000)
     ap.add_argument("--demos-per-target", type=int, default=100)
     ap.add_argument("--estep-at-n", action="store_true", help="the E-step at N intentions (--estep-clusters N)")

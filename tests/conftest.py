@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # one BLAS thread per test worker (set before numpy loads; the CLI's subprocesses inherit it): with two
@@ -92,6 +93,31 @@ def demo_file_factory(tmp_path_factory):
 def pm_demos(demo_file_factory):
     """A small point-mass demo file (2 goals), made once per session."""
     return demo_file_factory("pm.hdf5", "hirl/PointMass-v0", 40)
+
+
+@pytest.fixture(scope="session")
+def pm_estep_file(pm_demos, tmp_path_factory):
+    """The E-step cache of ``pm_demos`` at the default settings and seed 0 (``estep.npz``), made once per
+    session: a run whose ``--out`` holds it reads those labels instead of running the E-step again, as a rerun
+    of the same command does (hirl.options.structure). For tests whose subject is not the E-step."""
+    from discover_configs import default_config
+
+    from hirl.demos import load_demos
+    from hirl.options.structure import ESTEP_FILE, label_episodes
+
+    out = tmp_path_factory.mktemp("pm_estep")
+    label_episodes(default_config(out, pm_demos).settings, load_demos(pm_demos), out)
+    return out / ESTEP_FILE
+
+
+@pytest.fixture
+def pm_estep(pm_estep_file):
+    """``pm_estep(out)``: put the default E-step's cache of ``pm_demos`` (seed 0) in ``out``."""
+    def put(out):
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(pm_estep_file, out / pm_estep_file.name)
+        return out
+    return put
 
 
 @pytest.fixture(scope="session")

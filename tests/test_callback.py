@@ -14,7 +14,7 @@ from hirl.errors import NonFiniteError
 from hirl.options.trainer import IntentionGAN
 
 
-def test_non_finite_observation_stops_discovery_with_the_step(tmp_path, pm_demos, monkeypatch):
+def test_non_finite_observation_stops_discovery_with_the_step(tmp_path, pm_demos, pm_estep, monkeypatch):
     orig = PointMassEnv._obs
     calls = {"n": 0}
 
@@ -24,12 +24,12 @@ def test_non_finite_observation_stops_discovery_with_the_step(tmp_path, pm_demos
         return o * np.nan if calls["n"] > 300 else o
 
     monkeypatch.setattr(PointMassEnv, "_obs", obs)
-    gan = IntentionGAN(config=default_config(tmp_path, pm_demos), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos), demos=load_demos(pm_demos))
     with pytest.raises(NonFiniteError, match=r"non-finite observation.*env step \d+"):
         gan.learn()
 
 
-def test_diverged_generator_stops_discovery_naming_the_parameter(tmp_path, pm_demos, monkeypatch):
+def test_diverged_generator_stops_discovery_naming_the_parameter(tmp_path, pm_demos, pm_estep, monkeypatch):
     from stable_baselines3 import PPO
 
     orig = PPO.train
@@ -39,15 +39,15 @@ def test_diverged_generator_stops_discovery_naming_the_parameter(tmp_path, pm_de
         next(self.policy.parameters()).data.fill_(float("nan"))
 
     monkeypatch.setattr(PPO, "train", train)
-    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, bc_coef=0.0), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos, bc_coef=0.0), demos=load_demos(pm_demos))
     with pytest.raises(NonFiniteError, match=r"generator \(ppo\) parameter .* before env step 512"):
         gan.learn()
 
 
-def test_non_finite_learned_reward_names_the_part_and_the_step(tmp_path, pm_demos, monkeypatch):
+def test_non_finite_learned_reward_names_the_part_and_the_step(tmp_path, pm_demos, pm_estep, monkeypatch):
     from hirl.options.networks import IntentionPosterior
 
     monkeypatch.setattr(IntentionPosterior, "reward", lambda self, s, a, code: torch.full((len(s),), float("nan")))
-    gan = IntentionGAN(config=default_config(tmp_path, pm_demos), demos=load_demos(pm_demos))
+    gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos), demos=load_demos(pm_demos))
     with pytest.raises(NonFiniteError, match=r"from the posterior for the rollout that ended at env step 512"):
         gan.learn()

@@ -42,8 +42,9 @@ def test_behaviour_labels_need_no_success():
                                   [[0], [0]])
 
 
-def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos):
-    lib = IntentionGAN(config=default_config(tmp_path, pm_demos), demos=load_demos(pm_demos)).learn().to_library()
+def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos, pm_estep):
+    cfg = default_config(pm_estep(tmp_path), pm_demos)
+    lib = IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn().to_library()
     a = score(lib, episodes=4, seed=5)
     assert a == score(lib, episodes=4, seed=5)
     r5, r6 = rollout_options(lib, episodes=4, seed=5), rollout_options(lib, episodes=4, seed=6)

@@ -17,28 +17,31 @@ from hirl.options.resume import check_resume_config
 from hirl.options.trainer import IntentionGAN
 
 
-def test_a_resume_refuses_what_would_change_the_run(tmp_path, pm_demos, demo_file_factory):
+def test_a_resume_refuses_what_would_change_the_run(tmp_path, pm_demos, pm_estep, demo_file_factory):
     """A resume continues the same run: a changed lambda_I, prior or seed, other demos, or a budget below the
-    steps already done is refused with the key and the fix; the budget itself may grow."""
+    steps already done is refused with the key and the fix, before any E-step (as the CLI's --resume builds the
+    trainer); the budget itself may grow."""
     from hirl.errors import CheckpointError, ConfigError
 
     demos = load_demos(pm_demos)
-    IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1024, lambda_i=0.2), demos=demos).learn()
+    IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos, steps=1024, lambda_i=0.2), demos=demos).learn()
+    estep_written = (tmp_path / "estep.npz").stat().st_mtime_ns
     for change, key in (({"lambda_i": 0.0}, "lambda_i"), ({"prior": "uniform"}, "prior"), ({"seed": 3}, "seed")):
-        cfg = default_config(tmp_path, pm_demos, steps=1024, **{"lambda_i": 0.2, **change})
-        gan = IntentionGAN(config=cfg, demos=demos)
+        cfg = default_config(tmp_path, pm_demos, steps=1024, resume=True, **{"lambda_i": 0.2, **change})
         with pytest.raises(CheckpointError, match=f"{key}=.*pass --{key.replace('_', '-')}"):
-            gan.learn(resume=True)
+            IntentionGAN(config=cfg, demos=demos).learn(resume=True)
     other = load_demos(demo_file_factory("pm_other.hdf5", "hirl/PointMass-v0", 12))
     with pytest.raises(CheckpointError, match="other demonstrations"):
-        IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1024, lambda_i=0.2),
+        IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1024, lambda_i=0.2, resume=True),
                      demos=other).learn(resume=True)
     with pytest.raises(ConfigError, match="past --steps 256"):
-        IntentionGAN(config=default_config(tmp_path, pm_demos, steps=256, lambda_i=0.2), demos=demos).learn(resume=True)
+        IntentionGAN(config=default_config(tmp_path, pm_demos, steps=256, lambda_i=0.2, resume=True),
+                     demos=demos).learn(resume=True)
+    assert (tmp_path / "estep.npz").stat().st_mtime_ns == estep_written  # no refused resume ran an E-step
     # a run that finished a rollout past its --steps (e.g. stopped while scoring) resumes with the same --steps
-    at = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1000, lambda_i=0.2), demos=demos)
+    at = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1000, lambda_i=0.2, resume=True), demos=demos)
     assert at.learn(resume=True).learner.num_timesteps == 1024
-    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1536, lambda_i=0.2),
+    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, steps=1536, lambda_i=0.2, resume=True),
                        demos=demos).learn(resume=True)
     assert gan.learner.num_timesteps >= 1536
 

@@ -77,7 +77,7 @@ def test_periodic_checkpoint_keeps_the_wall_time(tmp_path, pm_demos):
     assert len(seen) >= 2 and seen[0] > 0 and seen == sorted(seen)
 
 
-def test_a_resume_keeps_its_estep_labels_whatever_the_estep_gives_now(tmp_path, pm_demos, monkeypatch):
+def test_a_resume_keeps_its_estep_labels_whatever_the_estep_gives_now(tmp_path, pm_demos, pm_estep, monkeypatch):
     """A resume takes the demo labels (and so the number of intentions) from its checkpoint: no E-step runs,
     so a change to the E-step since the run began cannot change the run."""
     import numpy as np
@@ -86,7 +86,7 @@ def test_a_resume_keeps_its_estep_labels_whatever_the_estep_gives_now(tmp_path, 
     from hirl.options import structure
 
     demos = load_demos(pm_demos)
-    cfg = default_config(tmp_path / "run", pm_demos, steps=512)
+    cfg = default_config(pm_estep(tmp_path / "run"), pm_demos, steps=512)
     gan = IntentionGAN(config=cfg, demos=demos).learn()
     assert gan.estep is not None and gan.segment_labels is not None
     (cfg.out / structure.ESTEP_FILE).unlink()  # no cached labelling either

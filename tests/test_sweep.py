@@ -18,7 +18,10 @@ from hirl.errors import ConfigError, HirlError
 from hirl.options.library import OptionLibrary
 from hirl.sweep import Trial, code_version, collect, flatten, load_plan, summarize
 
-SMALL = {"steps": 2048, "n_steps": 256, "batch_size": 64, "eval_episodes": 10, "checkpoint_every": 1024}
+SMALL = {"steps": 2048, "n_steps": 256, "batch_size": 64, "eval_episodes": 10, "checkpoint_every": 1024,
+         "prior": "uniform"}
+"""The trials' discover settings: a tiny budget, and the paper's configuration (no E-step: what a sweep does with
+a trial does not depend on it, and the E-step has its own tests)."""
 
 
 def _sweep_file(path, text):
@@ -27,7 +30,7 @@ def _sweep_file(path, text):
 
 
 def _toml(demos, extra=""):
-    body = "\n".join(f"{k} = {v}" for k, v in SMALL.items())
+    body = "\n".join(f"{k} = {json.dumps(v)}" for k, v in SMALL.items())
     return f'[discover]\ndemos = "{demos}"\n{body}\n{extra}'
 
 
@@ -116,83 +119,71 @@ def _rows(out):
 
 
 @pytest.mark.xdist_group("ray")
-def test_a_sweep_scores_as_its_trials_run_one_by_one(tmp_path, pm_demos):
-    """Two trials on a local Ray give the scores of the same runs made one by one; a third, whose demos are of
-    another env, fails and is reported while the others finish (exit code 1)."""
+def test_a_sweep_scores_as_its_trials_run_one_by_one_and_a_killed_one_resumes(tmp_path, pm_demos):
+    """On a local Ray: a trial's scores are those of the same run made alone; a trial whose demos are of another
+    env fails and is reported while the others finish (exit code 1). A resume that adds a trial runs that one
+    alone and keeps the others as they were; killed with SIGKILL after its first checkpoint, it is refused
+    without --resume or with a changed setting, and resumes to the end."""
     f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, """
 [[trials]]
 seed = 0
 [[trials]]
-seed = 1
-[[trials]]
 seed = 2
 env = "hirl/MultiReacher-v0"
-"""))
-    r = _hirl("sweep", f, "--out", tmp_path / "sw", "--no-progress")
+""").replace("steps = 2048", "steps = 4096"))
+    out = tmp_path / "sw"
+    r = _hirl("sweep", f, "--out", out, "--no-progress")
     assert r.returncode == 1, r.stderr
     assert "trial seed=2,env=hirl_MultiReacher-v0 failed" in r.stderr
-    rows = _rows(tmp_path / "sw")
-    assert [rows[n]["status"] for n in rows] == ["ok", "ok", rows["seed=2,env=hirl_MultiReacher-v0"]["status"]]
+    rows = _rows(out)
+    assert [rows[n]["status"] for n in rows] == ["ok", rows["seed=2,env=hirl_MultiReacher-v0"]["status"]]
     assert "observation_space" in rows["seed=2,env=hirl_MultiReacher-v0"]["status"]  # the trial's own error
     assert rows["seed=0"]["code"] == code_version() != ""  # which hirl ran it
-    for seed in (0, 1):
-        got = json.loads((tmp_path / "sw" / "trials" / f"seed={seed}" / "metrics.json").read_text())["discover"]
-        lib_dir = cmd_discover(load_plan_config(pm_demos, tmp_path / f"one_{seed}", seed))
-        want = OptionLibrary.load(lib_dir).metrics
-        for key in set(want) - {"train_wall_time_s"}:
-            assert got[key] == want[key], key
-        assert float(rows[f"seed={seed}"]["coverage"]) == want["coverage"]
-    with open(tmp_path / "sw" / "summary.csv") as fh:
-        groups = {g["env"]: g for g in csv.DictReader(fh)}  # over the seeds: the point mass's two, the failed one
-    assert (groups[""]["trials"], groups[""]["failed"]) == ("2", "0")
-    both = [float(rows[f"seed={s}"]["coverage"]) for s in (0, 1)]
-    assert float(groups[""]["coverage_mean"]) == sum(both) / 2
-    assert (groups["hirl/MultiReacher-v0"]["trials"], groups["hirl/MultiReacher-v0"]["failed"]) == ("1", "1")
-    assert (tmp_path / "sw" / "sweep.png").stat().st_size > 0
-    md = (tmp_path / "sw" / "results.md").read_text()
-    assert "| 2/2 |" in md and "| 0/1 |" in md
-
-
-def load_plan_config(demos, out, seed):
-    from hirl.config import DiscoverConfig
-
-    return DiscoverConfig(demos=demos, out=out, seed=seed, progress=False, **SMALL)
-
-
-@pytest.mark.xdist_group("ray")
-def test_a_killed_sweep_resumes_and_finishes(tmp_path, pm_demos):
-    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, "[grid]\nseed = [0, 1]\n").replace("2048", "4096"))
-    out = tmp_path / "sw"
-    proc = subprocess.Popen([sys.executable, "-m", "hirl.cli", "sweep", str(f), "--out", str(out), "--no-progress"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt = out / "trials" / "seed=0" / "discover" / "checkpoint.pt"
+    got = json.loads((out / "trials" / "seed=0" / "metrics.json").read_text())["discover"]
+    want = OptionLibrary.load(cmd_discover(load_plan_config(pm_demos, tmp_path / "one", 0, steps=4096))).metrics
+    for key in set(want) - {"train_wall_time_s"}:
+        assert got[key] == want[key], key
+    assert float(rows["seed=0"]["coverage"]) == want["coverage"]
+    done = (out / "trials" / "seed=0" / "metrics.json").stat().st_mtime_ns
+    # a resume that adds a trial, killed after that trial's first checkpoint
+    more = _sweep_file(tmp_path / "s2.toml", f.read_text() + "[[trials]]\nseed = 1\n")
+    proc = subprocess.Popen([sys.executable, "-m", "hirl.cli", "sweep", str(more), "--out", str(out), "--resume",
+                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = out / "trials" / "seed=1" / "discover" / "checkpoint.pt"
     deadline = time.time() + 300
     while not ckpt.exists():
         assert proc.poll() is None and time.time() < deadline, "the sweep ended before its first checkpoint"
         time.sleep(0.2)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    assert not (out / "results.csv").exists()
-    r = _hirl("sweep", f, "--out", out, "--no-progress")
+    assert "seed=1" not in _rows(out)
+    r = _hirl("sweep", more, "--out", out, "--no-progress")
     assert r.returncode == 2 and "--resume" in r.stderr  # not over a sweep by accident
-    changed = _sweep_file(tmp_path / "s2.toml", f.read_text().replace("4096", "3072"))
+    changed = _sweep_file(tmp_path / "s3.toml", more.read_text().replace("4096", "3072"))
     r = _hirl("sweep", changed, "--out", out, "--resume", "--no-progress")
     assert r.returncode == 2 and "discover.steps" in r.stderr, r.stderr
-    r = _hirl("sweep", f, "--out", out, "--resume", "--no-progress")
-    assert r.returncode == 0, r.stderr
+    r = _hirl("sweep", more, "--out", out, "--resume", "--no-progress")
+    assert r.returncode == 1, r.stderr  # the other env's trial still fails
     rows = _rows(out)
     assert [rows[n]["status"] for n in ("seed=0", "seed=1")] == ["ok", "ok"]
-    assert all(float(rows[n]["train_env_steps"]) == 4096 for n in rows)
-    rows0 = collect(out, load_plan(f), {})
-    assert [r["status"] for r in rows0] == ["ok", "ok"]
-    # a resume that adds a seed runs that trial only; the two done are kept as they were
-    done = {n: (out / "trials" / n / "metrics.json").stat().st_mtime_ns for n in ("seed=0", "seed=1")}
-    more = _sweep_file(tmp_path / "s3.toml", f.read_text().replace("seed = [0, 1]", "seed = [0, 1, 2]"))
-    r = _hirl("sweep", more, "--out", out, "--resume", "--no-progress")
-    assert r.returncode == 0 and "adds 1 trial(s) (seed=2)" in r.stderr + r.stdout, r.stderr
-    rows = _rows(out)
-    assert [rows[n]["status"] for n in ("seed=0", "seed=1", "seed=2")] == ["ok"] * 3
-    assert {n: (out / "trials" / n / "metrics.json").stat().st_mtime_ns for n in done} == done
+    assert all(float(rows[n]["train_env_steps"]) == 4096 for n in ("seed=0", "seed=1"))
+    assert [r["status"] for r in collect(out, load_plan(more), {})][::2] == ["ok", "ok"]
+    assert (out / "trials" / "seed=0" / "metrics.json").stat().st_mtime_ns == done
+    with open(out / "summary.csv") as fh:
+        groups = {g["env"]: g for g in csv.DictReader(fh)}  # over the seeds: the point mass's two, the failed one
+    assert (groups[""]["trials"], groups[""]["failed"]) == ("2", "0")
+    both = [float(rows[f"seed={s}"]["coverage"]) for s in (0, 1)]
+    assert float(groups[""]["coverage_mean"]) == sum(both) / 2
+    assert (groups["hirl/MultiReacher-v0"]["trials"], groups["hirl/MultiReacher-v0"]["failed"]) == ("1", "1")
+    assert (out / "sweep.png").stat().st_size > 0
+    md = (out / "results.md").read_text()
+    assert "| 2/2 |" in md and "| 0/1 |" in md
+
+
+def load_plan_config(demos, out, seed, **kw):
+    from hirl.config import DiscoverConfig
+
+    return DiscoverConfig(demos=demos, out=out, seed=seed, progress=False, **{**SMALL, **kw})
 
 
 def test_every_hirl_error_survives_pickling():
