@@ -92,23 +92,6 @@ def test_help_explains_options():
         assert opt in r.stdout
 
 
-def test_main_job_runs_on_a_tiny_budget(tmp_path):
-    r = run_cli("run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes", 6, "--steps", 1024,
-                "--eval-episodes", 2, "--compose-steps", 400, "--out", tmp_path / "main")
-    assert r.returncode == 0, r.stderr
-    summary = json.loads((tmp_path / "main" / "report" / "summary.json").read_text())
-    assert [s["lambda_i"] for s in summary] == [0.5, 0.5]  # state-dependent intentions, the paper's beside
-    assert (tmp_path / "main" / "discover_state" / "library").exists()
-    assert (tmp_path / "main" / "discover_paper" / "library").exists()
-    assert (tmp_path / "main" / "report" / "final_positions.png").exists()
-    # the point mass has a chained full task: the main job composes its options too, with both baselines
-    comp = json.loads((tmp_path / "main" / "compose" / "summary.json").read_text())
-    assert {"hierarchical", "flat", "manual_switch", "learned_switch"} <= set(comp)
-    assert comp["hierarchical"]["env_steps"] >= 400 and comp["flat"]["env_steps"] >= 400
-    report = (tmp_path / "main" / "report" / "report.md").read_text()
-    assert "Composition" in report and (tmp_path / "main" / "report" / "agent_episode.gif").exists()
-
-
 def test_sigkill_then_resume(tmp_path, kill_after_checkpoint):
     """A discover run killed with SIGKILL resumes from its last checkpoint and finishes."""
     import torch
@@ -173,7 +156,8 @@ def test_the_readme_python_snippet_runs(tmp_path, monkeypatch, capsys):
 
 def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path, sigterm_once_learning):
     """`hirl run` trains its two discovery runs as two `hirl discover` processes: a SIGTERM to it reaches both,
-    each writes its checkpoint and stops, the job exits 130 naming --resume, and `hirl run --resume` finishes."""
+    each writes its checkpoint and stops, the job exits 130 naming --resume, and `hirl run --resume` finishes
+    the whole job on a tiny budget: both libraries, the report, and the composition with its baselines."""
     out = tmp_path / "main"
     args = [sys.executable, "-m", "hirl.cli", "run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes",
             "6", "--steps", "12000", "--eval-episodes", "2", "--compose-steps", "400", "--out", str(out)]
@@ -185,4 +169,14 @@ def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path
     assert (out / "discover_paper" / "checkpoint.pt").exists()
     r = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert (out / "report" / "report.md").exists() and (out / "discover_state" / "library" / "library.json").exists()
+    summary = json.loads((out / "report" / "summary.json").read_text())
+    assert [s["lambda_i"] for s in summary] == [0.5, 0.5]  # state-dependent intentions, the paper's beside
+    assert (out / "discover_state" / "library" / "library.json").exists()
+    assert (out / "discover_paper" / "library" / "library.json").exists()
+    assert (out / "report" / "final_positions.png").exists()
+    # the point mass has a chained full task: the main job composes its options too, with both baselines
+    comp = json.loads((out / "compose" / "summary.json").read_text())
+    assert {"hierarchical", "flat", "manual_switch", "learned_switch"} <= set(comp)
+    assert comp["hierarchical"]["env_steps"] >= 400 and comp["flat"]["env_steps"] >= 400
+    report = (out / "report" / "report.md").read_text()
+    assert "Composition" in report and (out / "report" / "agent_episode.gif").exists()
