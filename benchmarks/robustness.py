@@ -3,6 +3,7 @@ at its default, 3 seeds, and one extra column with half the demos.
 
     python benchmarks/robustness.py --out runs/robustness            # runs (or continues) every cell
     python benchmarks/robustness.py --out runs/robustness --table    # only the table of the cells done
+    python benchmarks/robustness.py --out runs/robustness --targets 5 6 --seeds 1 --columns all   # some cells
 
 Budget rule: ``--steps-per-target`` (default 500k) env steps per target, i.e. 1M for Reacher-2, as the
 docs' Reacher-2 row. Demos: ``--demos-per-target`` (default 100) per target, made once per N by ``hirl
