@@ -98,7 +98,7 @@ def pm_demos(demo_file_factory):
 @pytest.fixture(scope="session")
 def pm_estep_file(pm_demos, tmp_path_factory):
     """The E-step cache of ``pm_demos`` at the default settings and seed 0 (``estep.npz``), made once per
-    session: a run whose ``--out`` holds it reads those labels instead of running the E-step again, as a rerun
+    pytest run: a run whose ``--out`` holds it reads those labels instead of running the E-step again, as a rerun
     of the same command does (hirl.options.structure). For tests whose subject is not the E-step."""
     from discover_configs import default_config
 
