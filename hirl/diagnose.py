@@ -109,10 +109,9 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
         if uncovered and shared:
             out.append(f"intentions overlap: several succeed at {shared}, none at {uncovered}")
         elif uncovered:
-            best = {n: int(rates[:, j].argmax()) for j, n in enumerate(m["skills"]) if n in uncovered}
             out.append("a skill has no option: no intention succeeds at " + "; ".join(
-                f"{n} in half its episodes (the best, intention {i}, in {rates[i, m['skills'].index(n)]:.0%})"
-                for n, i in best.items()) + " (more --steps, or another --seed)")
+                f"{n} in half its episodes (the best, intention {rates[:, j].argmax()}, in {rates[:, j].max():.0%})"
+                for j, n in enumerate(m["skills"]) if n in uncovered) + " (more --steps, or another --seed)")
         mixed = []
         for i, row in enumerate(rates if rates.shape[1] >= 2 else []):
             second, first = np.argsort(row)[-2:]

@@ -155,13 +155,17 @@ def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], 
 MERGE_MIN_HALF = 2
 """Episodes each half of an intention needs for the merge to score it (module docstring)."""
 
+SUMMARY_PARTS = (1, 3)
+"""The E-step's k-means starts: each episode summarised by the means of this many equal parts of it."""
+
 
 class EStep:
     """Hard EM over the demos' episodes, one intention per episode (see the module docstring)."""
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
-                 restarts: int = 0, merge_threshold: float = 0.0, summary_parts: Sequence[int] = (1, 3)):
+                 restarts: int = 0, merge_threshold: float = 0.0,
+                 summary_parts: Sequence[int] = SUMMARY_PARTS):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         if not summary_parts or min(summary_parts) < 1:
@@ -321,8 +325,8 @@ class EStep:
         # an intention is scored on its held-out half where each half has MERGE_MIN_HALF episodes (a policy fitted
         # on one episode explains its own twin's poorly: the point mass's 40 demos at K = 8 kept three groups);
         # with no intention that large, where it has any episode held out
-        scored = [j for j in np.unique(labels).tolist() if seen[j] >= 2 * MERGE_MIN_HALF] or \
-            [j for j in np.unique(labels).tolist() if seen[j] >= 2]
+        ids = np.unique(labels).tolist()
+        scored = [j for j in ids if seen[j] >= 2 * MERGE_MIN_HALF] or [j for j in ids if seen[j] >= 2]
         if not scored:  # no intention has two episodes to hold one out: nothing to compare
             return labels, []
         ms = [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in scored]
@@ -331,7 +335,7 @@ class EStep:
             self._fit_many(ms, opt, [np.flatnonzero(~held & (labels == j)) for j in scored])
         models = dict(zip(scored, ms, strict=True))
         extra: dict[int, list[int]] = {j: [] for j in scored}
-        for j in np.unique(labels).tolist():  # one too small to score goes where it is best explained
+        for j in ids:  # one too small to score goes where it is best explained
             if j not in models:
                 ll = {i: m.log_prob(self.x[labels == j], self.a[labels == j]).sum().item() for i, m in models.items()}
                 best = max(ll, key=lambda i: ll[i])

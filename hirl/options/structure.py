@@ -19,19 +19,16 @@ from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
-from hirl.options.segmentation import Segmentation
+from hirl.options.segmentation import MERGE_MIN_HALF, SUMMARY_PARTS, Segmentation, groups_of_text
 
 ESTEP_FILE = "estep.npz"
 """The E-step's labels in a run's --out (written once, atomically; a resume reads them instead of rerunning)."""
 
 
-MERGE_RULE = "complete linkage over intentions of 4 or more episodes"
-"""Part of the E-step cache's key, with :data:`ESTEP_STARTS`: labels merged by an earlier rule (each merged group
-refitted and scored as one policy) are not read back by a new run. A resume takes its labels from its
-checkpoint, whatever the rule (:func:`checkpoint_segmentation`)."""
-
-ESTEP_STARTS = "k-means over episode means and over thirds"
-"""Part of the E-step cache's key: labels from the whole-episode k-means start alone are not read back."""
+MERGE_RULE = f"complete linkage over intentions of {2 * MERGE_MIN_HALF} or more episodes"
+"""Part of the E-step cache's key, with the k-means starts (``SUMMARY_PARTS``): labels merged by an earlier rule
+(each merged group refitted and scored as one policy) or from other starts are not read back by a new run. A
+resume takes its labels from its checkpoint, whatever the rule (:func:`checkpoint_segmentation`)."""
 
 
 def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
@@ -39,8 +36,6 @@ def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
     intentions whatever the E-step would give today."""
     if "segment_labels" not in ck:
         return None
-    from hirl.options.segmentation import Segmentation, groups_of_text
-
     stats = json.loads(ck.get("segment_stats") or "{}")
     return Segmentation(labels=ck["segment_labels"].numpy().astype(np.int64),
                         log_likelihood=float(stats.get("estep/log_likelihood", float("nan"))),
@@ -57,7 +52,7 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
 
     key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "seed": settings.seed,
                       "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE,
-                      "starts": ESTEP_STARTS})
+                      "starts": list(SUMMARY_PARTS)})
     path = out / ESTEP_FILE if out is not None else None
     if path is not None and path.exists():
         with np.load(path) as f:
