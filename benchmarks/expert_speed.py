@@ -24,6 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import SAC
+from stable_baselines3.common.logger import Logger
 
 import hirl  # noqa: F401
 from hirl.envs.base import SkillTaskWrapper
@@ -64,6 +65,7 @@ def main() -> None:
         env = make(args.env, full)
         m = algo("MlpPolicy", env, seed=0, device="cpu", verbose=0, learning_starts=200,
                  policy_kwargs={"net_arch": [256, 256]})
+        m.set_logger(Logger(folder=None, output_formats=[]))  # no log files (SB3's default: a temp dir per learn)
         m.learn(args.warmup)
         learners[name], cpu[name] = m, 0.0
         print(f"{name}: observation {env.observation_space.shape}", flush=True)

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from stable_baselines3.common.logger import Logger
 
 import hirl  # noqa: F401  (registers the envs)
 from hirl.envs import make_env
@@ -147,6 +148,7 @@ def run(name: str, args: argparse.Namespace, skill: int) -> None:
     d = Path(args.out) / name
     d.mkdir(parents=True, exist_ok=True)
     model, norm, state = load(d, name, skill, args.seed)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no log files (SB3's default: a new temp dir per learn)
     budget, every = 60.0 * args.minutes, 60.0 * args.eval_every
     def after(cpu_s: float) -> float:  # the next multiple of --eval-every (a chunk may run past one)
         return (int(cpu_s // every) + 1) * every

@@ -18,6 +18,10 @@ run scored itself, are the env's):
 - **a skill that has no option** (where the run scored itself): no intention succeeds at it in half its
   episodes, and no other skill has two (Reacher-5 with one E-step start: one intention ends at target 1 in
   32 % of its episodes and nowhere in 62 %).
+- **a skill served weakly** (where the run scored itself): a skill some intention succeeds at in half its
+  episodes or more, but under 80 % by its best intention (by g(i|s_0)'s pick where several do it). On
+  Reacher-6 one intention held 99 of one target's demos and 21 of its neighbour's: it reached its target in
+  58 % of its episodes and no target in the others, which no warning above names.
 - **an intention that mixes skills** (where the run scored itself): its episodes succeed at one skill in
   most of them but under 90 %, and at another in 10 % or more: the labelling put two skills' demos in one
   intention (on Reacher-3 with K = 3 the E-step does, on every seed; nothing in the likelihoods shows it).
@@ -39,6 +43,8 @@ ALIKE_ON_ROLLOUTS = 0.5
 """Its final loss on the rollouts, as a fraction of log K, over which it cannot tell the intentions apart."""
 UNUSED_SHARE = 0.25
 """An intention the demos' labelling gives under this fraction of 1/K is 'unused'."""
+WEAK_SKILL = 0.8
+"""A covered skill whose best intention (or g's pick among its intentions) succeeds under this is served weakly."""
 MIXED_SECOND = 0.1
 """An intention whose episodes succeed at a second skill this often (and at its first under 90 %) mixes skills."""
 
@@ -112,6 +118,14 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
             out.append("a skill has no option: no intention succeeds at " + "; ".join(
                 f"{n} in half its episodes (the best, intention {rates[:, j].argmax()}, in {rates[:, j].max():.0%})"
                 for j, n in enumerate(m["skills"]) if n in uncovered) + " (more --steps, or another --seed)")
+        served = m.get("per_skill_success_by_prior") or rates.max(0).tolist()
+        weak = [(j, n) for j, n in enumerate(m["skills"])
+                if n not in uncovered and served[j] < WEAK_SKILL]
+        if weak:
+            out.append("a skill is served weakly: " + "; ".join(
+                f"{n} in {served[j]:.0%} of its episodes (intention {rates[:, j].argmax()})" for j, n in weak)
+                + " (its option's demos may hold a second skill's too: let the E-step start from more intentions, "
+                "e.g. --estep-clusters 3K; or more --steps)")
         mixed = []
         for i, row in enumerate(rates if rates.shape[1] >= 2 else []):
             second, first = np.argsort(row)[-2:]

@@ -295,6 +295,8 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
         for kind in kinds if flat_proc is None else kinds[:1]:
             agents[kind] = _train_kind(cfg, kind, lib, env_id, kw, callback=callback)
         if flat_proc is not None:
+            if cfg.eval_episodes and lib.prior is not None:  # on this core while the flat process works
+                summary["learned_switch"] = _learned_switch(lib, cfg, kw)
             flat_proc.join()
             if flat_proc.exitcode != 0:
                 raise HirlError(f"compose {out}: the flat baseline's process failed (exit code {flat_proc.exitcode}; "
@@ -314,13 +316,16 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
         if "manual_switch" not in summary:
             summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
                                                              progress=cfg.progress)
-        if lib.prior is not None:
-            from hirl.switching import learned_switch
-
-            summary["learned_switch"] = learned_switch(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
-                                                       progress=cfg.progress)
+        if lib.prior is not None and "learned_switch" not in summary:
+            summary["learned_switch"] = _learned_switch(lib, cfg, kw)
     atomic_write_bytes(out / "summary.json", json.dumps(summary, indent=1).encode())
     return agents
+
+
+def _learned_switch(lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) -> dict[str, Any]:
+    from hirl.switching import learned_switch
+
+    return learned_switch(lib, episodes=cfg.eval_episodes, env_kwargs=kw, progress=cfg.progress)
 
 
 def _train_kind(cfg: ComposeConfig, kind: str, lib: OptionLibrary, env_id: str, kw: dict[str, Any], *,

@@ -57,8 +57,16 @@ def test_each_sign_of_an_incomplete_split_is_named_and_a_sound_split_is_quiet():
     assert "intention 0 succeeds at ['goal0', 'goal1']" in w
     # one intention mixes two goals (Reacher-3, K = 3, seed 0: the E-step put two targets' demos in it)
     lumped = [[1.0, 0.0, 0.0], [0.0, 0.16, 0.72], [0.0, 0.76, 0.0]]
-    (w,) = split_warnings(_library(loss=0.01, labels=even, success=lumped, sharp=True), demos)
+    weak, w = split_warnings(_library(loss=0.01, labels=even, success=lumped, sharp=True), demos)
     assert "intention 1: goal2 in 72% and goal1 in 16%" in w and "--estep-clusters 3K" in w
+    assert "served weakly: goal1 in 76% of its episodes (intention 2); goal2 in 72%" in weak
+    # every goal has its own option, one of them weak (Reacher-6, seed 0: its demos held a neighbour's too)
+    (w,) = split_warnings(_library(loss=0.01, labels=even, success=[[1, 0, 0], [0, 1, 0], [0, 0, 0.58]],
+                                   sharp=True), demos)
+    assert w.startswith("a skill is served weakly: goal2 in 58% of its episodes (intention 2)")
+    two_ways = _library(loss=0.01, labels=even, success=[[1, 0, 0], [0, 1, 0], [0, 0, 0.58]], sharp=True)
+    two_ways.metrics["per_skill_success_by_prior"] = [1.0, 1.0, 0.9]  # g's pick among goal2's options serves it
+    assert split_warnings(two_ways, demos) == []
     # a weaker but separate split is not a mix
     sloppy = [[0.85, 0.05, 0.0], [0.0, 0.8, 0.02], [0.0, 0.0, 0.95]]
     assert split_warnings(_library(loss=0.01, labels=even, success=sloppy, sharp=True), demos) == []
