@@ -213,7 +213,11 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     lib = gan.to_library()
     lib.save(lib_dir)
     if cfg.eval_episodes:
-        lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos, progress=cfg.progress))
+        from hirl.evaluate import read_reference_returns
+
+        ref = (read_reference_returns(cfg.reference_returns, lib.env_id, lib.env_kwargs,
+                                      eval_episodes=cfg.eval_episodes) if cfg.reference_returns else None)
+        lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos, progress=cfg.progress, reference=ref))
     m = lib.metrics
     if m:
         _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "

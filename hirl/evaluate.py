@@ -25,6 +25,8 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -47,9 +49,9 @@ from hirl.rollouts import (  # the batched rollouts scoring runs on, re-exported
     skill_starts,
 )
 
-__all__ = ["COVERAGE_THRESHOLD", "MAX_PARALLEL_ENVS", "EnvPool", "Rollouts", "format_table", "reference_returns",
-           "rollout_options", "run_per_skill_start", "run_policy_batch", "score", "segmentation_scores",
-           "skill_starts"]
+__all__ = ["COVERAGE_THRESHOLD", "MAX_PARALLEL_ENVS", "REFERENCE_EPISODES", "EnvPool", "Rollouts", "format_table",
+           "read_reference_returns", "reference_returns", "rollout_options", "run_per_skill_start",
+           "run_policy_batch", "score", "segmentation_scores", "skill_starts", "write_reference_returns"]
 
 COVERAGE_THRESHOLD = 0.5
 
@@ -71,6 +73,41 @@ def reference_returns(env_id: str, env_kwargs: dict[str, Any], *, episodes: int,
     envs of that env id and kwargs to reuse; default: made and closed here)."""
     with pool_of(pool or (lambda: make_env(env_id, **env_kwargs))) as envs:
         return _reference_returns(envs, episodes, seed, progress)
+
+
+REFERENCE_EPISODES = 20
+"""Episodes per skill of the experts' and random actions' reference returns (at most the scoring's episodes)."""
+
+
+def reference_key(env_id: str, env_kwargs: dict[str, Any], episodes: int, seed: int) -> dict[str, Any]:
+    """What reference returns depend on (stored with them, see :func:`write_reference_returns`)."""
+    return json.loads(json.dumps({"env_id": env_id, "env_kwargs": env_kwargs, "episodes": int(episodes),
+                                  "seed": int(seed)}, sort_keys=True, default=str))
+
+
+def write_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any], *, eval_episodes: int,
+                            seed: int = 10_000) -> dict[str, Any]:
+    """Measure the reference returns that :func:`score` with ``eval_episodes`` would measure, and write them to
+    ``path`` (atomically) under their key, for runs that score on the same env and seeds to read."""
+    from hirl.checkpoint import atomic_write_bytes
+
+    n = min(eval_episodes, REFERENCE_EPISODES)
+    ref = {"key": reference_key(env_id, env_kwargs, n, seed),
+           **reference_returns(env_id, env_kwargs, episodes=n, seed=seed)}
+    atomic_write_bytes(Path(path), json.dumps(ref, indent=1).encode())
+    return ref
+
+
+def read_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any], *, eval_episodes: int,
+                           seed: int = 10_000) -> dict[str, Any] | None:
+    """The reference returns in ``path`` where they were measured for this env, kwargs, episodes and seed,
+    else None (then :func:`score` measures them)."""
+    try:
+        ref = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    n = min(eval_episodes, REFERENCE_EPISODES)
+    return ref if isinstance(ref, dict) and ref.get("key") == reference_key(env_id, env_kwargs, n, seed) else None
 
 
 def _reference_returns(pool: EnvPool, episodes: int, seed: int, progress: str | None) -> dict[str, list[float]]:
@@ -226,14 +263,17 @@ def effective_intentions(library: OptionLibrary, obs: np.ndarray, actions: np.nd
 
 
 def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
-          demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False) -> dict[str, Any]:
-    """All the metrics of the module docstring, as one JSON-able dict (``progress``: bars over the episodes)."""
+          demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False,
+          reference: dict[str, Any] | None = None) -> dict[str, Any]:
+    """All the metrics of the module docstring, as one JSON-able dict (``progress``: bars over the episodes;
+    ``reference``: the reference returns, as :func:`read_reference_returns` gives them, else measured here)."""
     label = f"score {library.env_id}" if progress else None
     with EnvPool(library.make_env) as pool:
         r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic,
                                         progress=label, pool=pool)
-        ref = reference_returns(library.env_id, library.env_kwargs, episodes=min(episodes, 20), seed=seed,
-                                progress=label, pool=pool)
+        ref = reference or reference_returns(library.env_id, library.env_kwargs,
+                                             episodes=min(episodes, REFERENCE_EPISODES), seed=seed, progress=label,
+                                             pool=pool)
     P, E, K = r.success.shape
     S = r.success.mean(1)  # (P, K)
     R = r.returns.mean(1)

@@ -18,6 +18,7 @@ from hirl.config import (
     read_config_file,
 )
 from hirl.errors import HirlError, Interrupted
+from hirl.evaluate import read_reference_returns, write_reference_returns
 
 
 def run_main_job(cfg: RunConfig) -> Path:
@@ -29,12 +30,23 @@ def run_main_job(cfg: RunConfig) -> Path:
     out = writable_dir(cfg.out, "--out")
     demos = out / "demos.hdf5"
     kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
-    if not demos.exists() or cfg.force:
-        chained = full_task_of(cfg.env) is not None
-        cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
-                              seed=cfg.seed, end_on_success=tuple(cfg.end_on_success) if chained else (),
-                              after_success=cfg.after_success,
-                              force=True))
+    # the experts' and random actions' reference returns, which both discover runs score against: measured once,
+    # on the other core while the demos are collected
+    reference = out / "reference_returns.json"
+    measuring = None
+    if cfg.eval_episodes and (cfg.force or read_reference_returns(reference, cfg.env, kw,
+                                                                   eval_episodes=cfg.eval_episodes) is None):
+        measuring = _start_reference_returns(reference, cfg.env, kw, cfg.eval_episodes)
+    try:
+        if not demos.exists() or cfg.force:
+            chained = full_task_of(cfg.env) is not None
+            cmd_demos(DemosConfig(env=cfg.env, out=demos, episodes=cfg.episodes, env_kwargs=json.dumps(kw),
+                                  seed=cfg.seed, end_on_success=tuple(cfg.end_on_success) if chained else (),
+                                  after_success=cfg.after_success,
+                                  force=True))
+    finally:
+        if measuring is not None:
+            measuring.join()
     base = read_config_file(cfg.config) if cfg.config else {}
     libs = []
     todo: list[dict[str, Any]] = []
@@ -46,7 +58,7 @@ def run_main_job(cfg: RunConfig) -> Path:
         values = {**base, "demos": str(demos), "out": str(run_dir), "env": cfg.env, "env_kwargs": json.dumps(kw),
                   "intentions": cfg.intentions, "lambda_i": lam, "prior": prior, "steps": cfg.steps, "seed": cfg.seed,
                   "generator": cfg.generator, "eval_episodes": cfg.eval_episodes, "resume": resume,
-                  "bc_steps": cfg.bc_steps,
+                  "bc_steps": cfg.bc_steps, "reference_returns": str(reference) if reference.exists() else None,
                   "force": True if not resume else cfg.force, "progress_position": pos}
         if cfg.generator == "trpo" and "bc_coef" not in base:
             values["bc_coef"] = 0.0  # TRPO's actor moves by line search: no BC term
@@ -73,6 +85,21 @@ def run_main_job(cfg: RunConfig) -> Path:
                                       resume=cfg.resume and (compose_dir / "checkpoint_hierarchical.pt").exists(),
                                       force=True))
     return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir))
+
+
+def _reference_returns_in_own_process(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> None:
+    write_reference_returns(path, env_id, kw, eval_episodes=eval_episodes)
+
+
+def _start_reference_returns(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> Any:
+    """A spawned process that writes :func:`hirl.evaluate.write_reference_returns` to ``path`` (a run that finds
+    no file there measures the returns itself)."""
+    import multiprocessing as mp
+
+    proc = mp.get_context("spawn").Process(target=_reference_returns_in_own_process,
+                                           args=(path, env_id, kw, eval_episodes), name="hirl-reference-returns")
+    proc.start()
+    return proc
 
 
 def _discover_from_values(values: dict[str, Any]) -> str:

@@ -173,6 +173,11 @@ def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path
     assert [s["lambda_i"] for s in summary] == [0.5, 0.5]  # state-dependent intentions, the paper's beside
     assert (out / "discover_state" / "library" / "library.json").exists()
     assert (out / "discover_paper" / "library" / "library.json").exists()
+    # both runs scored against the reference returns the job measured once
+    ref = json.loads((out / "reference_returns.json").read_text())
+    for run in ("discover_state", "discover_paper"):
+        metrics = json.loads((out / run / "library" / "library.json").read_text())["metrics"]
+        assert metrics["expert_return"] == ref["expert"] and metrics["random_return"] == ref["random"]
     assert (out / "report" / "final_positions.png").exists()
     # the point mass has a chained full task: the main job composes its options too, with both baselines
     comp = json.loads((out / "compose" / "summary.json").read_text())

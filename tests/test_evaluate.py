@@ -8,7 +8,7 @@ from discover_configs import default_config
 
 import hirl.envs  # noqa: F401  (registers the envs)
 from hirl.demos import load_demos
-from hirl.evaluate import Rollouts, rollout_options, score
+from hirl.evaluate import Rollouts, read_reference_returns, rollout_options, score, write_reference_returns
 from hirl.options.trainer import IntentionGAN
 
 
@@ -50,6 +50,14 @@ def test_evaluation_is_deterministic_and_seeds_matter(tmp_path, pm_demos, pm_est
     r5, r6 = rollout_options(lib, episodes=4, seed=5), rollout_options(lib, episodes=4, seed=6)
     np.testing.assert_array_equal(r5.effector, rollout_options(lib, episodes=4, seed=5).effector)
     assert not np.allclose(r5.effector, r6.effector, equal_nan=True)
+    # the reference returns measured apart (as `hirl run` does, once for its two runs) score the same
+    path = tmp_path / "reference_returns.json"
+    write_reference_returns(path, lib.env_id, lib.env_kwargs, eval_episodes=4, seed=5)
+    ref = read_reference_returns(path, lib.env_id, lib.env_kwargs, eval_episodes=4, seed=5)
+    assert ref is not None and score(lib, episodes=4, seed=5, reference=ref) == a
+    assert read_reference_returns(path, lib.env_id, lib.env_kwargs, eval_episodes=4, seed=6) is None
+    assert read_reference_returns(path, lib.env_id, {**lib.env_kwargs, "horizon": 7}, eval_episodes=4, seed=5) is None
+    assert read_reference_returns(tmp_path / "none.json", lib.env_id, lib.env_kwargs, eval_episodes=4, seed=5) is None
 
 
 def test_a_skill_done_by_two_intentions_is_scored_with_gs_pick_at_the_start():

@@ -107,6 +107,36 @@ def test_a_settled_start_restores_exactly():
         np.testing.assert_array_equal(_rollout(env, scripted(15)), first)
 
 
+def test_a_seeded_reset_set_up_before_restores_the_same_start():
+    """Scoring resets one seed once per intention: the second reset with a seed restores the settled start the
+    first one set up, and everything after it (observations, the next steps, the env's random stream) is what
+    a fresh set-up with that seed gives, for each start option; another seed or other settings are set up."""
+    from hirl.envs.start_cache import SEEDED_STARTS
+
+    def episode(env: GripperPusherEnv, seed: int, start: str | None) -> tuple[np.ndarray, dict]:
+        obs, _ = env.reset(seed=seed, options=None if start is None else {"start": start})
+        return np.concatenate([obs, _rollout(env, scripted(12)).ravel()]), env.sim_env.rng.bit_generator.state
+
+    SEEDED_STARTS.clear()
+    try:
+        SEEDED_STARTS.enabled = False
+        fresh = {(s, m): episode(GripperPusherEnv(), s, m) for s in (3, 4) for m in (None, "table", "in_hand")}
+        SEEDED_STARTS.enabled = True
+        env = GripperPusherEnv()
+        for n, ((s, m), (obs, rng)) in enumerate(fresh.items()):
+            episode(env, s, m)  # sets it up and keeps it
+            episode(env, 100 + n, m)  # another seed between
+            again, rng_again = episode(env, s, m)
+            np.testing.assert_array_equal(again, obs)
+            assert rng_again == rng
+        assert SEEDED_STARTS.restored == len(fresh)
+        episode(GripperPusherEnv(carry_steps=20), 3, "in_hand")  # other settings: set up, not restored
+        assert SEEDED_STARTS.restored == len(fresh)
+    finally:
+        SEEDED_STARTS.enabled = True
+        SEEDED_STARTS.clear()
+
+
 def test_start_cache_slots_do_not_depend_on_who_filled_them():
     """A slot's start is a function of the cache's seed and the slot alone: two envs fill their caches after
     different episodes (other arm noise, other placements) and start the same slot identically, down to the

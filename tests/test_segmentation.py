@@ -145,6 +145,26 @@ def test_merging_joins_groups_only_where_every_pair_across_them_is_close():
     assert complete_linkage({}, [7], 1.0) == [[7]]
 
 
+def test_a_costly_join_needs_its_groups_apart_from_the_rest():
+    """Over ``sure``, two groups join only where the pair is closer than ``apart`` times anything else near either:
+    two neighbouring targets (Reacher-6 seed 1: 0.91 between them, 1.01 to the next target) stay apart, while
+    a target's two halves at 0.90 join where the other target is 3 or more away (Reacher-2 seed 2), and so do
+    pairs under ``sure`` whatever their neighbours (one target's twins at ~0)."""
+    from hirl.options.segmentation import complete_linkage
+
+    def sym(pairs: dict[tuple[int, int], float], n: int, far: float = 3.0) -> dict[tuple[int, int], float]:
+        return {(i, j): pairs.get((i, j), far) for i in range(n) for j in range(i + 1, n)}
+
+    neighbours = sym({(0, 1): 0.02, (2, 3): 0.01, (0, 2): 0.91, (0, 3): 0.88, (1, 2): 0.9, (1, 3): 0.85,
+                      (2, 4): 1.01}, 5)
+    assert complete_linkage(neighbours, range(5), 1.0) == [[0, 1, 2, 3], [4]]  # one threshold joins the targets
+    assert complete_linkage(neighbours, range(5), 1.0, sure=0.5, apart=0.7) == [[0, 1], [2, 3], [4]]
+    halves = sym({(0, 2): 0.90, (1, 3): 0.17}, 4)
+    assert complete_linkage(halves, range(4), 1.0, sure=0.5, apart=0.7) == [[0, 2], [1, 3]]
+    assert complete_linkage(halves, range(4), 1.0, sure=0.5, apart=0.2) == [[0], [1, 3], [2]]
+    assert complete_linkage({(0, 1): 0.9}, [0, 1], 1.0, sure=0.5, apart=0.1) == [[0, 1]]  # no third group
+
+
 def test_models_fitted_together_get_the_steps_each_would_get_alone(alike):
     """The E-step fits its intentions' BC policies in one batched step; each ends where it would alone (same
     minibatches, its own loss), a model without pairs is left untouched, and unequal minibatches (a model

@@ -265,6 +265,9 @@ class DiscoverConfig(DiscoverSettings):
     """Env steps between checkpoints (atomic; --resume continues from the last one)."""
     eval_episodes: int = 20
     """Episodes per intention for the evaluation written into the library (0 = skip)."""
+    reference_returns: Path | None = None
+    """JSON of the experts' and random actions' mean returns on the evaluation's seeds (`hirl run` writes one for
+    its runs); read instead of measured where it was measured on this env, kwargs, episodes and seed."""
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small nets on 2 cores)."""
     progress: bool = True

@@ -341,6 +341,26 @@ class GripperPusher(FastControl, ManipulationEnv):
         self._restore_start(state)
         self._set_goal(self._draw_goal(state["placement_xy"]))
 
+    def seeded_snapshot(self) -> dict[str, Any]:
+        """The settled start just reset, its goal and the random stream's state after the reset: what a later
+        reset with the same seed restores (:meth:`reset_to_snapshot`, hirl.envs.start_cache.SeededStarts)."""
+        return {"start": self._start_state(), "goal": np.array(self.goal_pos),
+                "rng": self.rng.bit_generator.state}
+
+    def reset_to_snapshot(self, snap: dict[str, Any]) -> OrderedDict:
+        """robosuite's reset, then the settled start, goal and random stream of ``snap`` (instead of the set-up
+        and the draws that made them): the state a fresh reset with the snapshot's seed leaves."""
+        super().reset()
+        self.next_start = None
+        self._restore_start(snap["start"])
+        self._set_goal(np.array(snap["goal"]))
+        self.rng.bit_generator.state = snap["rng"]
+        self.timestep = 0
+        self.done = False
+        self.grasp_count = 0
+        self._grasping = None
+        return self._get_observations(force_update=True)
+
     def _use_rng(self, rng: np.random.Generator) -> None:
         self.rng = rng
         self.placement_initializer.rng = rng

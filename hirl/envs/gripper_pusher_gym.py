@@ -18,6 +18,7 @@ block minus end effector, goal xy, goal minus block xy. Action: ``[dx, dy, dz, g
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 from typing import Any
@@ -27,7 +28,7 @@ import numpy as np
 
 from hirl.envs.base import Expert, check_skill
 from hirl.envs.gripper_pusher_spec import START_MODES, TASK_KWARGS
-from hirl.envs.start_cache import shared_start_cache
+from hirl.envs.start_cache import SEEDED_STARTS, shared_start_cache
 
 SKILLS = ("grasp", "push")
 SKILL_START = {0: "table", 1: "in_hand"}
@@ -97,9 +98,22 @@ class GripperPusherEnv(gym.Env):
             if start not in ("table", "in_hand", "mixed"):
                 raise ValueError(f"options['start'] must be 'table', 'in_hand' or 'mixed', got {start!r}")
             self.sim_env.next_start = start
-        self.sim_env.reset()
+        # a seeded reset this process has set up before restores that settled start (hirl.envs.start_cache)
+        key = None if seed is None or self.sim_env.start_cache is not None else (
+            self._start_key, self.start, start, int(seed))
+        snap = SEEDED_STARTS.get(key) if key is not None else None
         self._t = 0
-        return self.sim_env.flat_observation(), self._info()
+        if snap is not None:
+            # the observation and info are the set-up's own: read after its last step, before MuJoCo's next
+            # forward pass, they differ from a fresh forward pass over the restored state by up to ~0.4 mm
+            self.sim_env.reset_to_snapshot(snap["sim"])
+            return snap["obs"].copy(), copy.deepcopy(snap["info"])
+        self.sim_env.reset()
+        obs, info = self.sim_env.flat_observation(), self._info()
+        if key is not None:
+            SEEDED_STARTS.put(key, {"sim": self.sim_env.seeded_snapshot(), "obs": obs.copy(),
+                                    "info": copy.deepcopy(info)})
+        return obs, info
 
     def step(self, action: np.ndarray):
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)

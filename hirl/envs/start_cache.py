@@ -11,6 +11,12 @@ share a cache or fill their own.
 Only training uses it (``hirl discover`` turns it on for its own training envs, see :func:`use_start_cache`);
 demos, scoring, composition and every figure reset from a fresh set-up, so what is measured never starts
 where training did by construction.
+
+Seeded resets (``reset(seed=s)``) are a different matter: their start is a function of the seed, and scoring
+resets one seed once per intention, expert and random-action run. :class:`SeededStarts` keeps the settled
+start of each seeded reset a process has set up (with the random stream's state after it), and a later reset
+with the same seed and settings restores it: the same start, bit for bit, as its set-up gives (tested),
+without running the set-up again.
 """
 
 from __future__ import annotations
@@ -79,3 +85,35 @@ def use_start_cache(env: gym.Env, slots: int, seed: int) -> bool:
         return False
     fn(int(slots), int(seed))
     return True
+
+
+class SeededStarts:
+    """The settled starts of seeded resets, by (env settings, seed, start option), at most ``size`` of them
+    (the oldest dropped first), shared by the envs of a process (module docstring)."""
+
+    def __init__(self, size: int = 4096):
+        self.size = int(size)
+        self.enabled = True
+        self._states: dict[Hashable, Any] = {}
+        self.restored = 0
+
+    def get(self, key: Hashable) -> Any | None:
+        state = self._states.get(key) if self.enabled else None
+        if state is not None:
+            self.restored += 1
+        return state
+
+    def put(self, key: Hashable, state: Any) -> None:
+        if not self.enabled:
+            return
+        if len(self._states) >= self.size:
+            self._states.pop(next(iter(self._states)))
+        self._states[key] = state
+
+    def clear(self) -> None:
+        self._states.clear()
+        self.restored = 0
+
+
+SEEDED_STARTS = SeededStarts()
+"""The process's memo of seeded starts (``SEEDED_STARTS.enabled = False``: every seeded reset runs its set-up)."""

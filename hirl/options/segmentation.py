@@ -20,7 +20,11 @@ demo file still says which pairs follow each other within one demo, and that is 
   intention's policy is fitted once on half of its episodes, two intentions are close when either one's
   policy explains the other's held-out episodes as well as the other's own (less than ``merge_threshold``
   nats lost per pair and action dimension), and groups of intentions join, the closest first, while every
-  pair across the two groups is close (complete linkage). An intention with under 4 episodes is not scored
+  pair across the two groups is close (complete linkage). A join that costs half the threshold or more also
+  needs the two groups apart from the rest: its cost at most 0.7 times the cheapest pair between either group
+  and any third one. One skill's halves cost 0.17 to 0.90 on Reacher-2 with the other target 2.9 or more
+  away; two neighbouring Reacher-6 targets cost 0.91 with the next target 1.01 away, and stay apart. An
+  intention with under 4 episodes is not scored
   (a policy fitted on one episode explains even the same skill's next one poorly): it joins the group whose
   policies explain its episodes best. A merged group is never refitted and scored as
   one policy: a policy fitted on two skills' episodes explains a third one's more cheaply than either
@@ -134,23 +138,45 @@ def viterbi(ll: np.ndarray, switch_cost: float) -> np.ndarray:
     return path
 
 
-def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], threshold: float) -> list[list[int]]:
+def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], threshold: float, *,
+                     sure: float | None = None, apart: float = 1.0) -> list[list[int]]:
     """Agglomerative clustering of ``items`` by complete linkage: start from one group per item and join the
     two groups whose farthest pair (``costs[(i, j)]``, ``i < j``) is the closest, while that is under
-    ``threshold``. Returns the groups, each sorted, ordered by their first item."""
+    ``threshold``. With ``sure``, a join that costs ``sure`` or more also needs the two groups apart from the
+    rest: its cost at most ``apart`` times the cheapest pair between either group and any third one (where
+    there is a third); the closest join that passes is made. Returns the groups, each sorted, ordered by their
+    first item."""
     groups = [[int(i)] for i in sorted(items)]
 
+    def pair(i: int, j: int) -> float:
+        return costs[(min(i, j), max(i, j))]
+
     def link(a: list[int], b: list[int]) -> float:
-        return max(costs[(min(i, j), max(i, j))] for i in a for j in b)
+        return max(pair(i, j) for i in a for j in b)
+
+    def passes(cost: float, x: int, y: int) -> bool:
+        if sure is None or cost < sure:
+            return True
+        rest = [pair(i, j) for z, g in enumerate(groups) if z not in (x, y) for i in g for j in groups[x] + groups[y]]
+        return not rest or cost <= apart * min(rest)
 
     while len(groups) > 1:
-        cost, x, y = min((link(groups[x], groups[y]), x, y) for x in range(len(groups))
-                         for y in range(x + 1, len(groups)))
-        if cost >= threshold:
+        joins = sorted((link(groups[x], groups[y]), x, y) for x in range(len(groups))
+                       for y in range(x + 1, len(groups)))
+        join = next(((x, y) for cost, x, y in joins if cost < threshold and passes(cost, x, y)), None)
+        if join is None:
             break
+        x, y = join
         groups[x] = sorted(groups[x] + groups.pop(y))
     return sorted(groups)
 
+
+MERGE_SURE = 0.5
+"""The share of ``merge_threshold`` under which two intentions join whatever their neighbours (module docstring)."""
+
+MERGE_APART = 0.7
+"""Over ``MERGE_SURE``, two groups join only where their cost is at most this share of the cheapest cost between
+either of them and any other group (module docstring)."""
 
 MERGE_MIN_HALF = 2
 """Episodes each half of an intention needs for the merge to score it (module docstring)."""
@@ -164,7 +190,7 @@ class EStep:
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
-                 restarts: int = 0, merge_threshold: float = 0.0,
+                 restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float | None = None,
                  summary_parts: Sequence[int] = SUMMARY_PARTS):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
@@ -175,6 +201,7 @@ class EStep:
         self.hidden, self.fit_steps, self.batch = int(hidden), int(fit_steps), int(batch)
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.merge_threshold = float(merge_threshold)
+        self.merge_apart = MERGE_APART if merge_apart is None else float(merge_apart)
         self.bounds = episode_bounds(np.asarray(episode))
         mean, std = obs.mean(0), obs.std(0) + 1e-3
         self.x = torch.as_tensor((obs - mean) / std, dtype=torch.float32)
@@ -341,7 +368,8 @@ class EStep:
                 best = max(ll, key=lambda i: ll[i])
                 labels[labels == j] = best
                 extra[best].append(j)
-        groups = complete_linkage(self.merge_costs(labels, held, models), scored, self.merge_threshold)
+        groups = complete_linkage(self.merge_costs(labels, held, models), scored, self.merge_threshold,
+                                  sure=MERGE_SURE * self.merge_threshold, apart=self.merge_apart)
         out = []
         for g in groups:
             members = sorted(g + [x for j in g for x in extra[j]])

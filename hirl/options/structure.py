@@ -19,13 +19,21 @@ from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
-from hirl.options.segmentation import MERGE_MIN_HALF, SUMMARY_PARTS, Segmentation, groups_of_text
+from hirl.options.segmentation import (
+    MERGE_APART,
+    MERGE_MIN_HALF,
+    MERGE_SURE,
+    SUMMARY_PARTS,
+    Segmentation,
+    groups_of_text,
+)
 
 ESTEP_FILE = "estep.npz"
 """The E-step's labels in a run's --out (written once, atomically; a resume reads them instead of rerunning)."""
 
 
-MERGE_RULE = f"complete linkage over intentions of {2 * MERGE_MIN_HALF} or more episodes"
+MERGE_RULE = (f"complete linkage over intentions of {2 * MERGE_MIN_HALF} or more episodes; over {MERGE_SURE} "
+              f"of the threshold, joins at most {MERGE_APART} of the cheapest pair to any other group")
 """Part of the E-step cache's key, with the k-means starts (``SUMMARY_PARTS``): labels merged by an earlier rule
 (each merged group refitted and scored as one policy) or from other starts are not read back by a new run. A
 resume takes its labels from its checkpoint, whatever the rule (:func:`checkpoint_segmentation`)."""
