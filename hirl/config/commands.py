@@ -181,7 +181,7 @@ class RunConfig:
     prior: Prior = "state"
     """How the main run draws its intentions (see `hirl discover --help`): state (g(i|s) fitted to the E-step's
     labels of the demo episodes) or uniform (the paper's)."""
-    steps: int = 80_000
+    steps: int = 100_000
     """Env steps per discover run."""
     bc_steps: int = 3_000
     """Unsupervised BC warm-start steps of each discover run (0 = off)."""
