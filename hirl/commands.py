@@ -164,7 +164,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
 
     from hirl.demos import load_demos
     from hirl.diagnose import REMEDY, split_warnings
-    from hirl.evaluate import score
+    from hirl.evaluate import read_reference_returns, score
     from hirl.options.segmentation import groups_text
     from hirl.options.trainer import IntentionGAN
 
@@ -213,8 +213,6 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     lib = gan.to_library()
     lib.save(lib_dir)
     if cfg.eval_episodes:
-        from hirl.evaluate import read_reference_returns
-
         ref = (read_reference_returns(cfg.reference_returns, lib.env_id, lib.env_kwargs,
                                       eval_episodes=cfg.eval_episodes) if cfg.reference_returns else None)
         lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos, progress=cfg.progress, reference=ref))

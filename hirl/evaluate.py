@@ -79,10 +79,12 @@ REFERENCE_EPISODES = 20
 """Episodes per skill of the experts' and random actions' reference returns (at most the scoring's episodes)."""
 
 
-def reference_key(env_id: str, env_kwargs: dict[str, Any], episodes: int, seed: int) -> dict[str, Any]:
-    """What reference returns depend on (stored with them, see :func:`write_reference_returns`)."""
-    return json.loads(json.dumps({"env_id": env_id, "env_kwargs": env_kwargs, "episodes": int(episodes),
-                                  "seed": int(seed)}, sort_keys=True, default=str))
+def reference_key(env_id: str, env_kwargs: dict[str, Any], eval_episodes: int, seed: int) -> dict[str, Any]:
+    """What the reference returns of a scoring with ``eval_episodes`` depend on (stored with them, see
+    :func:`write_reference_returns`); its ``episodes`` are the ones :func:`score` measures them on."""
+    return json.loads(json.dumps({"env_id": env_id, "env_kwargs": env_kwargs,
+                                  "episodes": min(int(eval_episodes), REFERENCE_EPISODES), "seed": int(seed)},
+                                 sort_keys=True, default=str))
 
 
 def write_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any], *, eval_episodes: int,
@@ -91,9 +93,8 @@ def write_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any],
     ``path`` (atomically) under their key, for runs that score on the same env and seeds to read."""
     from hirl.checkpoint import atomic_write_bytes
 
-    n = min(eval_episodes, REFERENCE_EPISODES)
-    ref = {"key": reference_key(env_id, env_kwargs, n, seed),
-           **reference_returns(env_id, env_kwargs, episodes=n, seed=seed)}
+    key = reference_key(env_id, env_kwargs, eval_episodes, seed)
+    ref = {"key": key, **reference_returns(env_id, env_kwargs, episodes=key["episodes"], seed=seed)}
     atomic_write_bytes(Path(path), json.dumps(ref, indent=1).encode())
     return ref
 
@@ -106,8 +107,8 @@ def read_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any], 
         ref = json.loads(Path(path).read_text())
     except (OSError, ValueError):
         return None
-    n = min(eval_episodes, REFERENCE_EPISODES)
-    return ref if isinstance(ref, dict) and ref.get("key") == reference_key(env_id, env_kwargs, n, seed) else None
+    key = reference_key(env_id, env_kwargs, eval_episodes, seed)
+    return ref if isinstance(ref, dict) and ref.get("key") == key else None
 
 
 def _reference_returns(pool: EnvPool, episodes: int, seed: int, progress: str | None) -> dict[str, list[float]]:

@@ -87,17 +87,13 @@ def run_main_job(cfg: RunConfig) -> Path:
     return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir))
 
 
-def _reference_returns_in_own_process(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> None:
-    write_reference_returns(path, env_id, kw, eval_episodes=eval_episodes)
-
-
 def _start_reference_returns(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> Any:
     """A spawned process that writes :func:`hirl.evaluate.write_reference_returns` to ``path`` (a run that finds
     no file there measures the returns itself)."""
     import multiprocessing as mp
 
-    proc = mp.get_context("spawn").Process(target=_reference_returns_in_own_process,
-                                           args=(path, env_id, kw, eval_episodes), name="hirl-reference-returns")
+    proc = mp.get_context("spawn").Process(target=write_reference_returns, args=(path, env_id, kw),
+                                           kwargs={"eval_episodes": eval_episodes}, name="hirl-reference-returns")
     proc.start()
     return proc
 

@@ -264,13 +264,19 @@ class GripperPusher(FastControl, ManipulationEnv):
         self.goal_pos = goal
         self.sim.model.body_pos[self.goal_body_id] = goal
 
-    def reset(self) -> OrderedDict:
+    def reset(self, snapshot: dict[str, Any] | None = None) -> OrderedDict:
         """robosuite's reset, then the start mode's set-up (:meth:`_set_up`), or with a start cache
-        (:meth:`use_start_cache`) a settled start from the cache and a fresh goal."""
+        (:meth:`use_start_cache`) a settled start from the cache and a fresh goal, or with ``snapshot`` (a
+        :meth:`seeded_snapshot`) its settled start, goal and random stream instead of the set-up and the draws
+        that made them: the state a fresh reset with the snapshot's seed leaves."""
         super().reset()
         self._in_reset = True
         try:
-            if self.start_cache is None:
+            if snapshot is not None:
+                self._restore_start(snapshot["start"])
+                self._set_goal(np.array(snapshot["goal"]))
+                self.rng.bit_generator.state = snapshot["rng"]
+            elif self.start_cache is None:
                 self._set_up()
             else:
                 self._cached_start(self.start_cache)
@@ -343,23 +349,9 @@ class GripperPusher(FastControl, ManipulationEnv):
 
     def seeded_snapshot(self) -> dict[str, Any]:
         """The settled start just reset, its goal and the random stream's state after the reset: what a later
-        reset with the same seed restores (:meth:`reset_to_snapshot`, hirl.envs.start_cache.SeededStarts)."""
+        ``reset(snapshot=...)`` with the same seed restores (hirl.envs.start_cache.SeededStarts)."""
         return {"start": self._start_state(), "goal": np.array(self.goal_pos),
                 "rng": self.rng.bit_generator.state}
-
-    def reset_to_snapshot(self, snap: dict[str, Any]) -> OrderedDict:
-        """robosuite's reset, then the settled start, goal and random stream of ``snap`` (instead of the set-up
-        and the draws that made them): the state a fresh reset with the snapshot's seed leaves."""
-        super().reset()
-        self.next_start = None
-        self._restore_start(snap["start"])
-        self._set_goal(np.array(snap["goal"]))
-        self.rng.bit_generator.state = snap["rng"]
-        self.timestep = 0
-        self.done = False
-        self.grasp_count = 0
-        self._grasping = None
-        return self._get_observations(force_update=True)
 
     def _use_rng(self, rng: np.random.Generator) -> None:
         self.rng = rng

@@ -106,7 +106,7 @@ class GripperPusherEnv(gym.Env):
         if snap is not None:
             # the observation and info are the set-up's own: read after its last step, before MuJoCo's next
             # forward pass, they differ from a fresh forward pass over the restored state by up to ~0.4 mm
-            self.sim_env.reset_to_snapshot(snap["sim"])
+            self.sim_env.reset(snapshot=snap["sim"])
             return snap["obs"].copy(), copy.deepcopy(snap["info"])
         self.sim_env.reset()
         obs, info = self.sim_env.flat_observation(), self._info()

@@ -157,7 +157,8 @@ def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], 
     def passes(cost: float, x: int, y: int) -> bool:
         if sure is None or cost < sure:
             return True
-        rest = [pair(i, j) for z, g in enumerate(groups) if z not in (x, y) for i in g for j in groups[x] + groups[y]]
+        both = groups[x] + groups[y]
+        rest = [pair(i, j) for z, g in enumerate(groups) if z not in (x, y) for i in g for j in both]
         return not rest or cost <= apart * min(rest)
 
     while len(groups) > 1:
@@ -190,7 +191,7 @@ class EStep:
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
-                 restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float | None = None,
+                 restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float = MERGE_APART,
                  summary_parts: Sequence[int] = SUMMARY_PARTS):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
@@ -201,7 +202,7 @@ class EStep:
         self.hidden, self.fit_steps, self.batch = int(hidden), int(fit_steps), int(batch)
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.merge_threshold = float(merge_threshold)
-        self.merge_apart = MERGE_APART if merge_apart is None else float(merge_apart)
+        self.merge_apart = float(merge_apart)
         self.bounds = episode_bounds(np.asarray(episode))
         mean, std = obs.mean(0), obs.std(0) + 1e-3
         self.x = torch.as_tensor((obs - mean) / std, dtype=torch.float32)
