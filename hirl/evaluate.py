@@ -32,8 +32,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from scipy.optimize import linear_sum_assignment
-from sklearn.metrics import normalized_mutual_info_score
 
 from hirl.envs import make_env
 from hirl.envs.base import skill_info
@@ -54,6 +52,14 @@ __all__ = ["COVERAGE_THRESHOLD", "MAX_PARALLEL_ENVS", "REFERENCE_EPISODES", "Env
            "run_policy_batch", "score", "segmentation_scores", "skill_starts", "write_reference_returns"]
 
 COVERAGE_THRESHOLD = 0.5
+
+
+def nmi(labels: Any, pred: Any) -> float:
+    """Normalised mutual information of two labellings (scikit-learn's, imported when first needed: a process
+    that never scores skips its import)."""
+    from sklearn.metrics import normalized_mutual_info_score
+
+    return float(normalized_mutual_info_score(labels, pred))
 
 
 def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
@@ -153,6 +159,8 @@ def behaviour_labels(r: Rollouts, ref: dict[str, list[float]]) -> np.ndarray:
 
 def matched_accuracy(pred: np.ndarray, truth: np.ndarray) -> float:
     """Accuracy after the best one-to-one relabelling of ``pred`` onto ``truth`` (Hungarian)."""
+    from scipy.optimize import linear_sum_assignment
+
     pv, tv = np.unique(pred), np.unique(truth)
     m = np.zeros((len(pv), len(tv)))
     for i, p in enumerate(pv):
@@ -177,16 +185,16 @@ def segmentation_scores(library: OptionLibrary, obs: np.ndarray, actions: np.nda
             pred = library.posterior.predict(torch.as_tensor(obs), torch.as_tensor(actions)).numpy()
         k = len(np.unique(labels))
         pred = KMeans(n_clusters=k, n_init=4, random_state=0).fit_predict(pred.reshape(len(pred), -1))
-        return {"segmentation_nmi": float(normalized_mutual_info_score(labels, pred)),
+        return {"segmentation_nmi": nmi(labels, pred),
                 "segmentation_accuracy": matched_accuracy(pred, labels)}
     pair = library.segment(obs, actions)
-    out: dict[str, Any] = {"pair_nmi": float(normalized_mutual_info_score(labels, pair)),
+    out: dict[str, Any] = {"pair_nmi": nmi(labels, pair),
                            "pair_accuracy": matched_accuracy(pair, labels)}
     mode = library.config.get("segment") or "none"
     if episode is not None and mode in ("episodes", "switches"):
         cost = float(library.config.get("switch_cost", 20.0)) if mode == "switches" else None
         pred = library.segment(obs, actions, episode, switch_cost=cost)
-        out.update({"segmentation_nmi": float(normalized_mutual_info_score(labels, pred)),
+        out.update({"segmentation_nmi": nmi(labels, pred),
                     "segmentation_accuracy": matched_accuracy(pred, labels), "segmentation_by": mode})
         if mode == "switches":
             out["median_boundary_error"] = boundary_error(pred, labels, episode)
@@ -227,6 +235,8 @@ def match_intentions(success: np.ndarray, norm_return: np.ndarray, *, episodes: 
     The tie-break weight is below what one episode of success is worth over the whole matching, so it
     never overrides success; it decides where success cannot (e.g. every intention fails every test).
     """
+    from scipy.optimize import linear_sum_assignment
+
     P, K = success.shape
     eps = 1.0 / (episodes * (min(P, K) + 1))
     gain = success + eps * np.clip(norm_return, 0.0, 1.0)
@@ -295,8 +305,8 @@ def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, det
         "per_skill_success": per_skill_success,
         "matched_intention": [matched.get(k) for k in range(K)],
         "normalized_return": norm_ret, "min_normalized_return": float(min(norm_ret)),
-        "generation_nmi": float(normalized_mutual_info_score(intent, outcomes.reshape(-1))),
-        "behaviour_nmi": float(normalized_mutual_info_score(intent, behaviour_labels(r, ref).reshape(-1))),
+        "generation_nmi": nmi(intent, outcomes.reshape(-1)),
+        "behaviour_nmi": nmi(intent, behaviour_labels(r, ref).reshape(-1)),
         "success_matrix": S.round(4).tolist(), "return_matrix": R.round(4).tolist(),
         "outcome_counts": [[int(np.sum(outcomes[p] == k)) for k in [*range(K), -1]] for p in range(P)],
         "expert_return": ref["expert"], "expert_success": ref["expert_success"], "random_return": ref["random"],

@@ -96,17 +96,25 @@ def pm_demos(demo_file_factory):
 
 
 @pytest.fixture(scope="session")
-def pm_estep_file(pm_demos, tmp_path_factory):
+def pm_estep_file(pm_demos, tmp_path_factory, worker_id):
     """The E-step cache of ``pm_demos`` at the default settings and seed 0 (``estep.npz``), made once per
-    pytest run: a run whose ``--out`` holds it reads those labels instead of running the E-step again, as a rerun
-    of the same command does (hirl.options.structure). For tests whose subject is not the E-step."""
+    pytest run, in the temp dir the xdist workers share (the first to need it makes it, under a file lock; the
+    workers' demo files hold the same demos): a run whose ``--out`` holds it reads those labels instead of
+    running the E-step again, as a rerun of the same command does (hirl.options.structure). For tests whose
+    subject is not the E-step."""
     from discover_configs import default_config
+    from filelock import FileLock
 
     from hirl.demos import load_demos
     from hirl.options.structure import ESTEP_FILE, label_episodes
 
-    out = tmp_path_factory.mktemp("pm_estep")
-    label_episodes(default_config(out, pm_demos).settings, load_demos(pm_demos), out)
+    base = tmp_path_factory.getbasetemp()
+    shared = base if worker_id == "master" else base.parent
+    out = shared / "pm_estep"
+    with FileLock(str(shared / "pm_estep.lock")):
+        if not (out / ESTEP_FILE).exists():
+            out.mkdir(exist_ok=True)
+            label_episodes(default_config(out, pm_demos).settings, load_demos(pm_demos), out)
     return out / ESTEP_FILE
 
 

@@ -92,14 +92,13 @@ def test_help_explains_options():
         assert opt in r.stdout
 
 
-def test_sigkill_then_resume(tmp_path, kill_after_checkpoint):
-    """A discover run killed with SIGKILL resumes from its last checkpoint and finishes."""
+def test_sigkill_then_resume(tmp_path, kill_after_checkpoint, pm_demos, pm_estep):
+    """A discover run killed with SIGKILL resumes from its last checkpoint and finishes (the E-step's labels
+    from the pytest run's cache)."""
     import torch
 
-    demos = tmp_path / "d.hdf5"
-    assert run_cli("demos", "--env", "hirl/PointMass-v0", "--episodes", 10, "--out", demos,
-                   "--no-progress").returncode == 0
-    out = tmp_path / "run"
+    demos = pm_demos
+    out = pm_estep(tmp_path / "run")
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
             "12288", "--n-steps", "256", "--checkpoint-every", "1024", "--eval-episodes", "1", "--no-progress"]
     ck = out / "checkpoint.pt"
@@ -111,16 +110,14 @@ def test_sigkill_then_resume(tmp_path, kill_after_checkpoint):
     assert (out / "library" / "library.json").exists()
 
 
-def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path, sigterm_once_learning):
+def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path, sigterm_once_learning, pm_demos, pm_estep):
     """SIGTERM stops a discover run at the next rollout boundary with its checkpoint written there (not the
     last periodic one, which never came: --checkpoint-every is beyond the run), exits 130 naming --resume,
-    and --resume finishes the run."""
+    and --resume finishes the run (the E-step's labels from the pytest run's cache)."""
     import torch
 
-    demos = tmp_path / "d.hdf5"
-    assert run_cli("demos", "--env", "hirl/PointMass-v0", "--episodes", 10, "--out", demos,
-                   "--no-progress").returncode == 0
-    out = tmp_path / "run"
+    demos = pm_demos
+    out = pm_estep(tmp_path / "run")
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
             "10000000", "--n-steps", "256", "--checkpoint-every", "100000000", "--eval-episodes", "0",
             "--no-progress"]

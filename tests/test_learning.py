@@ -127,6 +127,7 @@ def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
     assert split_warnings(lib, demos) == []
 
 
+@pytest.mark.slow  # the default suite has the same path in the three-goal guard (6 merged to 3) and the E-step alone
 @pytest.mark.timeout(900)
 def test_more_intentions_than_skills_find_the_number_of_skills(pm_demos, tmp_path):
     """K = 4 intentions for the point mass's 2 goals, every other setting at its default, 30k env steps: the

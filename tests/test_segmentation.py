@@ -14,7 +14,15 @@ from hirl.demos import load_demos
 from hirl.evaluate import boundary_error
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.prior import IntentionPrior
-from hirl.options.segmentation import EStep, LinearOptions, _OptionBC, episode_bounds, infer_intentions, viterbi
+from hirl.options.segmentation import (
+    EStep,
+    LinearOptions,
+    _OptionBC,
+    _OptionBCs,
+    episode_bounds,
+    infer_intentions,
+    viterbi,
+)
 
 
 @pytest.fixture(scope="module")
@@ -175,21 +183,20 @@ def test_models_fitted_together_get_the_steps_each_would_get_alone(alike):
     est = EStep(d.obs, d.actions, d.episode, 3, seed=0, fit_steps=20)
     idx = [np.arange(0, 400), np.array([], np.int64), np.arange(500, 600)]  # 100 < the batch of 256
     torch.manual_seed(0)
-    together = [_OptionBC(est.x.shape[1], est.a.shape[1], est.hidden) for _ in idx]
-    alone = [_OptionBC(est.x.shape[1], est.a.shape[1], est.hidden) for _ in idx]
-    for a, b in zip(alone, together, strict=True):
-        a.load_state_dict(b.state_dict())
-    before = [{k: v.clone() for k, v in m.state_dict().items()} for m in together]
+    base = [_OptionBC(est.x.shape[1], est.a.shape[1], est.hidden) for _ in idx]
+    together = _OptionBCs(base)
+    alone = [_OptionBCs([m]) for m in base]
+    before = {k: v.clone() for k, v in together.state_dict().items()}
     est._fit_many(together, est._optimizer(together), idx)
     est.rng = np.random.default_rng(np.random.SeedSequence([0, 0xE57]))  # the draws again, one model at a time
     for m, ix in zip(alone, idx, strict=True):
-        est._fit_many([m], est._optimizer([m]), [ix])
-    for a, b in zip(alone, together, strict=True):
-        for (k, x), y in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
-            torch.testing.assert_close(x, y, rtol=1e-4, atol=1e-5, msg=k)
-    for k, v in together[1].state_dict().items():
-        assert torch.equal(v, before[1][k]), k
-    assert not torch.equal(together[0].log_std, before[0]["log_std"])
+        est._fit_many(m, est._optimizer(m), [ix])
+    for j, a in enumerate(alone):
+        for k, x in a.state_dict().items():
+            torch.testing.assert_close(x[0], together.state_dict()[k][j], rtol=1e-4, atol=1e-5, msg=k)
+    for k, v in together.state_dict().items():
+        assert torch.equal(v[1], before[k][1]), k
+    assert not torch.equal(together.log_std[0], before["log_std"][0])
 
 
 def test_a_runs_estep_sets_its_intentions_and_is_read_back_on_resume(alike, tmp_path, monkeypatch):

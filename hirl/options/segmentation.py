@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,38 @@ class _OptionBC(nn.Module):
 
     def log_prob(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         return _gaussian_log_prob(a, self.net(x), self.log_std)
+
+
+class _OptionBCs(nn.Module):
+    """K :class:`_OptionBC` policies held as one stack: each layer's weights and biases, and the log stds, one
+    (K, ...) tensor each, so a batched fit steps 7 tensors, not 7 K. Model ``j`` computes what its own
+    :class:`_OptionBC` computes, on the same numbers."""
+
+    def __init__(self, models: Sequence[_OptionBC]):
+        super().__init__()
+        layers = [_linears(m) for m in models]
+        self.weights = nn.ParameterList([nn.Parameter(torch.stack([ls[d].weight.detach() for ls in layers]))
+                                         for d in range(len(layers[0]))])
+        self.biases = nn.ParameterList([nn.Parameter(torch.stack([ls[d].bias.detach() for ls in layers]))
+                                        for d in range(len(layers[0]))])
+        self.log_std = nn.Parameter(torch.stack([m.log_std.detach() for m in models]))
+
+    @classmethod
+    def new(cls, k: int, obs_dim: int, act_dim: int, hidden: int) -> _OptionBCs:
+        """K fresh policies, initialised one after the other as K :class:`_OptionBC` are."""
+        return cls([_OptionBC(obs_dim, act_dim, hidden) for _ in range(k)])
+
+    def __len__(self) -> int:
+        return len(self.log_std)
+
+    def log_prob(self, j: int, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """log pi_j(a|s) of model ``j``."""
+        h = x
+        for d, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = F.linear(h, w[j], b[j])
+            if d < len(self.weights) - 1:
+                h = torch.tanh(h)
+        return _gaussian_log_prob(a, h, self.log_std[j])
 
 
 def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
@@ -236,23 +269,24 @@ class EStep:
         return labels
 
     # -- M-step and E-step ---------------------------------------------------------------------------------------
-    def _new_models(self) -> list[_OptionBC]:
-        return [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in range(self.k)]
+    def _new_models(self, k: int | None = None) -> _OptionBCs:
+        return _OptionBCs.new(self.k if k is None else k, self.x.shape[1], self.a.shape[1], self.hidden)
 
-    def fit(self, models: Sequence[_OptionBC], opt: torch.optim.Optimizer, labels: np.ndarray) -> None:
+    def fit(self, models: _OptionBCs, opt: torch.optim.Optimizer, labels: np.ndarray) -> None:
         """``fit_steps`` Adam steps of each intention's BC policy on the pairs labelled with it."""
         self._fit_many(models, opt, [np.flatnonzero(labels == j) for j in range(len(models))])
 
     @staticmethod
-    def _optimizer(models: Sequence[_OptionBC]) -> torch.optim.Optimizer:
-        """One Adam over every model's parameters: the same steps as one Adam per model (a model that gets
-        no pairs gets no gradient, and Adam leaves its parameters and their step count alone)."""
-        return torch.optim.Adam([p for m in models for p in m.parameters()], lr=1e-3, foreach=True)
+    def _optimizer(models: _OptionBCs) -> torch.optim.Optimizer:
+        """One Adam over the stacked parameters: the same steps as one Adam per model (Adam works element by
+        element; the models of a fit step together, and a model that never gets pairs gets zero gradients, which
+        leave its parameters as they are)."""
+        return torch.optim.Adam(models.parameters(), lr=1e-3, foreach=True)
 
     @torch.no_grad()
-    def pair_log_likelihood(self, models: list[_OptionBC]) -> np.ndarray:
+    def pair_log_likelihood(self, models: _OptionBCs) -> np.ndarray:
         """(N, K) log pi_k(a|s) of every demo pair under every intention's BC policy."""
-        return torch.stack([m.log_prob(self.x, self.a) for m in models], 1).numpy()
+        return torch.stack([models.log_prob(j, self.x, self.a) for j in range(len(models))], 1).numpy()
 
     def assign(self, ll: np.ndarray) -> np.ndarray:
         """The E-step: the intention whose policy explains each episode best."""
@@ -323,17 +357,16 @@ class EStep:
                             merged=merged)
 
     # -- merging ---------------------------------------------------------------------------------------------------
-    def merge_costs(self, labels: np.ndarray, held: np.ndarray, models: dict[int, _OptionBC]) -> dict[tuple[int, int],
-                                                                                                        float]:
+    def merge_costs(self, labels: np.ndarray, held: np.ndarray, ll: dict[int, np.ndarray]) -> dict[tuple[int, int],
+                                                                                                     float]:
         """{(i, j): the nats per pair and action dimension lost when i's policy explains j's held-out pairs
         instead of j's own, or j's explains i's, whichever loses less (one policy that does the other's work
-        can replace it)}."""
-        ll = {j: m.log_prob(self.x, self.a).detach().numpy() for j, m in models.items()}
+        can replace it)}; ``ll[j]``: each demo pair's log-likelihood under intention j's policy."""
         dims = self.a.shape[1]
-        own = {j: ll[j][held & (labels == j)].mean() for j in models}
+        own = {j: ll[j][held & (labels == j)].mean() for j in ll}
         costs = {}
-        for i in models:
-            for j in models:
+        for i in ll:
+            for j in ll:
                 if i < j:
                     lose_j = own[j] - ll[i][held & (labels == j)].mean()
                     lose_i = own[i] - ll[j][held & (labels == i)].mean()
@@ -357,19 +390,22 @@ class EStep:
         scored = [j for j in ids if seen[j] >= 2 * MERGE_MIN_HALF] or [j for j in ids if seen[j] >= 2]
         if not scored:  # no intention has two episodes to hold one out: nothing to compare
             return labels, []
-        ms = [_OptionBC(self.x.shape[1], self.a.shape[1], self.hidden) for _ in scored]
+        ms = self._new_models(len(scored))
         opt = self._optimizer(ms)
         for _ in range(3):  # each on its intention's other half, score()'s budget
             self._fit_many(ms, opt, [np.flatnonzero(~held & (labels == j)) for j in scored])
-        models = dict(zip(scored, ms, strict=True))
+        row = {j: r for r, j in enumerate(scored)}
         extra: dict[int, list[int]] = {j: [] for j in scored}
-        for j in ids:  # one too small to score goes where it is best explained
-            if j not in models:
-                ll = {i: m.log_prob(self.x[labels == j], self.a[labels == j]).sum().item() for i, m in models.items()}
-                best = max(ll, key=lambda i: ll[i])
-                labels[labels == j] = best
-                extra[best].append(j)
-        groups = complete_linkage(self.merge_costs(labels, held, models), scored, self.merge_threshold,
+        with torch.no_grad():
+            for j in ids:  # one too small to score goes where it is best explained
+                if j not in row:
+                    mine = labels == j
+                    ll = {i: ms.log_prob(r, self.x[mine], self.a[mine]).sum().item() for i, r in row.items()}
+                    best = max(ll, key=lambda i: ll[i])
+                    labels[labels == j] = best
+                    extra[best].append(j)
+            pair_ll = {j: ms.log_prob(r, self.x, self.a).numpy() for j, r in row.items()}
+        groups = complete_linkage(self.merge_costs(labels, held, pair_ll), scored, self.merge_threshold,
                                   sure=MERGE_SURE * self.merge_threshold, apart=self.merge_apart)
         out = []
         for g in groups:
@@ -379,10 +415,9 @@ class EStep:
                 out.append(members)
         return labels, out
 
-    def _fit_many(self, models: Sequence[_OptionBC], opt: torch.optim.Optimizer,
-                  idx: Sequence[np.ndarray]) -> None:
+    def _fit_many(self, models: _OptionBCs, opt: torch.optim.Optimizer, idx: Sequence[np.ndarray]) -> None:
         """``fit_steps`` Adam steps of each model on its pairs ``idx[j]`` (a model without pairs is left as
-        it is). The models step together: their layers stacked, one batched product per layer, each model's
+        it is). The models step together: one batched product per stacked layer, each model's
         loss the mean over its own minibatch, so each gets the gradient it would get alone."""
         active = [j for j, ix in enumerate(idx) if len(ix)]
         if not active:
@@ -397,16 +432,19 @@ class EStep:
         for m, d in enumerate(draws):
             rows[:, m, : len(d[0])] = np.stack(d)
         rows_t = torch.as_tensor(rows)
-        layers = [_linears(models[j]) for j in active]
+        sel = None if len(active) == len(models) else torch.as_tensor(active)
+
+        def rows_of(t: torch.Tensor) -> torch.Tensor:
+            return t if sel is None else t[sel]
+
+        layers = len(models.weights)
         for step in range(self.fit_steps):
             h, a = self.x[rows_t[step]], self.a[rows_t[step]]  # (M, width, .)
-            for depth in range(len(layers[0])):
-                w = torch.stack([ls[depth].weight for ls in layers])
-                b = torch.stack([ls[depth].bias for ls in layers])
-                h = torch.baddbmm(b[:, None, :], h, w.transpose(1, 2))
-                if depth < len(layers[0]) - 1:
+            for k in range(layers):
+                h = torch.baddbmm(rows_of(models.biases[k])[:, None, :], h, rows_of(models.weights[k]).transpose(1, 2))
+                if k < layers - 1:
                     h = torch.tanh(h)
-            log_std = torch.stack([models[j].log_std for j in active])[:, None, :]
+            log_std = rows_of(models.log_std)[:, None, :]
             loss = -(weight * _gaussian_log_prob(a, h, log_std)).sum()
             opt.zero_grad()
             loss.backward()
