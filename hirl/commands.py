@@ -230,11 +230,12 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     return lib_dir
 
 
-def cmd_compose(cfg: ComposeConfig) -> Path:
+def cmd_compose(cfg: ComposeConfig, *, flat: Any = None) -> Path:
+    """``hirl compose``; ``flat``: a flat baseline's process already started (:func:`hirl.hierarchy.compose`)."""
     from hirl.hierarchy import compose, format_agent_table
 
     writable_dir(cfg.out, "--out")
-    agents = compose(cfg)
+    agents = compose(cfg, flat=flat)
     for agent in agents.values():
         t = agent.training
         _say(f"{agent.kind}: {t['env_steps']} env steps ({t['decisions']} PPO steps) in {t['wall_time']:.0f} s")
@@ -310,14 +311,15 @@ def library_demos(lib: Any) -> Any:
     return demos
 
 
-def cmd_report(cfg: ReportConfig) -> Path:
+def cmd_report(cfg: ReportConfig, *, figures: Any = None) -> Path:
+    """``hirl report``; ``figures``: a process drawing the libraries' figures (:func:`hirl.report.write_report`)."""
     from hirl.report import write_report
 
     if not cfg.libraries:
         raise HirlError("name at least one option library directory")
     writable_dir(cfg.out, "--out")
     path = write_report(list(cfg.libraries), cfg.out, episodes=cfg.episodes, seed=cfg.seed, compose=cfg.compose,
-                        switch_episodes=cfg.switch_episodes)
+                        switch_episodes=cfg.switch_episodes, figures=figures)
     _say(f"report: {path}")
     return path
 

@@ -263,14 +263,17 @@ def load_library_for(cfg: ComposeConfig) -> tuple[OptionLibrary, str, dict[str, 
     return lib, env_id, kw
 
 
-def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict[str, Agent]:
+def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: Any = None) -> dict[str, Agent]:
     """Train the hierarchical agent (and with ``flat_baseline`` the flat one), save them under ``cfg.out``
     (``agent/``, ``flat/``), score them and the manual switch on the same seeded episodes, and write
     ``summary.json``. Returns the agents by kind.
 
     ``callback``: an extra SB3 callback, run after hirl's own in each training (hierarchical, then flat;
     SB3 re-initialises it for each). SB3's ``num_timesteps`` counts high-level decisions; the env steps an
-    option ran are each step's ``infos[i]["option_steps"]``."""
+    option ran are each step's ``infos[i]["option_steps"]``.
+
+    ``flat``: the process of :func:`start_flat_baseline` for this ``cfg``, started before the options existed
+    (``hirl run`` starts it with discovery): compose waits for its agent instead of training one."""
     torch.set_num_threads(cfg.torch_threads)
     lib, env_id, kw = load_library_for(cfg)
     out = cfg.out
@@ -280,7 +283,7 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
         raise HirlError(f"{out} holds a checkpoint; pass --resume to continue it or --force to start over")
     out.mkdir(parents=True, exist_ok=True)
     if cfg.force and not cfg.resume:
-        for sub in ("agent", "flat"):
+        for sub in ("agent",) if flat is not None else ("agent", "flat"):
             shutil.rmtree(out / sub, ignore_errors=True)
     atomic_write_bytes(out / "config.json", json.dumps(cfg.to_dict(), indent=1).encode())
     kinds = ["hierarchical"] + (["flat"] if cfg.flat_baseline else [])
@@ -290,7 +293,9 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
     # flat PPO beside the hierarchical training, in a process of its own, where there is a core for it and no
     # extra callback to run in both (each training is seeded at its start, so the agents are the same)
     beside = cfg.parallel and len(kinds) == 2 and callback is None and (os.cpu_count() or 1) >= 2
-    flat_proc = _start_flat_beside(cfg) if beside else None
+    if flat is not None and not cfg.flat_baseline:
+        raise ValueError("compose: a flat baseline's process was given for a config without flat_baseline")
+    flat_proc = flat if flat is not None else _start_flat_beside(cfg) if beside else None
     try:
         for kind in kinds if flat_proc is None else kinds[:1]:
             agents[kind] = _train_kind(cfg, kind, lib, env_id, kw, callback=callback)
@@ -302,6 +307,9 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None) -> dict
                 raise HirlError(f"compose {out}: the flat baseline's process failed (exit code {flat_proc.exitcode}; "
                                 f"its message is above); --resume continues from its last checkpoint")
             agents["flat"] = Agent.load(out / "flat")
+            if json.dumps(agents["flat"].env_kwargs, sort_keys=True) != json.dumps(kw, sort_keys=True):
+                raise HirlError(f"compose {out}: the flat baseline was trained on {agents['flat'].env_kwargs}, not the "
+                                f"task of these options ({kw}); run compose with --force")
             if (out / _SWITCH_FILE).exists():  # the flat process scored the manual switch after its own training
                 summary["manual_switch"] = json.loads((out / _SWITCH_FILE).read_text())
                 (out / _SWITCH_FILE).unlink()
@@ -328,7 +336,7 @@ def _learned_switch(lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) 
     return learned_switch(lib, episodes=cfg.eval_episodes, env_kwargs=kw, progress=cfg.progress)
 
 
-def _train_kind(cfg: ComposeConfig, kind: str, lib: OptionLibrary, env_id: str, kw: dict[str, Any], *,
+def _train_kind(cfg: ComposeConfig, kind: str, lib: OptionLibrary | None, env_id: str, kw: dict[str, Any], *,
                 callback: BaseCallback | None = None, position: int = 0) -> Agent:
     """Train one kind (hierarchical over the library's options, or flat), save it under ``cfg.out`` (``agent/``,
     ``flat/``) and score it on the full task."""
@@ -359,6 +367,26 @@ def _flat_in_own_process(cfg: ComposeConfig) -> None:
         atomic_write_bytes(cfg.out / _SWITCH_FILE, json.dumps(switch).encode())
 
 
+def start_flat_baseline(cfg: ComposeConfig, env_id: str, env_kwargs: dict[str, Any], *, nice: int = 19) -> Any:
+    """The flat baseline of ``compose(cfg)`` on ``env_id``'s full task with ``env_kwargs`` (those
+    :func:`load_library_for` gives: the options' env kwargs and the task's), trained, saved and scored in a spawned
+    process at a lower priority (``nice``): it needs no options, so it can start before they exist and work where
+    the jobs ahead of it leave a core idle. Pass the process to ``compose(cfg, flat=...)``."""
+    import multiprocessing as mp
+
+    proc = mp.get_context("spawn").Process(target=_flat_before_options, args=(cfg, env_id, env_kwargs, nice),
+                                           name="hirl-compose-flat")
+    proc.start()
+    return proc
+
+
+def _flat_before_options(cfg: ComposeConfig, env_id: str, kw: dict[str, Any], nice: int) -> None:
+    if hasattr(os, "nice"):  # (POSIX)
+        os.nice(nice)
+    torch.set_num_threads(cfg.torch_threads)
+    _train_kind(cfg, "flat", None, env_id, kw, position=2)
+
+
 def _start_flat_beside(cfg: ComposeConfig) -> Any:
     import multiprocessing as mp
 
@@ -380,4 +408,4 @@ def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict
 
 __all__ = ["AGENT_KIND", "CHECKPOINT_KIND", "FORMAT_VERSION", "Agent", "OptionEnv", "TaskReward", "compose",
            "evaluate_agent", "format_agent_table", "full_task_env", "load_library_for", "manual_switch_on_task",
-           "task_kwargs"]
+           "start_flat_baseline", "task_kwargs"]

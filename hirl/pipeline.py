@@ -67,24 +67,51 @@ def run_main_job(cfg: RunConfig) -> Path:
             _say(f"{run_dir}/library exists; reusing it (--force retrains, --resume continues)")
             continue
         todo.append(values)
-    if cfg.parallel and len(todo) > 1:
-        _discover_side_by_side(out, todo)
-    else:
-        for v in todo:
-            _discover_from_values(v)
-    compose_dir = None
-    if cfg.compose and full_task_of(cfg.env) is not None:
-        compose_dir = out / "compose"
-        done = (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume)
-        if done:
+    compose_dir = out / "compose" if cfg.compose and full_task_of(cfg.env) is not None else None
+    ccfg = None
+    if compose_dir is not None:
+        if (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume):
             _say(f"{compose_dir} exists; reusing it (--force retrains, --resume continues)")
         else:
-            cmd_compose(ComposeConfig(library=libs[0], out=compose_dir, steps=cfg.compose_steps,
-                                      option_steps=cfg.option_steps, seed=cfg.seed,
-                                      flat_baseline=cfg.flat_baseline, eval_episodes=cfg.eval_episodes,
-                                      resume=cfg.resume and (compose_dir / "checkpoint_hierarchical.pt").exists(),
-                                      force=True))
-    return cmd_report(ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir))
+            ccfg = ComposeConfig(library=libs[0], out=compose_dir, steps=cfg.compose_steps,
+                                 option_steps=cfg.option_steps, seed=cfg.seed, flat_baseline=cfg.flat_baseline,
+                                 eval_episodes=cfg.eval_episodes, force=True,
+                                 resume=cfg.resume and any(compose_dir.glob("checkpoint_*.pt")))
+    # the flat baseline needs no options: with discovery side by side it starts now, at a lower priority, and
+    # trains on the core the quicker discovery run leaves idle
+    flat = None
+    if ccfg is not None and cfg.flat_baseline and cfg.parallel and len(todo) > 1:
+        from hirl.hierarchy import start_flat_baseline, task_kwargs
+
+        compose_dir.mkdir(parents=True, exist_ok=True)  # type: ignore[union-attr]
+        flat = start_flat_baseline(ccfg, cfg.env, {**json.loads(json.dumps(kw)), **task_kwargs(cfg.env)})
+    try:
+        if cfg.parallel and len(todo) > 1:
+            _discover_side_by_side(out, todo)
+        else:
+            for v in todo:
+                _discover_from_values(v)
+    except BaseException:
+        if flat is not None:  # its checkpoint stays for --resume
+            flat.terminate()
+            flat.join()
+        raise
+    report = ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir)
+    figures = None
+    if ccfg is not None:
+        if cfg.parallel:  # the report's figures of the options while the composition trains, at a lower priority
+            from hirl.report import start_library_figures
+
+            figures = start_library_figures(libs, report.out, episodes=report.episodes, seed=report.seed)
+        try:
+            cmd_compose(ccfg, flat=flat)
+        except BaseException:
+            for proc in (flat, figures):
+                if proc is not None and proc.is_alive():
+                    proc.terminate()
+                    proc.join()
+            raise
+    return cmd_report(report, figures=figures)
 
 
 def _start_reference_returns(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> Any:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -192,18 +193,10 @@ def training_curves(libs: list[OptionLibrary], path: Path) -> Path | None:
     return path
 
 
-def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathLike[str], *, episodes: int = 10,
-                 seed: int = 20_000, switch_episodes: int = 100,
-                 compose: str | os.PathLike[str] | None = None) -> Path:
-    """report.md with the paper's figures for the libraries (the first is the main one), the manual switch
-    for chained tasks and, with ``compose`` (a `hirl compose` output directory), the composition results
-    and a video of the composed agent."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    libs = []
-    for d in library_dirs:
-        d = Path(d)
-        libs.append(OptionLibrary.load(d / "library" if (d / "library" / "library.json").exists() else d))
+def library_figures(libs: list[OptionLibrary], out: Path, *, episodes: int = 10,
+                    seed: int = 20_000) -> list[tuple[str, Path | None]]:
+    """The report's figures of the libraries (the first is the main one): paper Fig. 3 and 4, the instability
+    signs and, for chained tasks, the manual switch's time lapse and video; [(title, file or None)]."""
     pools = _pools(libs)
     # the figures' stochastic rollouts draw from torch's RNG: seeded here (the caller's state kept), so the
     # same libraries give the same figures
@@ -222,6 +215,74 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
     finally:
         for pool in set(pools.values()):  # (libraries on one env spec share theirs)
             pool.close()
+    from hirl.switching import full_task_kwargs
+
+    if full_task_kwargs(libs[0]) is not None and libs[0].metrics:
+        figs.append(("Manual switch, " + " then ".join(libs[0].skill_names) + " (paper Fig. 6); video: switch.gif",
+                     time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
+    return figs
+
+
+FIGURES_FILE = "figures.json"
+"""Where :func:`start_library_figures`'s process lists the figures it wrote ([[title, file name or null]])."""
+
+
+def _load_libraries(library_dirs: Sequence[str | os.PathLike[str]]) -> list[OptionLibrary]:
+    libs = []
+    for d in library_dirs:
+        d = Path(d)
+        libs.append(OptionLibrary.load(d / "library" if (d / "library" / "library.json").exists() else d))
+    return libs
+
+
+def start_library_figures(library_dirs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], *,
+                          episodes: int = 10, seed: int = 20_000, nice: int = 19) -> Any:
+    """:func:`library_figures` in a spawned process at a lower priority (``nice``), listed in ``out/figures.json``:
+    ``hirl run`` draws them while the composition trains. Pass the process to ``write_report(figures=...)``."""
+    import multiprocessing as mp
+
+    proc = mp.get_context("spawn").Process(target=_figures_in_process, name="hirl-report-figures",
+                                           args=([str(d) for d in library_dirs], str(out), episodes, seed, nice))
+    proc.start()
+    return proc
+
+
+def _figures_in_process(library_dirs: list[str], out: str, episodes: int, seed: int, nice: int) -> None:
+    if hasattr(os, "nice"):  # (POSIX)
+        os.nice(nice)
+    torch.set_num_threads(1)
+    path = Path(out)
+    path.mkdir(parents=True, exist_ok=True)
+    figs = library_figures(_load_libraries(library_dirs), path, episodes=episodes, seed=seed)
+    (path / FIGURES_FILE).write_text(json.dumps([[t, p.name if p is not None else None] for t, p in figs]))
+
+
+def _figures_of(proc: Any, out: Path) -> list[tuple[str, Path | None]]:
+    """The figures :func:`start_library_figures`'s process ``proc`` drew into ``out`` (waits for it)."""
+    from hirl.errors import HirlError
+
+    proc.join()
+    listed = out / FIGURES_FILE
+    if proc.exitcode != 0 or not listed.exists():
+        raise HirlError(f"report {out}: the process drawing the figures failed (exit code {proc.exitcode}; its "
+                        "message is above)")
+    figs = [(t, out / p if p is not None else None) for t, p in json.loads(listed.read_text())]
+    listed.unlink()
+    return figs
+
+
+def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathLike[str], *, episodes: int = 10,
+                 seed: int = 20_000, switch_episodes: int = 100,
+                 compose: str | os.PathLike[str] | None = None, figures: Any = None) -> Path:
+    """report.md with the paper's figures for the libraries (the first is the main one), the manual switch
+    for chained tasks and, with ``compose`` (a `hirl compose` output directory), the composition results
+    and a video of the composed agent. ``figures``: the process of :func:`start_library_figures` for these
+    libraries, ``out``, ``episodes`` and ``seed``, whose figures are taken instead of drawn here."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    libs = _load_libraries(library_dirs)
+    figs = _figures_of(figures, out) if figures is not None else library_figures(libs, out, episodes=episodes,
+                                                                                 seed=seed)
     from hirl.switching import full_task_kwargs, manual_switch
 
     switch: dict[str, Any] | None = None
@@ -231,8 +292,6 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
         done = json.loads(composed.read_text()).get("manual_switch", {}) if composed and composed.exists() else {}
         switch = done if "manual_switch_success" in done else manual_switch(
             libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
-        figs.append(("Manual switch, " + " then ".join(libs[0].skill_names) + " (paper Fig. 6); video: switch.gif",
-                     time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
     lines = ["# hirl report", ""]
     if switch is not None:
         lines += [f"Manual switch on the full task ({switch['manual_switch_task']}): success "

@@ -268,3 +268,37 @@ def test_flat_baseline_beside_is_the_agent_trained_after(pm_library, tmp_path):
     # the manual switch, scored in the flat process beside, scores as in this one
     assert sums[0]["manual_switch"] == sums[1]["manual_switch"] and "manual_switch_success" in sums[0]["manual_switch"]
     assert not (tmp_path / "beside" / "manual_switch.json").exists()
+
+
+def test_a_flat_baseline_started_before_the_options_is_the_one_compose_trains(pm_library, tmp_path):
+    """hirl run starts the flat baseline with discovery (it needs no options) and compose waits for it: the same
+    agent and scores as the flat baseline compose trains itself."""
+    from hirl.hierarchy import load_library_for, start_flat_baseline
+
+    base = {"library": pm_library, "steps": 1_500, "option_steps": 5, "n_steps": 32, "eval_episodes": 4,
+            "flat_baseline": True, "progress": False}
+    own = compose(ComposeConfig(out=tmp_path / "own", parallel=False, **base))
+    cfg = ComposeConfig(out=tmp_path / "early", force=True, **base)
+    _, env_id, kw = load_library_for(cfg)
+    (tmp_path / "early").mkdir()
+    early = compose(cfg, flat=start_flat_baseline(cfg, env_id, json.loads(json.dumps(kw))))
+    a, b = own["flat"].policy.state_dict(), early["flat"].policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert own["flat"].metrics == early["flat"].metrics
+    sums = [json.loads((tmp_path / d / "summary.json").read_text()) for d in ("own", "early")]
+    assert sums[0]["manual_switch"] == sums[1]["manual_switch"] and "manual_switch_success" in sums[1]["manual_switch"]
+
+
+def test_report_figures_drawn_in_a_process_are_the_ones_drawn_in_the_report(pm_library, tmp_path):
+    """hirl run draws the report's figures of the options in a process while the composition trains: the same
+    figures and report as drawn by write_report itself."""
+    from hirl.report import start_library_figures, write_report
+
+    here = write_report([pm_library], tmp_path / "here", episodes=2)
+    there = write_report([pm_library], tmp_path / "there", episodes=2,
+                         figures=start_library_figures([pm_library], tmp_path / "there", episodes=2))
+    assert here.read_text().replace("/here", "") == there.read_text().replace("/there", "")
+    names = sorted(p.name for p in (tmp_path / "here").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "there").iterdir()) and "final_positions.png" in names
+    for name in ("final_positions.png", "heatmap.png"):
+        assert (tmp_path / "here" / name).read_bytes() == (tmp_path / "there" / name).read_bytes(), name

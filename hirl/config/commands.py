@@ -200,11 +200,11 @@ class RunConfig:
     (intention uniform once per episode over shuffled pairs, same λ_I); gail = λ_I 0; none."""
     parallel: bool = True
     """Run the two discover runs side by side in two processes (one core each)."""
-    eval_episodes: int = 100
-    """Evaluation episodes per intention (and of the composed agent)."""
+    eval_episodes: int = 50
+    """Evaluation episodes per intention and start (and of the composed agent, its baselines and switches)."""
     compose: bool = True
     """Compose the main run's options on the env's full task (envs with a FULL_TASK, e.g. the gripper-pusher)."""
-    compose_steps: int = 60_000
+    compose_steps: int = 40_000
     """Env steps of the high-level PPO (and of the flat PPO baseline)."""
     option_steps: int = 10
     """Env steps per high-level decision."""
