@@ -230,12 +230,13 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     return lib_dir
 
 
-def cmd_compose(cfg: ComposeConfig, *, flat: Any = None) -> Path:
-    """``hirl compose``; ``flat``: a flat baseline's process already started (:func:`hirl.hierarchy.compose`)."""
+def cmd_compose(cfg: ComposeConfig, *, flat: Any = None, waiting: Any = None) -> Path:
+    """``hirl compose``; ``flat``, ``waiting``: a flat baseline's process already started, and what to do while
+    waiting for it (:func:`hirl.hierarchy.compose`)."""
     from hirl.hierarchy import compose, format_agent_table
 
     writable_dir(cfg.out, "--out")
-    agents = compose(cfg, flat=flat)
+    agents = compose(cfg, flat=flat, waiting=waiting)
     for agent in agents.values():
         t = agent.training
         _say(f"{agent.kind}: {t['env_steps']} env steps ({t['decisions']} PPO steps) in {t['wall_time']:.0f} s")

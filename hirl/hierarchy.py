@@ -23,6 +23,7 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -263,7 +264,8 @@ def load_library_for(cfg: ComposeConfig) -> tuple[OptionLibrary, str, dict[str, 
     return lib, env_id, kw
 
 
-def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: Any = None) -> dict[str, Agent]:
+def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: Any = None,
+            waiting: Callable[[], None] | None = None) -> dict[str, Agent]:
     """Train the hierarchical agent (and with ``flat_baseline`` the flat one), save them under ``cfg.out``
     (``agent/``, ``flat/``), score them and the manual switch on the same seeded episodes, and write
     ``summary.json``. Returns the agents by kind.
@@ -273,7 +275,8 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: A
     option ran are each step's ``infos[i]["option_steps"]``.
 
     ``flat``: the process of :func:`start_flat_baseline` for this ``cfg``, started before the options existed
-    (``hirl run`` starts it with discovery): compose waits for its agent instead of training one."""
+    (``hirl run`` starts it with discovery): compose waits for its agent instead of training one. ``waiting``: called
+    once this process's own work is done and it waits for the flat baseline's process (its core is free)."""
     torch.set_num_threads(cfg.torch_threads)
     lib, env_id, kw = load_library_for(cfg)
     out = cfg.out
@@ -302,6 +305,8 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: A
         if flat_proc is not None:
             if cfg.eval_episodes and lib.prior is not None:  # on this core while the flat process works
                 summary["learned_switch"] = _learned_switch(lib, cfg, kw)
+            if waiting is not None:
+                waiting()
             flat_proc.join()
             if flat_proc.exitcode != 0:
                 raise HirlError(f"compose {out}: the flat baseline's process failed (exit code {flat_proc.exitcode}; "

@@ -97,21 +97,41 @@ def run_main_job(cfg: RunConfig) -> Path:
             flat.join()
         raise
     report = ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir)
-    figures = None
+    figures: list[Any] = []  # the process drawing the report's figures of the options, once started
     if ccfg is not None:
-        if cfg.parallel:  # the report's figures of the options while the composition trains, at a lower priority
-            from hirl.report import start_library_figures
+        import threading
 
-            figures = start_library_figures(libs, report.out, episodes=report.episodes, seed=report.seed)
+        from hirl.report import start_library_figures
+
+        lock = threading.Lock()
+        stopped: list[bool] = []
+
+        def draw() -> None:
+            with lock:
+                if not figures and not stopped:
+                    figures.append(start_library_figures(libs, report.out, episodes=report.episodes, seed=report.seed))
+
+        def draw_once_ended(proc: Any) -> None:
+            from multiprocessing.connection import wait
+
+            wait([proc.sentinel])
+            draw()
+
+        if flat is not None:  # while the composition trains, on the first core that frees: flat PPO's or this one's
+            threading.Thread(target=draw_once_ended, args=(flat,), daemon=True).start()
+        elif cfg.parallel:
+            draw()
         try:
-            cmd_compose(ccfg, flat=flat)
+            cmd_compose(ccfg, flat=flat, waiting=draw if flat is not None else None)
         except BaseException:
-            for proc in (flat, figures):
-                if proc is not None and proc.is_alive():
-                    proc.terminate()
-                    proc.join()
+            with lock:
+                stopped.append(True)
+                for proc in (flat, *figures):
+                    if proc is not None and proc.is_alive():
+                        proc.terminate()
+                        proc.join()
             raise
-    return cmd_report(report, figures=figures)
+    return cmd_report(report, figures=figures[0] if figures else None)
 
 
 def _start_reference_returns(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> Any:
