@@ -255,13 +255,19 @@ def load_library_for(cfg: ComposeConfig) -> tuple[OptionLibrary, str, dict[str, 
     if env_id != lib.env_id:
         raise HirlError(f"option library {lib_dir} was discovered on {lib.env_id}, not {env_id}: options only "
                         f"compose on their own env (discover options on {env_id} first)")
-    kw = {**lib.env_kwargs, **task_kwargs(env_id), **parse_env_kwargs(cfg.env_kwargs)}
+    kw = compose_task_kwargs(cfg, env_id, lib.env_kwargs)
     probe = make_env(env_id, **kw)
     try:
         lib.check_env(probe)
     finally:
         probe.close()
     return lib, env_id, kw
+
+
+def compose_task_kwargs(cfg: ComposeConfig, env_id: str, options_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The env kwargs of ``cfg``'s composition: the options' own (as a library stores them, JSON's types), the
+    env's full task's, and ``cfg.env_kwargs``."""
+    return {**json.loads(json.dumps(options_kwargs)), **task_kwargs(env_id), **parse_env_kwargs(cfg.env_kwargs)}
 
 
 def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: Any = None,
@@ -372,32 +378,26 @@ def _flat_in_own_process(cfg: ComposeConfig) -> None:
         atomic_write_bytes(cfg.out / _SWITCH_FILE, json.dumps(switch).encode())
 
 
-def start_flat_baseline(cfg: ComposeConfig, env_id: str, env_kwargs: dict[str, Any], *, nice: int = 19) -> Any:
-    """The flat baseline of ``compose(cfg)`` on ``env_id``'s full task with ``env_kwargs`` (those
-    :func:`load_library_for` gives: the options' env kwargs and the task's), trained, saved and scored in a spawned
-    process at a lower priority (``nice``): it needs no options, so it can start before they exist and work where
-    the jobs ahead of it leave a core idle. Pass the process to ``compose(cfg, flat=...)``."""
-    import multiprocessing as mp
+def start_flat_baseline(cfg: ComposeConfig, env_id: str, options_kwargs: dict[str, Any], *, nice: int = 19) -> Any:
+    """The flat baseline of ``compose(cfg)`` on ``env_id``'s full task (:func:`compose_task_kwargs` of the options'
+    env kwargs), trained, saved and scored in a spawned process at a lower priority (``nice``): it needs no options,
+    so it can start before they exist and work where the jobs ahead of it leave a core idle. Pass the process to
+    ``compose(cfg, flat=...)``."""
+    from hirl.spawn import start
 
-    proc = mp.get_context("spawn").Process(target=_flat_before_options, args=(cfg, env_id, env_kwargs, nice),
-                                           name="hirl-compose-flat")
-    proc.start()
-    return proc
+    return start(_flat_before_options, cfg, env_id, compose_task_kwargs(cfg, env_id, options_kwargs),
+                 name="hirl-compose-flat", nice=nice)
 
 
-def _flat_before_options(cfg: ComposeConfig, env_id: str, kw: dict[str, Any], nice: int) -> None:
-    if hasattr(os, "nice"):  # (POSIX)
-        os.nice(nice)
+def _flat_before_options(cfg: ComposeConfig, env_id: str, kw: dict[str, Any]) -> None:
     torch.set_num_threads(cfg.torch_threads)
     _train_kind(cfg, "flat", None, env_id, kw, position=2)
 
 
 def _start_flat_beside(cfg: ComposeConfig) -> Any:
-    import multiprocessing as mp
+    from hirl.spawn import start
 
-    proc = mp.get_context("spawn").Process(target=_flat_in_own_process, args=(cfg,), name="hirl-compose-flat")
-    proc.start()
-    return proc
+    return start(_flat_in_own_process, cfg, name="hirl-compose-flat")
 
 
 def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict[str, Any],
@@ -412,5 +412,5 @@ def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict
 
 
 __all__ = ["AGENT_KIND", "CHECKPOINT_KIND", "FORMAT_VERSION", "Agent", "OptionEnv", "TaskReward", "compose",
-           "evaluate_agent", "format_agent_table", "full_task_env", "load_library_for", "manual_switch_on_task",
-           "start_flat_baseline", "task_kwargs"]
+           "compose_task_kwargs", "evaluate_agent", "format_agent_table", "full_task_env", "load_library_for",
+           "manual_switch_on_task", "start_flat_baseline", "task_kwargs"]

@@ -81,10 +81,10 @@ def run_main_job(cfg: RunConfig) -> Path:
     # trains on the core the quicker discovery run leaves idle
     flat = None
     if ccfg is not None and cfg.flat_baseline and cfg.parallel and len(todo) > 1:
-        from hirl.hierarchy import start_flat_baseline, task_kwargs
+        from hirl.hierarchy import start_flat_baseline
 
         compose_dir.mkdir(parents=True, exist_ok=True)  # type: ignore[union-attr]
-        flat = start_flat_baseline(ccfg, cfg.env, {**json.loads(json.dumps(kw)), **task_kwargs(cfg.env)})
+        flat = start_flat_baseline(ccfg, cfg.env, kw)  # the options' env kwargs will be the discover runs' own
     try:
         if cfg.parallel and len(todo) > 1:
             _discover_side_by_side(out, todo)
@@ -137,12 +137,10 @@ def run_main_job(cfg: RunConfig) -> Path:
 def _start_reference_returns(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> Any:
     """A spawned process that writes :func:`hirl.evaluate.write_reference_returns` to ``path`` (a run that finds
     no file there measures the returns itself)."""
-    import multiprocessing as mp
+    from hirl.spawn import start
 
-    proc = mp.get_context("spawn").Process(target=write_reference_returns, args=(path, env_id, kw),
-                                           kwargs={"eval_episodes": eval_episodes}, name="hirl-reference-returns")
-    proc.start()
-    return proc
+    return start(write_reference_returns, path, env_id, kw, eval_episodes=eval_episodes,
+                 name="hirl-reference-returns")
 
 
 def _discover_from_values(values: dict[str, Any]) -> str:

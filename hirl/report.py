@@ -239,17 +239,13 @@ def start_library_figures(library_dirs: Sequence[str | os.PathLike[str]], out: s
                           episodes: int = 10, seed: int = 20_000, nice: int = 19) -> Any:
     """:func:`library_figures` in a spawned process at a lower priority (``nice``), listed in ``out/figures.json``:
     ``hirl run`` draws them while the composition trains. Pass the process to ``write_report(figures=...)``."""
-    import multiprocessing as mp
+    from hirl.spawn import start
 
-    proc = mp.get_context("spawn").Process(target=_figures_in_process, name="hirl-report-figures",
-                                           args=([str(d) for d in library_dirs], str(out), episodes, seed, nice))
-    proc.start()
-    return proc
+    return start(_figures_in_process, [str(d) for d in library_dirs], str(out), episodes, seed,
+                 name="hirl-report-figures", nice=nice)
 
 
-def _figures_in_process(library_dirs: list[str], out: str, episodes: int, seed: int, nice: int) -> None:
-    if hasattr(os, "nice"):  # (POSIX)
-        os.nice(nice)
+def _figures_in_process(library_dirs: list[str], out: str, episodes: int, seed: int) -> None:
     torch.set_num_threads(1)
     path = Path(out)
     path.mkdir(parents=True, exist_ok=True)
