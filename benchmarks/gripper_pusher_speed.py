@@ -12,8 +12,9 @@ with the ratios to (1); then the end-effector deviation of the fast path from th
 
 The gym envs run the main job's env kwargs (mixed starts, in-hand starts carried 30 steps from 1-11 cm).
 Rates include the resets (every ``--episode`` steps, default 80, the env's horizon; the gym env's reset also
-runs its start mode's set-up steps, uncounted). ``--repeats R`` measures the four R times in turn and prints
-the medians and the median of the per-round ratios (a busy machine moves all four together).
+runs its start mode's set-up steps, uncounted). The four take turns, 80 steps each, so a change in the
+machine's speed moves them alike; ``--repeats R`` measures them R times and prints the medians and the median
+of the per-round ratios.
 
 ``--library DIR`` also scores a learned option library's intentions from each skill's own start on both
 paths (``--library-episodes`` seeded episodes each, the same seeds on both).
@@ -36,15 +37,22 @@ def scripted_actions(n: int = 100) -> np.ndarray:
                      np.where((k // 25) % 2 == 0, -1.0, 1.0)], 1)
 
 
-def rate(step, reset, steps: int, episode: int = 100) -> float:
-    rng = np.random.default_rng(0)
-    reset()
-    t = time.perf_counter()
-    for i in range(steps):
-        step(rng.uniform(-1, 1, 4))
-        if (i + 1) % episode == 0:
-            reset()
-    return steps / (time.perf_counter() - t)
+def rates(envs, steps: int, episode: int, chunk: int = 80) -> list[float]:
+    """Env steps/s of each env in ``envs`` (``(step, reset)`` pairs), ``steps`` each, a reset every ``episode``
+    steps: the envs take turns, ``chunk`` steps each, so a change in the machine's speed moves them alike."""
+    rngs = [np.random.default_rng(0) for _ in envs]
+    took = [0.0] * len(envs)
+    for _, reset in envs:
+        reset()
+    for start in range(0, steps, chunk):
+        for j, (step, reset) in enumerate(envs):
+            t = time.perf_counter()
+            for i in range(start, min(start + chunk, steps)):
+                step(rngs[j].uniform(-1, 1, 4))
+                if (i + 1) % episode == 0:
+                    reset()
+            took[j] += time.perf_counter() - t
+    return [steps / t for t in took]
 
 
 def eef_path(fast: bool, actions: np.ndarray, seed: int = 0) -> np.ndarray:
@@ -128,10 +136,7 @@ def main() -> None:
                            ("step() only, no resets", 10**9)):
         rounds = []
         for _ in range(args.repeats):
-            rounds.append((rate(lift.step, lift.reset, args.steps, episode),
-                           rate(stock.step, stock.reset, args.steps, episode),
-                           rate(fresh.step, fresh.reset, args.steps, episode),
-                           rate(cached.step, cached.reset, args.steps, episode)))
+            rounds.append(rates([(e.step, e.reset) for e in (lift, stock, fresh, cached)], args.steps, episode))
         r = np.array(rounds)
         med = np.median(r, axis=0)
         q = [np.median(r[:, j] / r[:, 0]) for j in range(4)]

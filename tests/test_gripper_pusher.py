@@ -201,6 +201,33 @@ def test_fast_controller_is_faithful_to_the_stock_one():
     assert np.linalg.norm(stock - fast, axis=1).max() < 0.005
 
 
+def test_fast_path_skips_the_sensors_and_moves_the_same_bit_for_bit(monkeypatch):
+    """The fast step leaves MuJoCo's sensors (the wrist's force-torque, read by observables only) out; the
+    motion is the same, bit for bit, as with them evaluated, and the sensors are back on after each step."""
+    import mujoco
+
+    from hirl.envs import fast_control
+
+    def states(skip: int) -> np.ndarray:
+        monkeypatch.setattr(fast_control, "_NO_SENSORS", skip)
+        env = GripperPusherEnv(start="mixed", carry_steps=20)
+        out = []
+        for ep in range(2):
+            env.reset(seed=ep)
+            for a in scripted(40):
+                env.step(a)
+                d = env.sim_env.sim.data._data
+                out.append(np.concatenate([d.qpos, d.qvel, d.ctrl]))
+        assert not env.sim_env.sim.model._model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        env.close()
+        return np.array(out)
+
+    with_sensors = states(0)
+    without = states(int(mujoco.mjtDisableBit.mjDSBL_SENSOR))
+    assert np.ptp(with_sensors[:, :3], axis=0).min() > 0.05  # the arm moved
+    np.testing.assert_array_equal(without, with_sensors)
+
+
 def test_held_osc_law_is_the_stock_osc_torque():
     """At a policy step the fast path's arm torque (the held law, evaluated as G z + c + bias) equals what
     robosuite's own OSC_POSITION controller computes at the same state -- which is why the fast path can

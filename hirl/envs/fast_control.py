@@ -25,6 +25,8 @@ import numpy as np
 
 from hirl.envs.held_osc import HeldOSC
 
+_NO_SENSORS = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+
 if TYPE_CHECKING:  # a mixin: type-checked as the robosuite env it extends, an object at run time
     from robosuite.environments.manipulation.manipulation_env import ManipulationEnv as _Base
 else:
@@ -92,7 +94,9 @@ class FastControl(_Base):
     def step(self, action: np.ndarray) -> tuple[OrderedDict, float, bool, dict]:
         """robosuite's step; on the fast path (fast_control, direct_obs, lite_physics, no viewer) the same
         substep loop -- mj_step1, control, mj_step2 -- on the raw MuJoCo model and data, without robosuite's
-        per-substep wrappers and (skipped anyway) observable updates."""
+        per-substep wrappers and (skipped anyway) observable updates. MuJoCo's sensors (the wrist's
+        force-torque pair, which only robosuite's observables read) are not evaluated there: they are outputs
+        of the step, so the motion is the same bit for bit (tested), and ``sensordata`` keeps its last values."""
         if not (self.fast_control and self.direct_obs and self.lite_physics) or self.viewer is not None:
             return super().step(action)
         if self.done:
@@ -100,25 +104,30 @@ class FastControl(_Base):
         self.timestep += 1
         model, data = self.sim.model._model, self.sim.data._data
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
-        step1(model, data)
-        self._lean_control(action)
-        step2(model, data)
-        apply = self._held_osc().apply
-        for _ in range(int(self.control_timestep / self.model_timestep) - 1):  # as stock
+        flags = model.opt.disableflags
+        model.opt.disableflags = flags | _NO_SENSORS  # only observables read the sensors (see the docstring)
+        try:
             step1(model, data)
-            apply()
+            self._lean_control(action)
             step2(model, data)
+            apply = self._held_osc().apply
+            for _ in range(int(self.control_timestep / self.model_timestep) - 1):  # as stock
+                step1(model, data)
+                apply()
+                step2(model, data)
+        finally:
+            model.opt.disableflags = flags
         self.cur_time += self.control_timestep
         reward, done, info = self._post_action(action)
         return OrderedDict(), reward, done, info
 
     def _update_observables(self, force: bool = False) -> None:
-        if self.direct_obs and not force:
+        if self.direct_obs:  # nothing reads them: the host env's observation is read from the sim directly
             return
         super()._update_observables(force=force)
 
     def _get_observations(self, force_update: bool = False) -> OrderedDict:
-        if self.direct_obs and not force_update:
+        if self.direct_obs:
             return OrderedDict()
         return super()._get_observations(force_update=force_update)
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import logging
 from collections import OrderedDict
-from typing import Any
+from typing import Any, NamedTuple
 
 import mujoco
 import numpy as np
@@ -53,13 +53,29 @@ _STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 ROBOSUITE_DEFAULT_LOGGER.setLevel(max(ROBOSUITE_DEFAULT_LOGGER.level, logging.WARNING))
 
 
+class TaskTerms(NamedTuple):
+    """The ground truth's terms at one state (:meth:`GripperPusher.task_terms`)."""
+
+    block: np.ndarray
+    """The block's centre (a copy)."""
+    eef: np.ndarray
+    """The end effector's position (a copy)."""
+    goal_distance: float
+    """The block's distance to the goal's centre in the table's plane."""
+    in_goal: bool
+    reach: float
+    """1 - tanh(10 |eef - block|): 1 with the hand at the block."""
+    height: float
+    """The block's height over its resting height on the table."""
+
+
 class GripperPusher(FastControl, ManipulationEnv):
     """Block, goal region, Panda with OSC_POSITION; grasp then push (see the module docstring).
 
     Args beyond robosuite's usual ones:
         start: ``"table"``, ``"in_hand"`` or ``"mixed"`` (see the module docstring).
         fast_control: held-matrix OSC at the physics substeps (faithful to ~mm, ~5x fewer controller calls).
-        direct_obs: skip robosuite's observable machinery during steps (``step`` then returns an empty
+        direct_obs: skip robosuite's observable machinery (``step`` and ``reset`` then return an empty
             dict; read :meth:`flat_observation`). For the gymnasium wrapper; off for robosuite users.
         block_range: half-width (m) of the square, centred on the table, where the block is placed.
         goal_range: half-widths (x, y) of the goal's region; goal_min_distance: from the block (xy).
@@ -440,45 +456,58 @@ class GripperPusher(FastControl, ManipulationEnv):
         return self.grasp_count >= self.grasp_hold
 
     def goal_distance(self) -> float:
-        return float(np.linalg.norm(self.block_position[:2] - self.goal_pos[:2]))
+        return self._goal_distance(self.block_position)
+
+    def _goal_distance(self, block: np.ndarray) -> float:
+        return float(np.linalg.norm(block[:2] - self.goal_pos[:2]))
 
     def in_goal(self) -> bool:
         """The block's centre within ``goal_radius`` of the goal (xy), the block at most 3 cm above rest."""
-        z = self.block_position[2] - (self.table_height + self.block_half)
-        return self.goal_distance() < self.goal_radius and z < 0.03
+        block = self.block_position
+        return self._in_goal(block, self._goal_distance(block))
+
+    def _in_goal(self, block: np.ndarray, distance: float) -> bool:
+        z = block[2] - (self.table_height + self.block_half)
+        return distance < self.goal_radius and z < 0.03
 
     def _check_success(self) -> bool:
         return self.in_goal()
 
-    def shaped_task_reward(self) -> float:
+    def task_terms(self) -> TaskTerms:
+        """The ground truth at the current state, each term computed once (what ``info`` reports)."""
+        block, eef = self.block_position, self.eef_position
+        distance = self._goal_distance(block)
+        reach = 1.0 - np.tanh(10.0 * np.linalg.norm(eef - block))
+        return TaskTerms(block, eef, distance, self._in_goal(block, distance), reach,
+                         block[2] - self.table_height - self.block_half)
+
+    def shaped_task_reward(self, terms: TaskTerms | None = None) -> float:
         """A dense reward of the full task in [0, 1] (for composition with ``reward="shaped"`` and flat RL):
         a quarter for the hand at the block, a quarter for holding it lifted, half for the block's closeness
-        to the goal; 1 with the block in the goal."""
-        if self.in_goal():
+        to the goal; 1 with the block in the goal. ``terms``: :meth:`task_terms` at this state."""
+        t = terms or self.task_terms()
+        if t.in_goal:
             return 1.0
-        block = self.block_position
-        reach = 1.0 - np.tanh(10.0 * np.linalg.norm(self.eef_position - block))
-        lift = float(np.clip((block[2] - self.table_height - self.block_half) / 0.02, 0.0, 1.0))
+        lift = float(np.clip(t.height / 0.02, 0.0, 1.0))
         hold = lift * float(self.grasping())
-        return float(0.25 * reach + 0.25 * hold + 0.5 * (1.0 - np.tanh(5.0 * self.goal_distance())))
+        return float(0.25 * t.reach + 0.25 * hold + 0.5 * (1.0 - np.tanh(5.0 * t.goal_distance)))
 
     def reward(self, action: Any = None) -> float:
         """Sparse: 1 when the block is in the goal. Shaped (``reward_shaping``): reach + grasp + carry."""
-        if self._check_success():
+        if not self.reward_shaping:
+            r = 1.0 if self.in_goal() else 0.0
+        elif (t := self.task_terms()).in_goal:
             r = 1.0
-        elif self.reward_shaping:
-            reach = 1.0 - np.tanh(10.0 * np.linalg.norm(self.eef_position - self.block_position))
-            carry = 1.0 - np.tanh(5.0 * self.goal_distance())
-            r = 0.25 * reach + 0.25 * float(self.grasping()) + 0.5 * carry
         else:
-            r = 0.0
+            carry = 1.0 - np.tanh(5.0 * t.goal_distance)
+            r = 0.25 * t.reach + 0.25 * float(self.grasping()) + 0.5 * carry
         return r * (self.reward_scale if self.reward_scale is not None else 1.0)
 
-    def skill_rewards(self) -> np.ndarray:
-        """Per-skill dense rewards for scoring: grasp (reach, close on, lift), push (block towards goal)."""
-        block = self.block_position
-        reach = 1.0 - np.tanh(10.0 * np.linalg.norm(self.eef_position - block))
-        lift = float(np.clip((block[2] - self.table_height - self.block_half) / 0.05, 0.0, 1.0))
-        grasp = reach + 0.5 * float(self.grasping()) + lift
-        push = 1.0 - np.tanh(5.0 * self.goal_distance())
+    def skill_rewards(self, terms: TaskTerms | None = None) -> np.ndarray:
+        """Per-skill dense rewards for scoring: grasp (reach, close on, lift), push (block towards goal).
+        ``terms``: :meth:`task_terms` at this state."""
+        t = terms or self.task_terms()
+        lift = float(np.clip(t.height / 0.05, 0.0, 1.0))
+        grasp = t.reach + 0.5 * float(self.grasping()) + lift
+        push = 1.0 - np.tanh(5.0 * t.goal_distance)
         return np.array([grasp, push])

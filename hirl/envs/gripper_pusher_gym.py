@@ -128,15 +128,15 @@ class GripperPusherEnv(gym.Env):
 
     def _info(self) -> dict[str, Any]:
         e = self.sim_env
-        in_goal = e.in_goal()
+        t = e.task_terms()
         return {
-            "skill_rewards": e.skill_rewards(),
-            "skill_success": np.array([e.grasped(), in_goal]),
-            "effector": e.eef_position[:2].copy(),
-            "is_success": in_goal,
-            "shaped_reward": e.shaped_task_reward(),
+            "skill_rewards": e.skill_rewards(t),
+            "skill_success": np.array([e.grasped(), t.in_goal]),
+            "effector": t.eef[:2],
+            "is_success": t.in_goal,
+            "shaped_reward": e.shaped_task_reward(t),
             "start": e.current_start,
-            "block": e.block_position,
+            "block": t.block,
         }
 
     def render(self) -> np.ndarray | None:

@@ -44,7 +44,6 @@ class HeldOSC:
         self.site_id = sim.model.site_name2id(controller.ref_name)
         self.qpos_index = _as_slice(np.asarray(controller.qpos_index))
         self.qvel_index = _as_slice(np.asarray(controller.qvel_index))
-        self._qv = np.asarray(controller.qvel_index)
         self.ctrl_index = _as_slice(np.asarray(actuator_ids))
         self.low = sim.model.actuator_ctrlrange[actuator_ids, 0].copy()
         self.high = sim.model.actuator_ctrlrange[actuator_ids, 1].copy()
@@ -57,6 +56,16 @@ class HeldOSC:
                      and getattr(c, "_goal_update_mode", "achieved") == "achieved"
                      and c.interpolator_pos is None and c.interpolator_ori is None and c.uncoupling)
         self.ready = False
+        # views of the state the law reads and of the torques it writes, taken once (the MjData's arrays stay
+        # where they are for the env's life; an env rebuilds its HeldOSC at each reset)
+        d = self.data
+        self._parts = (d.site_xpos[self.site_id], d.site_xmat[self.site_id], d.qvel[self.qvel_index],
+                       d.qpos[self.qpos_index])
+        self._bias = d.qfrc_bias[self.qvel_index]
+        self._z = np.empty(sum(p.size for p in self._parts))
+        self._tau = np.empty(len(self.low))
+        self._views = all(isinstance(i, slice) for i in (self.qpos_index, self.qvel_index, self.ctrl_index))
+        self._ctrl = d.ctrl[self.ctrl_index] if self._views else None
 
     def capture(self) -> None:
         """The law's matrices from the stock controller's state (after its ``set_goal``)."""
@@ -76,19 +85,23 @@ class HeldOSC:
         r_d = d.site_xmat[sid].reshape(3, 3).copy()
         mujoco.mj_jacSite(m, d, self._jacp, self._jacr, sid)
         mujoco.mj_fullM(m, self._full_m, d.qM)
-        qv = self._qv
-        self._build(self._full_m[np.ix_(qv, qv)], self._jacp[:, qv], self._jacr[:, qv], x_d, r_d)
+        qv = self.qvel_index
+        if isinstance(qv, slice):
+            self._build(self._full_m[qv, qv].copy(), self._jacp[:, qv].copy(), self._jacr[:, qv].copy(), x_d, r_d)
+        else:
+            self._build(self._full_m[np.ix_(qv, qv)], self._jacp[:, qv], self._jacr[:, qv], x_d, r_d)
 
     def _build(self, m: np.ndarray, jp: np.ndarray, jo: np.ndarray, x_d: np.ndarray, r_d: np.ndarray) -> None:
         c = self.c
         _, lam_p, lam_o, null = opspace_matrices(m, np.vstack([jp, jo]), jp, jo)
         kp, kd = np.asarray(c.kp, float), np.asarray(c.kd, float)
-        a_p = jp.T @ lam_p * kp[:3]
-        a_o = 0.5 * jo.T @ lam_o * kp[3:]  # 0.5: the orientation error's factor, see below
+        jp_lam, jo_lam = jp.T @ lam_p, jo.T @ lam_o
+        a_p = jp_lam * kp[:3]
+        a_o = 0.5 * jo_lam * kp[3:]  # 0.5: the orientation error's factor, see below
         null_m = null.T @ m
         kp_null = 10.0
         kv_null = 2.0 * np.sqrt(kp_null)
-        b = -(jp.T @ lam_p @ (kd[:3, None] * jp) + jo.T @ lam_o @ (kd[3:, None] * jo) + kv_null * null_m)
+        b = -(jp_lam @ (kd[:3, None] * jp) + jo_lam @ (kd[3:, None] * jo) + kv_null * null_m)
         q0 = np.asarray(c.initial_joint, float)
         # robosuite's orientation_error(R_d, R) = 0.5 sum_i r_i x rd_i = 0.5 vee(R_d R^T - R R_d^T), linear in
         # R: vee(.) = V vec(R) with vec row-major. So the whole law is affine in the raw state
@@ -102,17 +115,31 @@ class HeldOSC:
         self.ready = True
 
     def torques(self) -> np.ndarray:
-        d = self.data
-        z = np.concatenate((d.site_xpos[self.site_id], d.site_xmat[self.site_id], d.qvel[self.qvel_index],
-                            d.qpos[self.qpos_index]))
-        tau = self.g @ z
+        """The torque for the current state (a new array)."""
+        return self._torques(np.empty(len(self.low)))
+
+    def _torques(self, out: np.ndarray) -> np.ndarray:
+        if self._views:  # the index arrays are slices: the views taken at construction are the state's
+            parts, bias = self._parts, self._bias
+        else:
+            d = self.data
+            parts = (d.site_xpos[self.site_id], d.site_xmat[self.site_id], d.qvel[self.qvel_index],
+                     d.qpos[self.qpos_index])
+            bias = d.qfrc_bias[self.qvel_index]
+        z, tau = self._z, self._tau
+        np.concatenate(parts, out=z)
+        np.dot(self.g, z, out=tau)
         tau += self.c0
-        tau += d.qfrc_bias[self.qvel_index]
+        tau += bias
         np.maximum(tau, self.low, out=tau)
-        return np.minimum(tau, self.high, out=tau)
+        return np.minimum(tau, self.high, out=out)
 
     def apply(self) -> None:
-        self.data.ctrl[self.ctrl_index] = self.torques()
+        """Write the torque for the current state into the arm's actuators."""
+        if self._ctrl is not None:
+            self._torques(self._ctrl)
+        else:
+            self.data.ctrl[self.ctrl_index] = self._torques(self._tau)
 
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
