@@ -274,15 +274,14 @@ def _evaluate_agent(cfg: EvaluateConfig, agent_dir: Path) -> dict[str, Any]:
 def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
     from hirl.evaluate import format_table, score
     from hirl.hierarchy import Agent
-    from hirl.options.library import OptionLibrary
+    from hirl.options.library import OptionLibrary, library_dir
 
     for cand in (cfg.library, cfg.library / "agent"):
         if Agent.is_agent_dir(cand):
             return _evaluate_agent(cfg, cand)
     if cfg.video is not None:
         raise HirlError("--video renders an agent made by `hirl compose`; for an option library use `hirl report`")
-    lib_dir = cfg.library / "library" if (cfg.library / "library" / "library.json").exists() else cfg.library
-    lib = OptionLibrary.load(lib_dir)
+    lib = OptionLibrary.load(library_dir(cfg.library))
     demos = library_demos(lib)
     m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos, progress=True)
     if cfg.json:

@@ -60,8 +60,9 @@ from hirl.config.rules import refuse_changed_settings
 from hirl.envs import make_env
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
 from hirl.learner_state import learner_state, restore_learner_state
-from hirl.options.library import OptionLibrary
+from hirl.options.library import OptionLibrary, library_dir
 from hirl.progress import StepBar
+from hirl.spawn import start, stop
 
 CHECKPOINT_KIND = "hirl-compose-checkpoint"
 
@@ -248,8 +249,7 @@ class _Run:
 
 def load_library_for(cfg: ComposeConfig) -> tuple[OptionLibrary, str, dict[str, Any]]:
     """The library ``cfg`` names, the env id and the full-task kwargs; refuses options of another env."""
-    d = cfg.library
-    lib_dir = d / "library" if (d / "library" / "library.json").exists() else d
+    lib_dir = library_dir(cfg.library)
     lib = OptionLibrary.load(lib_dir)
     env_id = cfg.env or lib.env_id
     if env_id != lib.env_id:
@@ -304,18 +304,19 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: A
     beside = cfg.parallel and len(kinds) == 2 and callback is None and (os.cpu_count() or 1) >= 2
     if flat is not None and not cfg.flat_baseline:
         raise ValueError("compose: a flat baseline's process was given for a config without flat_baseline")
-    flat_proc = flat if flat is not None else _start_flat_beside(cfg) if beside else None
+    if flat is None and beside:
+        flat = start(_flat_in_own_process, cfg, name="hirl-compose-flat")
     try:
-        for kind in kinds if flat_proc is None else kinds[:1]:
+        for kind in kinds if flat is None else kinds[:1]:
             agents[kind] = _train_kind(cfg, kind, lib, env_id, kw, callback=callback)
-        if flat_proc is not None:
+        if flat is not None:
             if cfg.eval_episodes and lib.prior is not None:  # on this core while the flat process works
                 summary["learned_switch"] = _learned_switch(lib, cfg, kw)
             if waiting is not None:
                 waiting()
-            flat_proc.join()
-            if flat_proc.exitcode != 0:
-                raise HirlError(f"compose {out}: the flat baseline's process failed (exit code {flat_proc.exitcode}; "
+            flat.join()
+            if flat.exitcode != 0:
+                raise HirlError(f"compose {out}: the flat baseline's process failed (exit code {flat.exitcode}; "
                                 f"its message is above); --resume continues from its last checkpoint")
             agents["flat"] = Agent.load(out / "flat")
             if json.dumps(agents["flat"].env_kwargs, sort_keys=True) != json.dumps(kw, sort_keys=True):
@@ -325,9 +326,7 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: A
                 summary["manual_switch"] = json.loads((out / _SWITCH_FILE).read_text())
                 (out / _SWITCH_FILE).unlink()
     finally:
-        if flat_proc is not None and flat_proc.is_alive():
-            flat_proc.terminate()
-            flat_proc.join()
+        stop(flat)
     for kind, agent in agents.items():
         summary[kind] = {**agent.metrics, "env_steps": agent.training["env_steps"],
                          "wall_time": agent.training["wall_time"]}
@@ -383,8 +382,6 @@ def start_flat_baseline(cfg: ComposeConfig, env_id: str, options_kwargs: dict[st
     env kwargs), trained, saved and scored in a spawned process at a lower priority (``nice``): it needs no options,
     so it can start before they exist and work where the jobs ahead of it leave a core idle. Pass the process to
     ``compose(cfg, flat=...)``."""
-    from hirl.spawn import start
-
     return start(_flat_before_options, cfg, env_id, compose_task_kwargs(cfg, env_id, options_kwargs),
                  name="hirl-compose-flat", nice=nice)
 
@@ -392,12 +389,6 @@ def start_flat_baseline(cfg: ComposeConfig, env_id: str, options_kwargs: dict[st
 def _flat_before_options(cfg: ComposeConfig, env_id: str, kw: dict[str, Any]) -> None:
     torch.set_num_threads(cfg.torch_threads)
     _train_kind(cfg, "flat", None, env_id, kw, position=2)
-
-
-def _start_flat_beside(cfg: ComposeConfig) -> Any:
-    from hirl.spawn import start
-
-    return start(_flat_in_own_process, cfg, name="hirl-compose-flat")
 
 
 def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict[str, Any],

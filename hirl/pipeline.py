@@ -19,6 +19,7 @@ from hirl.config import (
 )
 from hirl.errors import HirlError, Interrupted
 from hirl.evaluate import read_reference_returns, write_reference_returns
+from hirl.spawn import start, stop
 
 
 def run_main_job(cfg: RunConfig) -> Path:
@@ -36,7 +37,9 @@ def run_main_job(cfg: RunConfig) -> Path:
     measuring = None
     if cfg.eval_episodes and (cfg.force or read_reference_returns(reference, cfg.env, kw,
                                                                    eval_episodes=cfg.eval_episodes) is None):
-        measuring = _start_reference_returns(reference, cfg.env, kw, cfg.eval_episodes)
+        # (a run that finds no file there measures the returns itself)
+        measuring = start(write_reference_returns, reference, cfg.env, kw, eval_episodes=cfg.eval_episodes,
+                          name="hirl-reference-returns")
     try:
         if not demos.exists() or cfg.force:
             chained = full_task_of(cfg.env) is not None
@@ -92,9 +95,7 @@ def run_main_job(cfg: RunConfig) -> Path:
             for v in todo:
                 _discover_from_values(v)
     except BaseException:
-        if flat is not None:  # its checkpoint stays for --resume
-            flat.terminate()
-            flat.join()
+        stop(flat)  # its checkpoint stays for --resume
         raise
     report = ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir)
     figures: list[Any] = []  # the process drawing the report's figures of the options, once started
@@ -104,11 +105,11 @@ def run_main_job(cfg: RunConfig) -> Path:
         from hirl.report import start_library_figures
 
         lock = threading.Lock()
-        stopped: list[bool] = []
+        stopped = threading.Event()
 
         def draw() -> None:
             with lock:
-                if not figures and not stopped:
+                if not figures and not stopped.is_set():
                     figures.append(start_library_figures(libs, report.out, episodes=report.episodes, seed=report.seed))
 
         def draw_once_ended(proc: Any) -> None:
@@ -125,23 +126,10 @@ def run_main_job(cfg: RunConfig) -> Path:
             cmd_compose(ccfg, flat=flat, waiting=draw if flat is not None else None)
         except BaseException:
             with lock:
-                stopped.append(True)
-                for proc in (flat, *figures):
-                    if proc is not None and proc.is_alive():
-                        proc.terminate()
-                        proc.join()
+                stopped.set()
+                stop(flat, *figures)
             raise
     return cmd_report(report, figures=figures[0] if figures else None)
-
-
-def _start_reference_returns(path: Path, env_id: str, kw: dict[str, Any], eval_episodes: int) -> Any:
-    """A spawned process that writes :func:`hirl.evaluate.write_reference_returns` to ``path`` (a run that finds
-    no file there measures the returns itself)."""
-    from hirl.spawn import start
-
-    return start(write_reference_returns, path, env_id, kw, eval_episodes=eval_episodes,
-                 name="hirl-reference-returns")
-
 
 def _discover_from_values(values: dict[str, Any]) -> str:
     """One discover run from plain values, in this process."""

@@ -29,9 +29,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
+from hirl.checkpoint import atomic_write_bytes
 from hirl.evaluate import format_table
-from hirl.options.library import OptionLibrary
+from hirl.options.library import OptionLibrary, library_dir
 from hirl.rollouts import EnvPool, run_policy_batch
+from hirl.spawn import start
 
 COLORS = list(plt.get_cmap("tab10").colors)  # type: ignore[attr-defined]
 
@@ -228,19 +230,13 @@ FIGURES_FILE = "figures.json"
 
 
 def _load_libraries(library_dirs: Sequence[str | os.PathLike[str]]) -> list[OptionLibrary]:
-    libs = []
-    for d in library_dirs:
-        d = Path(d)
-        libs.append(OptionLibrary.load(d / "library" if (d / "library" / "library.json").exists() else d))
-    return libs
+    return [OptionLibrary.load(library_dir(d)) for d in library_dirs]
 
 
 def start_library_figures(library_dirs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], *,
                           episodes: int = 10, seed: int = 20_000, nice: int = 19) -> Any:
     """:func:`library_figures` in a spawned process at a lower priority (``nice``), listed in ``out/figures.json``:
     ``hirl run`` draws them while the composition trains. Pass the process to ``write_report(figures=...)``."""
-    from hirl.spawn import start
-
     return start(_figures_in_process, [str(d) for d in library_dirs], str(out), episodes, seed,
                  name="hirl-report-figures", nice=nice)
 
@@ -250,7 +246,8 @@ def _figures_in_process(library_dirs: list[str], out: str, episodes: int, seed: 
     path = Path(out)
     path.mkdir(parents=True, exist_ok=True)
     figs = library_figures(_load_libraries(library_dirs), path, episodes=episodes, seed=seed)
-    (path / FIGURES_FILE).write_text(json.dumps([[t, p.name if p is not None else None] for t, p in figs]))
+    listed = [[title, p.name if p is not None else None] for title, p in figs]
+    atomic_write_bytes(path / FIGURES_FILE, json.dumps(listed).encode())
 
 
 def _figures_of(proc: Any, out: Path) -> list[tuple[str, Path | None]]:

@@ -17,6 +17,14 @@ def start(target: Callable[..., Any], *args: Any, name: str, nice: int = 0, **kw
     return proc
 
 
+def stop(*procs: Any) -> None:
+    """Terminate those of ``procs`` still running (None: one never started) and wait for them."""
+    for proc in procs:
+        if proc is not None and proc.is_alive():
+            proc.terminate()
+            proc.join()
+
+
 def _run(nice: int, target: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
     if nice and hasattr(os, "nice"):
         os.nice(nice)

@@ -118,7 +118,7 @@ def pm_estep_file(pm_demos, tmp_path_factory, worker_id):
     return out / ESTEP_FILE
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def pm_estep(pm_estep_file):
     """``pm_estep(out)``: put the default E-step's cache of ``pm_demos`` (seed 0) in ``out``."""
     def put(out):

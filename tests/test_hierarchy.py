@@ -11,7 +11,6 @@ high-level PPO break (a high-level policy that picks at random succeeds in ~25 %
 from __future__ import annotations
 
 import json
-import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -32,13 +31,12 @@ pytestmark = pytest.mark.xdist_group("compose_library")
 
 
 @pytest.fixture(scope="module")
-def pm_library(pm_demos, pm_estep_file, tmp_path_factory):
+def pm_library(pm_demos, pm_estep, tmp_path_factory):
     """Point-mass options (2 goals) discovered from 40 unlabelled demos (the E-step's labels from the pytest
     run's cache); scored, so goals are matched."""
     demos = pm_demos
     out = tmp_path_factory.mktemp("pmlib")
-    (out / "run").mkdir()
-    shutil.copyfile(pm_estep_file, out / "run" / pm_estep_file.name)
+    pm_estep(out / "run")
     cfg = DiscoverConfig(demos=demos, out=out / "run", steps=30_000, n_steps=512, gamma=0.99, lambda_i=0.2,
                          seed=0, progress=False, eval_episodes=0)
     lib = IntentionGAN(config=cfg, demos=load_demos(demos)).learn().to_library()

@@ -80,12 +80,10 @@ def bad(pm_demos, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def libraries(bad, pm_demos, pm_estep_file):
+def libraries(bad, pm_demos, pm_estep):
     """A real (tiny) option library, and copies whose library.json names an unknown env or a malformed field."""
     d, files = bad
-    out = d / "trained"
-    out.mkdir()
-    shutil.copyfile(pm_estep_file, out / pm_estep_file.name)  # the E-step's labels, made once per pytest run
+    out = pm_estep(d / "trained")  # the E-step's labels, made once per pytest run
     assert main(["discover", "--demos", str(pm_demos), "--out", str(out), "--steps", "512", "--n-steps", "128",
                  "--batch-size", "64", "--eval-episodes", "0", "--no-progress", "--bc-steps", "0"]) == 0
     for name, edit in (("lib_env", lambda m: m.update(env_id="hirl/Nope-v0")),

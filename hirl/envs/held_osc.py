@@ -56,16 +56,13 @@ class HeldOSC:
                      and getattr(c, "_goal_update_mode", "achieved") == "achieved"
                      and c.interpolator_pos is None and c.interpolator_ori is None and c.uncoupling)
         self.ready = False
-        # views of the state the law reads and of the torques it writes, taken once (the MjData's arrays stay
-        # where they are for the env's life; an env rebuilds its HeldOSC at each reset)
-        d = self.data
-        self._parts = (d.site_xpos[self.site_id], d.site_xmat[self.site_id], d.qvel[self.qvel_index],
-                       d.qpos[self.qpos_index])
-        self._bias = d.qfrc_bias[self.qvel_index]
-        self._z = np.empty(sum(p.size for p in self._parts))
+        # with slices for indices, views of the state the law reads and of the torques it writes, taken once (the
+        # MjData's arrays stay where they are for the env's life; an env rebuilds its HeldOSC at each reset)
+        views = all(isinstance(i, slice) for i in (self.qpos_index, self.qvel_index, self.ctrl_index))
+        self._state = self._read_state() if views else None
+        self._ctrl = self.data.ctrl[self.ctrl_index] if views else None
+        self._z = np.empty(sum(p.size for p in self._read_state()[0]))
         self._tau = np.empty(len(self.low))
-        self._views = all(isinstance(i, slice) for i in (self.qpos_index, self.qvel_index, self.ctrl_index))
-        self._ctrl = d.ctrl[self.ctrl_index] if self._views else None
 
     def capture(self) -> None:
         """The law's matrices from the stock controller's state (after its ``set_goal``)."""
@@ -118,14 +115,14 @@ class HeldOSC:
         """The torque for the current state (a new array)."""
         return self._torques(np.empty(len(self.low)))
 
+    def _read_state(self) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        """The law's state [x, vec(R), qdot, q] and the bias (views where the indices are slices)."""
+        d = self.data
+        return ((d.site_xpos[self.site_id], d.site_xmat[self.site_id], d.qvel[self.qvel_index],
+                 d.qpos[self.qpos_index]), d.qfrc_bias[self.qvel_index])
+
     def _torques(self, out: np.ndarray) -> np.ndarray:
-        if self._views:  # the index arrays are slices: the views taken at construction are the state's
-            parts, bias = self._parts, self._bias
-        else:
-            d = self.data
-            parts = (d.site_xpos[self.site_id], d.site_xmat[self.site_id], d.qvel[self.qvel_index],
-                     d.qpos[self.qpos_index])
-            bias = d.qfrc_bias[self.qvel_index]
+        parts, bias = self._state or self._read_state()  # fancy indices copy: those are read afresh
         z, tau = self._z, self._tau
         np.concatenate(parts, out=z)
         np.dot(self.g, z, out=tau)

@@ -49,6 +49,13 @@ def build_policy(generator: str, obs_space: gym.spaces.Box, act_space: gym.space
     raise CheckpointError(f"unknown generator {generator!r} in option library")
 
 
+def library_dir(directory: str | os.PathLike[str]) -> Path:
+    """The option library a user names by ``directory``: the directory itself, or its ``library/`` where
+    ``directory`` is a ``hirl discover`` output (``--out``) holding one."""
+    d = Path(directory)
+    return d / "library" if (d / "library" / "library.json").exists() else d
+
+
 class OptionLibrary:
     """A library of K options (one per intention) over one env."""
 
