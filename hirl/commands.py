@@ -283,7 +283,8 @@ def cmd_evaluate(cfg: EvaluateConfig) -> dict[str, Any]:
         raise HirlError("--video renders an agent made by `hirl compose`; for an option library use `hirl report`")
     lib = OptionLibrary.load(library_dir(cfg.library))
     demos = library_demos(lib)
-    m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos, progress=True)
+    m = score(lib, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, demos=demos, progress=True,
+              per_dim=cfg.codes)
     if cfg.json:
         print(json.dumps(m))
     else:

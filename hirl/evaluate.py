@@ -275,13 +275,14 @@ def effective_intentions(library: OptionLibrary, obs: np.ndarray, actions: np.nd
 
 def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
           demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False,
-          reference: dict[str, Any] | None = None) -> dict[str, Any]:
+          reference: dict[str, Any] | None = None, per_dim: int = 11) -> dict[str, Any]:
     """All the metrics of the module docstring, as one JSON-able dict (``progress``: bars over the episodes;
-    ``reference``: the reference returns, as :func:`read_reference_returns` gives them, else measured here)."""
+    ``reference``: the reference returns, as :func:`read_reference_returns` gives them, else measured here;
+    ``per_dim``: a continuous intention's codes per dimension, see :func:`rollout_options`)."""
     label = f"score {library.env_id}" if progress else None
     with EnvPool(library.make_env) as pool:
         r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic,
-                                        progress=label, pool=pool)
+                                        per_dim=per_dim, progress=label, pool=pool)
         ref = reference or reference_returns(library.env_id, library.env_kwargs,
                                              episodes=min(episodes, REFERENCE_EPISODES), seed=seed, progress=label,
                                              pool=pool)

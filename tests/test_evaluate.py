@@ -96,3 +96,24 @@ def test_a_skill_done_by_two_intentions_is_scored_with_gs_pick_at_the_start():
     one_each = Rollouts(codes=np.eye(3), success=success[[0, 1]], returns=success[[0, 1]].astype(float),
                         effector=np.zeros((2, episodes, 1, 2)), scenes=[{}] * episodes)
     assert success_by_prior(lib, one_each, {0: 1, 1: 0}, seed) is None
+
+def test_a_continuous_library_is_scored_on_the_grid_of_codes_asked_for(tmp_path, pm_demos, capsys):
+    """``hirl evaluate --codes N``: N codes evenly over [-1, 1] (21 holds the BC term's -0.5 and 0.5); each code's
+    rollouts are its own, so a code shared by two grids scores the same in both."""
+    import json
+
+    from hirl.cli import main
+
+    out = tmp_path / "cont"
+    assert main(["discover", "--demos", str(pm_demos), "--out", str(out), "--continuous", "--steps", "256",
+                 "--n-steps", "128", "--batch-size", "64", "--eval-episodes", "0", "--no-progress",
+                 "--bc-steps", "0"]) == 0
+    capsys.readouterr()
+    grids = {}
+    for n in (3, 5):
+        assert main(["evaluate", str(out), "--codes", str(n), "--episodes", "2", "--json"]) == 0
+        m = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        grids[n] = {round(c[0], 3): row for c, row in zip(m["intentions"], m["return_matrix"], strict=True)}
+    assert sorted(grids[3]) == [-1.0, 0.0, 1.0] and sorted(grids[5]) == [-1.0, -0.5, 0.0, 0.5, 1.0]
+    for c in (-1.0, 0.0, 1.0):
+        assert grids[3][c] == grids[5][c]

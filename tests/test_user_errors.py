@@ -167,6 +167,7 @@ def _cases(f: dict[str, str], out: str) -> list[tuple[str, list[str], str]]:
         ("evaluate: malformed field", ["evaluate", f["lib_field"], "--episodes", "1"], "intention"),
         ("evaluate: env unlike its spaces", ["evaluate", f["lib_spaces"], "--episodes", "1"], "space"),
         ("evaluate: episodes 0", ["evaluate", f["trained"], "--episodes", "0"], "episodes"),
+        ("evaluate: one code", ["evaluate", f["trained"], "--codes", "1"], "codes"),
         ("evaluate: video of a library", ["evaluate", f["trained"], "--video", f"{out}/v.gif"], "--video"),
         ("compose: no library", ["compose", f"{out}/none", "--out", f"{out}/c"], "library"),
         ("report: no library", ["report", f"{out}/none", "--out", f"{out}/r"], "library"),

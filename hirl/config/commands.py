@@ -71,6 +71,9 @@ class EvaluateConfig:
     """Print the metrics as one JSON object on stdout."""
     deterministic: bool = True
     """Use the policy's mean action."""
+    codes: int = 11
+    """A continuous intention: the codes scored per dimension, evenly over [-1, 1] (11: 0.2 apart; 21: 0.1 apart,
+    which holds the BC term's codes -0.5 and 0.5). Categorical intentions score every category."""
     video: Path | None = None
     """A hierarchical or flat agent (made by `hirl compose`): also write one full-task episode as a GIF here."""
 
@@ -78,6 +81,8 @@ class EvaluateConfig:
         check_fields(self)
         if self.episodes < 1:
             raise ConfigError(f"episodes: must be >= 1, got {self.episodes}")
+        if self.codes < 2:
+            raise ConfigError(f"codes: must be >= 2 (the grid holds -1 and 1), got {self.codes}")
 
 
 @dataclass
