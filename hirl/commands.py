@@ -126,7 +126,7 @@ def _train_experts(cfg: ExpertsConfig, kw: dict[str, Any], names: tuple[str, ...
             ckpt, _ = run.ship(cfg.ship)
             _say(f"  shipped to {cfg.ship}; continue with --init-from {ckpt}")
         if run.stopped:
-            raise Interrupted(f"expert {names[k]}: stopped by a signal at {run.learner.num_timesteps} of {cfg.steps} "
+            raise Interrupted(f"expert {names[k]}: stopped by a signal at {run.last_ckpt} of {cfg.steps} "
                               f"env steps, checkpoint {run.checkpoint_path} written; continue with --resume")
 
 

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import Monitor
 
 from hirl.checkpoint import (
     global_rng_state,
@@ -33,6 +34,7 @@ from hirl.checkpoint import (
 )
 from hirl.envs import make_env
 from hirl.envs.base import SkillTaskWrapper, skill_info
+from hirl.envs.episode_record import EpisodeRecorder
 from hirl.envs.expert_policy import EXPERT_KIND
 from hirl.errors import CheckpointError
 from hirl.learner_state import learner_state, restore_learner_state
@@ -52,10 +54,21 @@ class _ExpertCallback(BaseCallback):
         super().__init__()
         self.run = run
         self.bar = StepBar(enabled=progress, desc=f"expert {run.skill_name}")
-        self.ret = 0.0
+        self.ret = run.episode_return  # the episode under way's return so far (a resume's replayed one)
+        self.halted = False
+        """A stop was requested: the checkpoint was written at a rollout start and SB3's loop ends."""
 
     def _on_training_start(self) -> None:
         self.bar.open(self.run.steps, self.model.num_timesteps)
+
+    def _on_rollout_start(self) -> None:
+        # between two env steps, each stored and trained on: where a checkpoint holds a consistent state
+        run = self.run
+        if run.stop_requested:
+            self.halted = True  # _on_step ends the loop before the next transition is kept
+        if self.halted or self.model.num_timesteps - run.last_ckpt >= run.checkpoint_every:
+            run.episode_return = self.ret
+            run.save_checkpoint()
 
     def _on_step(self) -> bool:
         self.ret += float(self.locals["rewards"][0])
@@ -64,11 +77,9 @@ class _ExpertCallback(BaseCallback):
             self.run.return_steps.append(int(self.model.num_timesteps))
             self.logger.record("expert/episode_return", self.ret)
             self.ret = 0.0
-        if self.model.num_timesteps - self.run.last_ckpt >= self.run.checkpoint_every:
-            self.run.save_checkpoint()
         recent = self.run.returns[-10:]
         self.bar.advance_to(self.model.num_timesteps, **({"return": f"{np.mean(recent):.0f}"} if recent else {}))
-        return not self.run.stop_requested
+        return not self.halted
 
     def close(self) -> None:
         self.bar.close()
@@ -83,7 +94,8 @@ class ExpertRun:
         self.steps, self.seed, self.checkpoint_every = int(steps), int(seed), int(checkpoint_every)
         env = make_env(env_id, **{k: v for k, v in env_kwargs.items() if k != "experts"})
         self.skill_name = skill_info(env).skill_names[self.skill]
-        self.env = SkillTaskWrapper(env, self.skill, label_in_obs=False)
+        # SB3's episode monitor inside, the record of the episode under way outside (a checkpoint keeps it)
+        self.env = EpisodeRecorder(Monitor(SkillTaskWrapper(env, self.skill, label_in_obs=False)))
         self.net_arch = list(net_arch)
         self.learner = SAC("MlpPolicy", self.env, seed=seed, device="cpu", verbose=0, learning_starts=learning_starts,
                            tensorboard_log=str(self.out / "tb"), policy_kwargs={"net_arch": self.net_arch})
@@ -91,6 +103,8 @@ class ExpertRun:
         self.return_steps: list[int] = []
         self.wall_time = 0.0
         self.last_ckpt = 0
+        self.episode_return = 0.0
+        """The episode under way's return so far, as of the last checkpoint (kept in it)."""
         self._t0: float | None = None
         self.init_from: str | None = None
         self.before: dict[str, Any] = _before_of({})
@@ -118,7 +132,7 @@ class ExpertRun:
         m = self.learner
         save_checkpoint(self.checkpoint_path if path is None else path, {
             "env_id": self.env_id, "skill": self.skill, **learner_state(m, replay=replay),
-            "log_ent_coef": self._log_ent_coef().detach().clone(), "wall_time": self.elapsed,
+            "episode_return": float(self.episode_return), "wall_time": self.elapsed,
             "returns": json.dumps([self.returns, self.return_steps]), "has_replay": bool(replay),
             "rng": global_rng_state(), "init_from": self.init_from or "",
             "before": json.dumps(self.before)}, kind=CHECKPOINT_KIND)
@@ -150,7 +164,9 @@ class ExpertRun:
         self.before = _before_of(ck)
         set_global_rng_state(ck["rng"])
         assert m.env is not None
-        restore_learner_state(m, ck, p, venv=m.env, seed=self.seed + int(ck["num_timesteps"]), parameters=False)
+        replayed = restore_learner_state(m, ck, p, venv=m.env, seed=self.seed + int(ck["num_timesteps"]),
+                                         parameters=False)
+        self.episode_return = float(ck.get("episode_return", 0.0)) if replayed else 0.0
         self.last_ckpt = m.num_timesteps
 
     def _load_networks(self, path: str | Path, ck: dict[str, Any], fix: str) -> None:
@@ -177,9 +193,10 @@ class ExpertRun:
         """Whether :meth:`learn` ended before ``steps`` because a stop was requested (see :attr:`stop_requested`)."""
         return self.stop_requested and self.learner.num_timesteps < self.steps
 
-    def learn(self, *, resume: bool = False, progress: bool = True) -> Path:
+    def learn(self, *, resume: bool = False, progress: bool = True, callback: BaseCallback | None = None) -> Path:
         """Train up to ``steps`` env steps (from the checkpoint with ``resume``); write the checkpoint and the
-        expert, also when a signal stopped it early (:attr:`stopped`)."""
+        expert, also when a signal stopped it early (:attr:`stopped`). ``callback``: an extra SB3 callback, run
+        after hirl's own."""
         self.out.mkdir(parents=True, exist_ok=True)
         if resume:
             if not self.checkpoint_path.exists():
@@ -190,13 +207,16 @@ class ExpertRun:
             self._t0 = time.time()
             try:
                 with stop_on_signal(self):
-                    self.learner.learn(total_timesteps=self.steps - self.learner.num_timesteps, callback=cb,
+                    self.learner.learn(total_timesteps=self.steps - self.learner.num_timesteps,
+                                       callback=cb if callback is None else [cb, callback],
                                        reset_num_timesteps=not resume, tb_log_name=self.skill_name)
             finally:
                 self.wall_time += time.time() - self._t0
                 self._t0 = None
                 cb.close()
-            self.save_checkpoint()
+            if not cb.halted:  # a stopped run wrote its checkpoint at the rollout boundary
+                self.episode_return = cb.ret
+                self.save_checkpoint()
         return self.save_expert()
 
     def save_expert(self, path: Path | None = None) -> Path:

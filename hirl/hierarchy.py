@@ -58,6 +58,7 @@ from hirl.config import ComposeConfig, parse_env_kwargs
 from hirl.config.compose import RUN_OPTIONS as COMPOSE_RUN_OPTIONS
 from hirl.config.rules import refuse_changed_settings
 from hirl.envs import make_env
+from hirl.envs.episode_record import EpisodeRecorder
 from hirl.errors import CheckpointError, HirlError, NonFiniteError
 from hirl.learner_state import learner_state, restore_learner_state
 from hirl.options.library import OptionLibrary, library_dir
@@ -128,7 +129,7 @@ class _Run:
             if kind == "hierarchical":
                 assert library is not None
                 env = OptionEnv(env, library, option_steps=cfg.option_steps)
-            return Monitor(env)
+            return EpisodeRecorder(Monitor(env))  # a checkpoint keeps the episode under way
 
         self.venv = DummyVecEnv([make_env] * cfg.n_envs)
         self.venv.seed(cfg.seed)
@@ -165,7 +166,7 @@ class _Run:
         self.env_steps, self.wall_time = int(ck["env_steps"]), float(ck["wall_time"])
         self.history = json.loads(ck["history"])
         set_global_rng_state(ck["rng"])
-        # fresh episodes, seeded from the checkpoint's env step (a high-level step is option_steps env steps)
+        # the episodes under way replayed; where they cannot be, fresh ones seeded from the checkpoint's env step
         restore_learner_state(self.learner, ck, p, venv=self.venv, seed=self.cfg.seed + self.env_steps)
 
     def warm_start_from_prior(self, episodes: int, steps: int = 500) -> dict[str, Any]:

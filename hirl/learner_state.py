@@ -3,8 +3,11 @@ one place for every hirl run that checkpoints a learner: discover, compose, expe
 
 SB3's own ``save``/``load`` and ``save_replay_buffer`` pickle their payload, which hirl never loads (a
 checkpoint is read with ``torch.load(weights_only=True)``); so the pieces a resume needs are taken here:
-the networks and optimizers (``get_parameters``), the step and update counters, and an off-policy learner's
-replay buffer. A resumed learner starts fresh episodes, seeded from the checkpoint's step.
+the networks and optimizers (``get_parameters``), SAC's entropy coefficient (not among them), the step and
+update counters, an off-policy learner's replay buffer, and the episodes under way: each env's record
+(:mod:`hirl.envs.episode_record`) and the observations the learner was about to act on. A resumed learner
+replays those episodes and goes on from the same observations, as the run left alone would have; where an env
+does not replay to them (or keeps no record), it starts fresh episodes, seeded from the checkpoint's step.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import torch
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
-from hirl.checkpoint import set_learner_parameters
+from hirl.checkpoint import global_rng_state, set_global_rng_state, set_learner_parameters
 from hirl.errors import CheckpointError
 
 REPLAY_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
@@ -32,19 +35,58 @@ def learner_state(learner: BaseAlgorithm, *, replay: bool = True) -> dict[str, A
         "n_updates": int(getattr(learner, "_n_updates", 0)),
         "episode_num": int(getattr(learner, "_episode_num", 0)),
     }
+    ent = getattr(learner, "log_ent_coef", None)
+    if isinstance(ent, torch.Tensor):
+        state["log_ent_coef"] = ent.detach().clone()
     rb = getattr(learner, "replay_buffer", None)
     if replay and rb is not None:
         size = rb.buffer_size if rb.full else rb.pos
         state["replay"] = {**{k: torch.from_numpy(getattr(rb, k)[:size].copy()) for k in REPLAY_FIELDS},
                            "pos": int(rb.pos), "full": bool(rb.full)}
+    episodes = _episodes_under_way(learner)
+    if episodes is not None:
+        state["episodes"] = episodes
     return state
 
 
+def _episodes_under_way(learner: BaseAlgorithm) -> dict[str, Any] | None:
+    venv, obs = learner.get_env(), learner._last_obs
+    if venv is None or not isinstance(obs, np.ndarray) or not venv.has_attr("episode_record"):
+        return None
+    records = venv.env_method("episode_record")
+    if any(r is None for r in records):
+        return None
+    starts = learner._last_episode_starts
+    return {"records": [{**r, "actions": torch.from_numpy(np.ascontiguousarray(r["actions"]))} for r in records],
+            "last_obs": torch.from_numpy(obs.copy()),
+            "episode_starts": torch.from_numpy(np.asarray(starts, dtype=bool).copy())}
+
+
+def replay_episodes(venv: VecEnv, episodes: dict[str, Any]) -> np.ndarray | None:
+    """Rebuild the episodes of a :func:`learner_state`'s ``episodes`` on ``venv`` (the global random states left
+    as they were); their observations where every env comes back to the one saved, else None."""
+    records, last = episodes["records"], episodes["last_obs"].numpy()
+    if len(records) != venv.num_envs or not venv.has_attr("replay"):
+        return None
+    saved = global_rng_state()  # an env may draw from them while it replays; the run's own draws come after
+    try:
+        for i, rec in enumerate(records):
+            obs = np.asarray(venv.env_method("replay", {**rec, "actions": rec["actions"].numpy()}, indices=[i])[0])
+            if not np.array_equal(obs.astype(last.dtype), last[i]):
+                return None
+    except (ValueError, KeyError):  # the env's layers are not those the record was made with
+        return None
+    finally:
+        set_global_rng_state(saved)
+    return last.copy()
+
+
 def restore_learner_state(learner: BaseAlgorithm, ck: dict[str, Any], path: str | os.PathLike[str], *,
-                          venv: VecEnv, seed: int, parameters: bool = True) -> None:
+                          venv: VecEnv, seed: int, parameters: bool = True) -> bool:
     """Put a :func:`learner_state` (the keys of checkpoint ``ck``, read from ``path``) back into ``learner``:
     the parameters (unless ``parameters=False``: the caller set them), the counters and the replay buffer;
-    then new episodes on ``venv``, seeded ``seed`` (callers pass their run's seed plus its step count).
+    then the episodes under way replayed on ``venv`` (True), or, where they cannot be, new episodes seeded
+    ``seed`` (False; callers pass their run's seed plus its step count).
     Reads the layout experts' checkpoints had before (replay position beside the buffer) too."""
     if parameters:
         set_learner_parameters(learner, ck["learner"], path)
@@ -62,6 +104,17 @@ def restore_learner_state(learner: BaseAlgorithm, ck: dict[str, Any], path: str 
             getattr(rb, key)[:n] = replay[key].numpy()
         pos, full = (replay["pos"], replay["full"]) if "pos" in replay else (ck["replay_pos"], ck["replay_full"])
         rb.pos, rb.full = int(pos), bool(full)
+    ent = getattr(learner, "log_ent_coef", None)
+    if isinstance(ent, torch.Tensor) and "log_ent_coef" in ck:
+        with torch.no_grad():
+            ent.copy_(ck["log_ent_coef"])
+    episodes = ck.get("episodes")
+    obs = replay_episodes(venv, episodes) if episodes is not None else None
+    if obs is not None and episodes is not None:
+        learner._last_obs = obs
+        learner._last_episode_starts = episodes["episode_starts"].numpy().copy()
+        return True
     venv.seed(seed)
     learner._last_obs = venv.reset()  # type: ignore[assignment]
     learner._last_episode_starts = np.ones(venv.num_envs, dtype=bool)
+    return False

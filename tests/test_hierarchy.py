@@ -181,6 +181,28 @@ def test_compose_resumes_from_its_checkpoint(pm_library, tmp_path):
     assert {"library", "out", "steps", "eval_episodes", "progress", "resume"} <= set(RUN_OPTIONS)
 
 
+def test_a_crashed_and_resumed_compose_is_the_run_left_alone(pm_library, tmp_path):
+    """The episodes under way at the checkpoint are replayed (hirl.envs.episode_record): the agent and its
+    history after the resume are those of the run that never stopped, bit for bit."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Crash(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.model.num_timesteps * 5 >= 1_300:  # past the checkpoint at 1,000 env steps
+                raise KeyboardInterrupt
+            return True
+
+    base = {"library": pm_library, "option_steps": 5, "n_steps": 32, "checkpoint_every": 1000, "eval_episodes": 0,
+            "progress": False, "flat_baseline": False, "steps": 2_000}
+    whole = compose(ComposeConfig(out=tmp_path / "a", **base))["hierarchical"]
+    with pytest.raises(KeyboardInterrupt):
+        compose(ComposeConfig(out=tmp_path / "b", **base), callback=Crash())
+    resumed = compose(ComposeConfig(out=tmp_path / "b", resume=True, **base))["hierarchical"]
+    torch.testing.assert_close(resumed.policy.state_dict(), whole.policy.state_dict(), rtol=0, atol=0)
+    assert {k: v for k, v in resumed.training.items() if k != "wall_time"} == \
+        {k: v for k, v in whole.training.items() if k != "wall_time"}
+
+
 def test_cli_compose_then_evaluate_with_video(pm_library, tmp_path, capsys):
     out = tmp_path / "c"
     assert main(["compose", str(pm_library), "--out", str(out), "--steps", "600", "--eval-episodes", "3",

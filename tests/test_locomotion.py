@@ -87,6 +87,30 @@ def test_expert_training_resumes_and_feeds_demos(tmp_path):
     assert demos[0]["skill_name"] == "backward" and len(demos[0]["actions"]) > 0
 
 
+def test_a_crashed_and_resumed_expert_training_is_the_run_left_alone(tmp_path):
+    """The checkpoint is written between two env steps with the episode under way recorded: after a resume
+    the networks, the entropy coefficient and the returns are those of the run that never stopped."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Crash(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.model.num_timesteps >= 330:  # past the checkpoint at 200
+                raise KeyboardInterrupt
+            return True
+
+    kw = {"env_id": "hirl/MultiWalker-v0", "env_kwargs": {}, "skill": 2, "seed": 0, "steps": 450,
+          "checkpoint_every": 200, "learning_starts": 100, "net_arch": (32, 32)}
+    whole = ExpertRun(out=tmp_path / "a", **kw)
+    whole.learn(progress=False)
+    with pytest.raises(KeyboardInterrupt):
+        ExpertRun(out=tmp_path / "b", **kw).learn(progress=False, callback=Crash())
+    resumed = ExpertRun(out=tmp_path / "b", **kw)
+    resumed.learn(resume=True, progress=False)
+    torch.testing.assert_close(resumed.learner.get_parameters(), whole.learner.get_parameters(), rtol=0, atol=0)
+    assert float(resumed.learner.log_ent_coef.detach()) == float(whole.learner.log_ent_coef.detach())
+    assert (resumed.returns, resumed.return_steps) == (whole.returns, whole.return_steps)
+
+
 def test_cli_experts_refuses_to_overwrite(tmp_path, capsys):
     from hirl.cli import main
 
@@ -250,7 +274,8 @@ def test_sigterm_stops_expert_training_with_a_checkpoint_that_resumes(tmp_path, 
     assert "stopped by a signal at" in err and "--resume" in err
     ck = load_checkpoint(out / "forward.ckpt", kind="hirl-expert-checkpoint")
     n = int(ck["num_timesteps"])
-    assert 100 < n < 1_000_000 and len(ck["replay"]["observations"]) == n - 1  # the stopping step is not stored
+    assert 100 < n < 1_000_000 and len(ck["replay"]["observations"]) == n  # written between two steps
+    assert f"stopped by a signal at {n} of" in err
     assert (out / "forward.pt").exists() and (ship / "forward.ckpt").exists()
     run = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=out, steps=n + 50)
     run.learn(resume=True, progress=False)

@@ -103,3 +103,42 @@ def test_a_resume_keeps_its_estep_labels_whatever_the_estep_gives_now(tmp_path, 
     np.testing.assert_array_equal(again.segment_labels, gan.segment_labels)
     with pytest.raises(AssertionError, match="ran on a resume"):  # a fresh run does run it
         IntentionGAN(config=default_config(tmp_path / "other", pm_demos, steps=512), demos=demos)
+
+
+def _stop_at(gan: IntentionGAN, step: int):
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StopAt(BaseCallback):  # as SIGTERM does: stop at the next rollout boundary, checkpoint written there
+        def _on_step(self) -> bool:
+            if self.model.num_timesteps >= step:
+                gan.stop_requested = True
+            return True
+
+    return StopAt()
+
+
+def _state(gan: IntentionGAN) -> dict:
+    return {"learner": gan.learner.get_parameters(), "d": gan.discriminator.state_dict(),
+            "post": gan.posterior.state_dict(), "history": gan.history.to_dict(), "updates": gan.updates}
+
+
+@pytest.mark.parametrize("kind", ["default", "sac"])
+def test_a_stopped_and_resumed_run_is_the_run_left_alone(tmp_path, pm_demos, pm_estep, kind):
+    """The episodes under way are replayed (hirl.envs.episode_record): every weight, optimizer state and
+    history entry after the resume is the uninterrupted run's, bit for bit."""
+    from discover_configs import default_config
+
+    demos = load_demos(pm_demos)
+
+    def config(d, **kw):
+        if kind == "sac":
+            return loop_config(d, pm_demos, generator="sac", steps=1200, **kw)
+        return default_config(pm_estep(d), pm_demos, steps=2048, **kw)
+
+    whole = IntentionGAN(config=config(tmp_path / "a"), demos=demos).learn()
+    part = IntentionGAN(config=config(tmp_path / "b"), demos=demos)
+    part.learn(callback=_stop_at(part, 700))
+    assert part.stopped and 700 <= part.stopped_at < (1200 if kind == "sac" else 2048)
+    resumed = IntentionGAN(config=config(tmp_path / "b", resume=True), demos=demos).learn(resume=True)
+    assert resumed.learner.num_timesteps == whole.learner.num_timesteps
+    torch.testing.assert_close(_state(resumed), _state(whole), rtol=0, atol=0, equal_nan=True)

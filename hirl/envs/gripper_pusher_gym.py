@@ -139,6 +139,19 @@ class GripperPusherEnv(gym.Env):
             "block": t.block,
         }
 
+    def get_rng_state(self) -> dict[str, Any]:
+        """The random state a reset draws from (gymnasium's stream, robosuite's, and whether robosuite's was
+        seeded from gymnasium's yet): what rebuilds an episode (hirl.envs.episode_record)."""
+        e = self.sim_env
+        return {"np_random": self.np_random.bit_generator.state, "sim": e.rng.bit_generator.state,
+                "seeded": self._seeded, "next_start": e.next_start}
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        e = self.sim_env
+        self.np_random.bit_generator.state = state["np_random"]
+        e.rng.bit_generator.state = state["sim"]
+        self._seeded, e.next_start = bool(state["seeded"]), state["next_start"]
+
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None

@@ -5,7 +5,7 @@ kept for the figures (scoring only), progress shown and atomic checkpoints writt
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -23,15 +23,21 @@ if TYPE_CHECKING:
 class GANCallback(BaseCallback):
     """Hooks D/posterior training, reward relabelling, monitoring, progress and checkpoints into SB3."""
 
-    def __init__(self, gan: IntentionGAN, *, progress: bool):
+    def __init__(self, gan: IntentionGAN, *, progress: bool, state: dict[str, Any] | None = None):
+        """``state``: a checkpoint's (:meth:`~hirl.options.run_checkpoint.RunCheckpoint.save_checkpoint`), whose
+        episodes under way the envs have replayed: their sums so far, and when D last trained."""
         super().__init__()
         self.gan = gan
         c = gan.config
         self.bar = StepBar(enabled=progress, desc=f"discover {c.generator} λ_I={c.lambda_i:g}",
                            position=c.progress_position)
         self.last_ckpt = 0
-        self.last_disc = 0
+        self.last_disc: int | None = None  # set at the first start (off-policy: D trains every disc_every steps)
         self.ep_returns: np.ndarray | None = None
+        if state is not None:
+            self.last_disc = int(state["last_disc"]) if int(state["last_disc"]) >= 0 else None
+            ep = state.get("ep_returns")
+            self.ep_returns = None if ep is None else ep.numpy().copy()
         self.off_prior: np.ndarray | None = None  # (n_steps, n_envs): rollout steps run outside g's choice
         self._on_policy = False
         self.halted = False
@@ -40,7 +46,8 @@ class GANCallback(BaseCallback):
     def _on_training_start(self) -> None:
         c = self.gan.config
         self.last_ckpt = self.model.num_timesteps
-        self.last_disc = self.model.num_timesteps
+        if self.last_disc is None:
+            self.last_disc = self.model.num_timesteps
         self.bar.open(c.steps, self.model.num_timesteps)
 
     def close_bar(self) -> None:
@@ -84,6 +91,7 @@ class GANCallback(BaseCallback):
                 raise NonFiniteError(f"non-finite observation from the env at env step {self.model.num_timesteps}")
             step = self.model.num_timesteps
             rb = self.model.replay_buffer  # type: ignore[attr-defined]
+            assert self.last_disc is not None  # set at the training start
             if step >= gan.settings.learning_starts and step - self.last_disc >= gan.settings.disc_every:
                 self.last_disc = step
                 hp = gan.settings

@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from hirl.config import DiscoverSettings
 from hirl.envs import make_env
+from hirl.envs.episode_record import EpisodeRecorder
 from hirl.envs.start_cache import use_start_cache
 from hirl.errors import HirlError
 from hirl.options.intention import IntentionSpace, IntentionWrapper
@@ -29,10 +30,11 @@ def intention_space_of(config: DiscoverSettings) -> IntentionSpace:
 def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: IntentionSpace, *,
                        start_cache: tuple[int, int] = (0, 0)) -> gym.Env:
     """A training env: the intention wrapper over the env, its start cache on (``(slots, seed)``, where the env
-    offers one; :mod:`hirl.envs.start_cache`)."""
+    offers one; :mod:`hirl.envs.start_cache`), its episode under way recorded for a checkpoint
+    (:mod:`hirl.envs.episode_record`)."""
     env = make_env(env_id, **env_kwargs)
     use_start_cache(env, *start_cache)
-    return IntentionWrapper(env, space)
+    return EpisodeRecorder(IntentionWrapper(env, space))
 
 
 def build_learner(config: DiscoverSettings, venv: VecEnv, tb_dir: str | None, obs_dim: int,

@@ -65,6 +65,7 @@ class RunCheckpoint:
     _segment_onehot: torch.Tensor | None
     _posterior_version: int
     _read_checkpoint: dict[str, Any] | None
+    _callback_state: dict[str, Any] | None
 
     @property
     def checkpoint_path(self) -> Path:
@@ -94,6 +95,10 @@ class RunCheckpoint:
                 "intention_wrappers": json.dumps(self.venv.env_method("get_rng_state")),
             },
         }
+        cb = self._callback
+        if cb is not None:  # its sums over the episodes under way, and when D last trained (off-policy)
+            ep = None if cb.ep_returns is None else torch.from_numpy(cb.ep_returns.copy())
+            payload["callback"] = {"last_disc": int(cb.last_disc if cb.last_disc is not None else -1), "ep_returns": ep}
         if self.segment_labels is not None:
             payload["segment_labels"] = torch.as_tensor(self.segment_labels)
             payload["segment_stats"] = json.dumps(self.segment_stats)
@@ -139,14 +144,7 @@ class RunCheckpoint:
         self.updates = int(ck["updates"])
         self.wall_time = float(ck["wall_time"])
         rng = ck["rng"]
-        set_global_rng_state(rng)
         self.rng.bit_generator.state = json.loads(rng["gan"])
-        # the counters, SAC's replay buffer; fresh episodes, deterministically seeded from the checkpoint's step
-        restore_learner_state(self.learner, ck, path, venv=self.venv,
-                              seed=self.settings.seed + int(ck["num_timesteps"]), parameters=False)
-        self._callback = None  # the episodes restart, so do the callback's per-episode sums
-        for i, st in enumerate(json.loads(rng["intention_wrappers"])):
-            self.venv.env_method("set_rng_state", st, indices=[i])
         self._structured = True
         if "segment_labels" in ck:
             labels = ck["segment_labels"].numpy()
@@ -162,3 +160,12 @@ class RunCheckpoint:
             self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, self.settings.posterior_hidden)
             self.prior.load_state_dict(ck["prior"])
             self._push_prior()
+        # the counters, SAC's replay buffer, the episodes under way replayed (g is in the envs by now); where an
+        # env cannot replay its episode, fresh episodes, deterministically seeded from the checkpoint's step
+        replayed = restore_learner_state(self.learner, ck, path, venv=self.venv,
+                                         seed=self.settings.seed + int(ck["num_timesteps"]), parameters=False)
+        self._callback = None
+        self._callback_state = ck.get("callback") if replayed else None  # else the episodes restart, and the sums
+        for i, st in enumerate(json.loads(rng["intention_wrappers"])):
+            self.venv.env_method("set_rng_state", st, indices=[i])
+        set_global_rng_state(rng)  # last: building g above draws its initial weights from torch's

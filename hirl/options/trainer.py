@@ -132,6 +132,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self.wall_time = 0.0
         self._learn_t0: float | None = None
         self._callback: GANCallback | None = None
+        self._callback_state: dict[str, Any] | None = None  # a checkpoint's, for the next callback made
         self._structured = False  # infer_structure done (once per run; a checkpoint holds its result)
         self.stop_requested = False
         """Set by SIGINT / SIGTERM during :meth:`learn` (or by the caller): stop at the next rollout boundary
@@ -255,7 +256,8 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         remaining = c.steps - done if steps is None else min(int(steps), c.steps - done)
         if remaining > 0:
             if self._callback is None:  # one per trainer: chunks share its per-episode sums
-                self._callback = GANCallback(self, progress=False)
+                self._callback = GANCallback(self, progress=False, state=self._callback_state)
+                self._callback_state = None
             cb = self._callback
             cb.bar.enabled = c.progress if progress is None else progress
             self.stop_requested = cb.halted = False  # a call after a stopped one trains on
