@@ -8,7 +8,7 @@ main job in :mod:`hirl.pipeline`); every user mistake ends here as one line on s
                    [--prior state|uniform] [--seed S] --out DIR [--config FILE] [--resume]
     hirl compose   LIBRARY --out DIR [--steps N] [--option-steps N] [--reward sparse|shaped] [--flat-baseline]
                    [--seed S] [--resume]
-    hirl evaluate  DIR [--episodes N] [--json] [--video FILE]   (an option library or a composed agent)
+    hirl evaluate  DIR [--episodes N] [--codes N] [--json] [--video FILE]   (an option library or a composed agent)
     hirl report    DIR [DIR ...] --out DIR
     hirl sweep     SWEEP_FILE --out DIR [--address RAY] [--resume]   (a grid of discover/compose trials on Ray Tune)
     hirl run       the main job (demos, discover with state-dependent intentions beside the paper's
