@@ -13,6 +13,7 @@ does not replay to them (or keeps no record), it starts fresh episodes, seeded f
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Any
 
 import numpy as np
@@ -71,11 +72,9 @@ def replay_episodes(venv: VecEnv, episodes: dict[str, Any]) -> np.ndarray | None
     saved = global_rng_state()  # an env may draw from them while it replays; the run's own draws come after
     try:
         for i, rec in enumerate(records):
-            obs = np.asarray(venv.env_method("replay", {**rec, "actions": rec["actions"].numpy()}, indices=[i])[0])
-            if not np.array_equal(obs.astype(last.dtype), last[i]):
+            obs = venv.env_method("replay", {**rec, "actions": rec["actions"].numpy()}, indices=[i])[0]
+            if obs is None or not np.array_equal(np.asarray(obs).astype(last.dtype), last[i]):
                 return None
-    except (ValueError, KeyError):  # the env's layers are not those the record was made with
-        return None
     finally:
         set_global_rng_state(saved)
     return last.copy()
@@ -114,6 +113,10 @@ def restore_learner_state(learner: BaseAlgorithm, ck: dict[str, Any], path: str 
         learner._last_obs = obs
         learner._last_episode_starts = episodes["episode_starts"].numpy().copy()
         return True
+    if episodes is not None:
+        warnings.warn(f"{path}: the envs did not replay the episodes under way to the observations saved (an env "
+                      "with random state it does not report: see hirl.envs.episode_record); they start fresh "
+                      "episodes, so the run goes on as another draw of itself", stacklevel=2)
     venv.seed(seed)
     learner._last_obs = venv.reset()  # type: ignore[assignment]
     learner._last_episode_starts = np.ones(venv.num_envs, dtype=bool)

@@ -61,3 +61,41 @@ def test_random_state_of_another_stack_is_refused():
     assert [s[0] for s in state] == ["IntentionWrapper", "PointMassEnv"]
     with pytest.raises(ValueError, match="layers"):
         set_rng_state(a.env.env, state)  # the bare env, without the intention wrapper
+    assert EpisodeRecorder(a.env.env).replay(a.episode_record()) is None
+
+
+def test_an_env_with_random_state_it_does_not_report_restarts_its_episodes_with_a_warning(tmp_path):
+    """A layer drawing from a stream of its own, not reported by ``get_rng_state``, replays elsewhere: the resume
+    sees it (the observations differ from those saved), says so, and starts fresh episodes."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from hirl.envs import make_env
+    from hirl.learner_state import learner_state, restore_learner_state
+
+    class HiddenNoise(gym.ObservationWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.noise = np.random.default_rng()  # unseeded, and not reported
+
+        def observation(self, obs):
+            return (obs + self.noise.normal(0, 1e-3, obs.shape)).astype(np.float32)
+
+    def run(wrap):
+        venv = DummyVecEnv([lambda: EpisodeRecorder(wrap(make_env("hirl/PointMass-v0")))] * 2)
+        venv.seed(0)
+        return PPO("MlpPolicy", venv, n_steps=32, batch_size=32, seed=0, device="cpu")
+
+    for wrap, replays in ((lambda e: e, True), (HiddenNoise, False)):
+        a = run(wrap)
+        a.learn(96)
+        state = learner_state(a)
+        assert state["episodes"]["records"][0]["actions"].shape[0] > 0
+        b = run(wrap)
+        if replays:
+            assert restore_learner_state(b, state, "ck", venv=b.get_env(), seed=7)
+            np.testing.assert_array_equal(b._last_obs, a._last_obs)
+        else:
+            with pytest.warns(UserWarning, match="ck: the envs did not replay"):
+                assert not restore_learner_state(b, state, "ck", venv=b.get_env(), seed=7)

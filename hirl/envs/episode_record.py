@@ -88,10 +88,14 @@ class EpisodeRecorder(gym.Wrapper):
         acts = np.stack(self._actions) if self._actions else np.zeros((0, *shape), np.float32)
         return {**self._start, "actions": acts}
 
-    def replay(self, record: dict[str, Any]) -> np.ndarray:
+    def replay(self, record: dict[str, Any]) -> np.ndarray | None:
         """Rebuild the episode of ``record`` (an :meth:`episode_record` of an env built the same way) and
-        return its last observation: the one the recording env was about to act on."""
-        set_rng_state(self.env, json.loads(record["rng"]))
+        return its last observation: the one the recording env was about to act on (None where the record
+        is of an env with other layers)."""
+        try:
+            set_rng_state(self.env, json.loads(record["rng"]))
+        except (ValueError, KeyError, TypeError):
+            return None
         call = json.loads(record["reset"])
         obs, _ = self.reset(seed=call["seed"], options=call["options"])
         for a in np.asarray(record["actions"]):
