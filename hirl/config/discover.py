@@ -33,11 +33,13 @@ class DiscoverSettings:
     """The method's hyper-parameters: what a discover run trains."""
 
     intentions: int = 2
-    """Number of categorical intentions K (ignored with --continuous). With --segment episodes (the default
-    with --prior state) the skills expected: the policy gets one intention per behaviour the E-step finds
-    (see --estep-clusters), which may be more or fewer."""
+    """Number of categorical intentions K. With --segment episodes (the default with --prior state) the skills
+    expected: the policy gets one intention per behaviour the E-step finds (see --estep-clusters), which may be
+    more or fewer. With --continuous it only sets the E-step's start under --segment episodes."""
     continuous: bool = False
-    """Use one continuous intention, uniform on [-1, 1], instead of K categories."""
+    """Use one continuous intention, uniform on [-1, 1], instead of K categories (the paper's: no labels of the
+    demos; with --segment episodes the BC term anchors each group the E-step finds on a code of its own, the
+    middles of equal parts of [-1, 1])."""
     lambda_i: float = 0.2
     """Weight of the latent intention cost log p(i|s,a); 0 is the plain GAIL baseline."""
     seed: int = 0
@@ -114,7 +116,9 @@ class DiscoverSettings:
     hidden labels read; categorical, lambda_I > 0). episodes = hard EM with one intention per demo episode
     (demos of one skill each); switches = hard EM with Viterbi segments inside each demo (demos that chain
     skills); gmm = a Gaussian mixture over the standardised (s, a) pairs; none = no labels (the warm start
-    fits a mixture over the intentions). Default: episodes with --prior state, none with --prior uniform."""
+    fits a mixture over the intentions). Default: episodes with --prior state, none with --prior uniform.
+    --continuous: none by default; episodes anchors the BC codes on the E-step's groups (no g: the intention
+    stays uniform)."""
     option_networks: OptionNets | None = None
     """ppo/trpo, categorical: separate = one actor network per intention (each option fitted on its own pairs
     only: what it does outside its region owes nothing to the others' data); shared = SB3's one MLP with the
@@ -173,8 +177,9 @@ class DiscoverSettings:
         need(self.prior in ("state", "uniform"), "prior", f"state or uniform, got {self.prior!r}")
         need(self.segment in (None, "episodes", "switches", "none", "gmm"), "segment",
              f"episodes, switches, none or gmm, got {self.segment!r}")
-        need(self.segment in (None, "none") or not self.continuous, "segment",
-             f"{self.segment} segments into K categories; use it without --continuous (or --segment none)")
+        need(self.segment in (None, "none", "episodes") or not self.continuous, "segment",
+             f"{self.segment} segments into K categories; with --continuous use --segment episodes (each group "
+             "anchored on a code of its own) or none")
         need(self.bc_codes in (None, "posterior", "policy", "segment"), "bc_codes",
              f"posterior, policy or segment, got {self.bc_codes!r}")
         need(self.bc_codes != "segment" or self.segment_mode not in ("none",), "bc_codes",
@@ -209,8 +214,10 @@ class DiscoverSettings:
     @property
     def segment_mode(self) -> str:
         """--segment as it applies: its default resolved, none where the run has no latent structure."""
-        if self.continuous or self.lambda_i <= 0:  # no latent structure beyond GAIL
+        if self.lambda_i <= 0:  # no latent structure beyond GAIL
             return "none"
+        if self.continuous:  # the paper's by default; episodes anchors the BC codes on the E-step's groups
+            return "episodes" if self.segment == "episodes" else "none"
         if self.segment is None:
             return "episodes" if self.prior == "state" else "none"
         return self.segment
@@ -232,7 +239,7 @@ class DiscoverSettings:
     @property
     def state_prior(self) -> bool:
         """Whether rollouts draw the intention from a learned g(i|s) (needs demo labels to fit g on)."""
-        return self.prior == "state" and self.segment_mode != "none"
+        return self.prior == "state" and self.segment_mode != "none" and not self.continuous
 
     def to_dict(self) -> dict[str, Any]:
         return settings_dict(self)

@@ -122,12 +122,12 @@ class BCTerm:
         return best
 
     def _segment_codes(self) -> torch.Tensor:
-        """One-hot codes of the demo pairs' labels from ``--segment`` (computed once)."""
+        """The codes of the demo pairs' labels from ``--segment`` (one-hot, or a continuous intention's anchor
+        per group: :meth:`~hirl.options.intention.IntentionSpace.label_codes`; computed once)."""
         if self._segment_onehot is None:
             if self.segment_labels is None:
                 raise HirlError("bc_codes 'segment' needs labels of the demos (--segment episodes, switches or gmm)")
-            self._segment_onehot = torch.nn.functional.one_hot(
-                torch.as_tensor(self.segment_labels), self.space.num_intentions).float()
+            self._segment_onehot = torch.as_tensor(self.space.label_codes(self.segment_labels))
         return self._segment_onehot
 
     def posterior_codes(self) -> torch.Tensor:

@@ -62,6 +62,17 @@ class IntentionSpace:
             raise ValueError(f"continuous intention must be {self.continuous_dim} values in [-1, 1], got {v}")
         return v
 
+    def label_codes(self, labels: np.ndarray) -> np.ndarray:
+        """The codes of a labelling of the demo pairs into groups 0..G-1 (the whole labelling: G is its largest
+        label plus one): one-hot for categorical intentions (G <= K); for a continuous one, G anchors evenly
+        inside [-1, 1], the middles of G equal parts (2 groups: -0.5 and 0.5), the same on every dimension."""
+        labels = np.asarray(labels, dtype=np.int64)
+        if self.categorical:
+            return np.eye(self.num_intentions, dtype=np.float32)[labels]
+        groups = int(labels.max()) + 1 if len(labels) else 1
+        anchors = (-1.0 + (2.0 * np.arange(groups) + 1.0) / groups).astype(np.float32)
+        return np.repeat(anchors[labels][:, None], self.continuous_dim, axis=1)
+
     def evaluation_points(self, per_dim: int = 11) -> list[np.ndarray]:
         """Intentions to evaluate: every category, or a grid over [-1, 1] (0.2 apart for 11)."""
         if self.categorical:

@@ -173,7 +173,7 @@ class DemoStructure:
     def pretrain_posterior(self, labels: np.ndarray) -> dict[str, float]:
         """Fit p(i|s,a) to a labelling of the expert pairs (``bc_steps`` Adam steps)."""
         c = self.config
-        code = torch.nn.functional.one_hot(torch.as_tensor(labels), self.space.num_intentions).float()
+        code = torch.as_tensor(self.space.label_codes(labels))
         stats: dict[str, float] = {}
         for _ in range(c.bc_steps):
             idx = torch.as_tensor(self.rng.integers(0, len(labels), size=min(c.batch_size, len(labels))))

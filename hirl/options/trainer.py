@@ -78,7 +78,8 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             ck = self._read_checkpoint  # a resume keeps the labels it trained with
             self.estep = (checkpoint_segmentation(ck) if ck is not None else None) or label_episodes(
                 hp, demos, self.out)
-            self.space = IntentionSpace(num_intentions=int(self.estep.labels.max()) + 1)
+            if self.space.categorical:  # a continuous intention anchors each group on a code of its own
+                self.space = IntentionSpace(num_intentions=int(self.estep.labels.max()) + 1)
 
         probe = make_env(self.env_id, **self.env_kwargs)
         demos.check_env(probe)

@@ -91,15 +91,15 @@ def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.nda
                n_codes: int = 8, labels: np.ndarray | None = None) -> list[float]:
     """Fit the policy's actor to the expert pairs; returns the loss curve (one value per 50 steps).
 
-    ``labels`` (categorical spaces): clone each pair into intention ``labels[n]`` (from :func:`gmm_segments`)
-    instead of the mixture / plain BC objective.
+    ``labels``: clone each pair into the code of its label (``space.label_codes``: a category, or a continuous
+    intention's anchor for its group) instead of the mixture / plain BC objective.
     """
     log_prob = policy_log_prob(policy)
     codes = _codes(space, n_codes)
     obs_t, act_t = torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(act, dtype=torch.float32)
     onehot = None
     if labels is not None:
-        onehot = torch.nn.functional.one_hot(torch.as_tensor(labels), space.num_intentions).float()
+        onehot = torch.as_tensor(space.label_codes(labels))
     curve: list[float] = []
     policy.set_training_mode(True)
     for step in range(steps):
