@@ -185,10 +185,15 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     gan = IntentionGAN(config=cfg, demos=demos, env_id=env_id, env_kwargs=kw)  # a refused resume stops here
     (cfg.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     if gan.estep is not None:
-        k = gan.space.num_intentions
         merged = groups_text(gan.estep.merged)
+        if gan.space.categorical:
+            k = gan.space.num_intentions
+            what = f"the policy has {k} intention{'s' if k != 1 else ''} (--intentions {cfg.intentions})"
+        else:
+            anchors = sorted({float(a) for a in gan.space.label_codes(gan.estep.labels)[:, 0]})
+            what = f"the BC term anchors its {len(anchors)} groups at the codes {', '.join(f'{a:g}' for a in anchors)}"
         _say(f"E-step: {cfg.estep_k} intentions over the demo episodes" + (f", merged {merged}" if merged else "")
-             + f": the policy has {k} intention{'s' if k != 1 else ''} (--intentions {cfg.intentions})")
+             + f": {what}")
     gan.learn(resume=cfg.resume)
     if gan.stopped:
         raise Interrupted(f"discover {cfg.out}: stopped by a signal, checkpoint {gan.checkpoint_path} written at env "

@@ -41,3 +41,11 @@ def test_intention_wrapper_draws_per_episode_and_can_be_fixed():
     obs, _ = env.reset(options={"intention": 1})
     assert obs[-2:].tolist() == [0, 1]
     assert env.observation_space.contains(obs)
+
+
+def test_label_codes_are_one_hot_or_a_continuous_anchor_per_group():
+    labels = np.array([0, 2, 1, 2])
+    np.testing.assert_array_equal(IntentionSpace(num_intentions=3).label_codes(labels), np.eye(3)[labels])
+    cont = IntentionSpace(num_intentions=0, continuous_dim=2)
+    np.testing.assert_allclose(cont.label_codes(labels)[:, 0], [-2 / 3, 2 / 3, 0.0, 2 / 3], atol=1e-7)
+    assert cont.label_codes(labels).shape == (4, 2) and cont.label_codes(np.array([1, 0]))[:, 1].tolist() == [0.5, -0.5]
