@@ -51,7 +51,9 @@ def _label(lib: OptionLibrary) -> str:
 
 
 def _codes(lib: OptionLibrary) -> list[np.ndarray]:
-    return lib.intention.evaluation_points(per_dim=6 if not lib.intention.categorical else 11)
+    """Every category, or 5 codes of a continuous intention (-1, -0.5, 0, 0.5, 1: the BC term's, which hold
+    the anchors of 2 groups)."""
+    return lib.intention.evaluation_points(per_dim=5 if not lib.intention.categorical else 11)
 
 
 def _code_color(lib: OptionLibrary, i: int, code: np.ndarray):
@@ -110,7 +112,8 @@ def final_positions(libs: list[OptionLibrary], path: Path, *, scenes: int = 3, e
             if row == 0:
                 ax.set_title(_label(lib), fontsize=9)
         axes[0, col].legend(fontsize=6, loc="lower left", ncol=2)
-    fig.suptitle("final effector position per intention (crosses: targets)", fontsize=10)
+    sep = "\n" if len(libs) == 1 else " "  # one column is too narrow for the title on one line
+    fig.suptitle(f"final effector position per intention{sep}(crosses: targets)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
