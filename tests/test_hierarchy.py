@@ -188,12 +188,12 @@ def test_a_crashed_and_resumed_compose_is_the_run_left_alone(pm_library, tmp_pat
 
     class Crash(BaseCallback):
         def _on_step(self) -> bool:
-            if self.model.num_timesteps * 5 >= 1_300:  # past the checkpoint at 1,000 env steps
+            if self.model.num_timesteps * 5 >= 900:  # past the checkpoint at 500 env steps
                 raise KeyboardInterrupt
             return True
 
-    base = {"library": pm_library, "option_steps": 5, "n_steps": 32, "checkpoint_every": 1000, "eval_episodes": 0,
-            "progress": False, "flat_baseline": False, "steps": 2_000}
+    base = {"library": pm_library, "option_steps": 5, "n_steps": 32, "checkpoint_every": 500, "eval_episodes": 0,
+            "progress": False, "flat_baseline": False, "steps": 1_200}
     whole = compose(ComposeConfig(out=tmp_path / "a", **base))["hierarchical"]
     with pytest.raises(KeyboardInterrupt):
         compose(ComposeConfig(out=tmp_path / "b", **base), callback=Crash())

@@ -132,13 +132,13 @@ def test_a_stopped_and_resumed_run_is_the_run_left_alone(tmp_path, pm_demos, pm_
 
     def config(d, **kw):
         if kind == "sac":
-            return loop_config(d, pm_demos, generator="sac", steps=1200, **kw)
-        return default_config(pm_estep(d), pm_demos, steps=2048, **kw)
+            return loop_config(d, pm_demos, generator="sac", steps=800, **kw)
+        return default_config(pm_estep(d), pm_demos, steps=1536, **kw)
 
     whole = IntentionGAN(config=config(tmp_path / "a"), demos=demos).learn()
     part = IntentionGAN(config=config(tmp_path / "b"), demos=demos)
-    part.learn(callback=_stop_at(part, 700))
-    assert part.stopped and 700 <= part.stopped_at < (1200 if kind == "sac" else 2048)
+    part.learn(callback=_stop_at(part, 500))  # mid-episode (the point mass's are 30 steps) and past SAC's start
+    assert part.stopped and 500 <= part.stopped_at < (800 if kind == "sac" else 1536)
     resumed = IntentionGAN(config=config(tmp_path / "b", resume=True), demos=demos).learn(resume=True)
     assert resumed.learner.num_timesteps == whole.learner.num_timesteps
     torch.testing.assert_close(_state(resumed), _state(whole), rtol=0, atol=0, equal_nan=True)
