@@ -114,9 +114,10 @@ def restore_learner_state(learner: BaseAlgorithm, ck: dict[str, Any], path: str 
         learner._last_episode_starts = episodes["episode_starts"].numpy().copy()
         return True
     if episodes is not None:
-        warnings.warn(f"{path}: the envs did not replay the episodes under way to the observations saved (an env "
-                      "with random state it does not report: see hirl.envs.episode_record); they start fresh "
-                      "episodes, so the run goes on as another draw of itself", stacklevel=2)
+        warnings.warn(f"{path}: the envs did not replay the episodes under way to the observations saved (a run "
+                      "that stopped mid-rollout, as compose does at its env-step budget, or an env with random "
+                      "state it does not report: see hirl.envs.episode_record); they start fresh episodes, so the "
+                      "run goes on as another draw of itself", stacklevel=2)
     venv.seed(seed)
     learner._last_obs = venv.reset()  # type: ignore[assignment]
     learner._last_episode_starts = np.ones(venv.num_envs, dtype=bool)
