@@ -16,6 +16,7 @@ saw (an env with hidden random state) is reported by the caller, which then star
 
 from __future__ import annotations
 
+import copy
 import json
 from typing import Any
 
@@ -67,12 +68,9 @@ class EpisodeRecorder(gym.Wrapper):
         self._actions: list[np.ndarray] = []
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        try:
-            call = json.dumps({"seed": seed, "options": options})
-            start: dict[str, Any] | None = {"rng": json.dumps(rng_state(self.env)), "reset": call}
-        except (TypeError, ValueError):  # options that JSON cannot hold: this episode cannot be replayed
-            start = None
-        self._start, self._actions = start, []
+        # kept as objects: only a checkpoint's record (episode_record) turns them into JSON
+        self._start = {"rng": rng_state(self.env), "reset": {"seed": seed, "options": copy.deepcopy(options)}}
+        self._actions = []
         return self.env.reset(seed=seed, options=options)
 
     def step(self, action):
@@ -84,9 +82,13 @@ class EpisodeRecorder(gym.Wrapper):
         the first reset, or where its reset options were not JSON-able)."""
         if self._start is None:
             return None
+        try:
+            start = {"rng": json.dumps(self._start["rng"]), "reset": json.dumps(self._start["reset"])}
+        except (TypeError, ValueError):  # reset options that JSON cannot hold: this episode cannot be replayed
+            return None
         shape = self.action_space.shape or ()
         acts = np.stack(self._actions) if self._actions else np.zeros((0, *shape), np.float32)
-        return {**self._start, "actions": acts}
+        return {**start, "actions": acts}
 
     def replay(self, record: dict[str, Any]) -> np.ndarray | None:
         """Rebuild the episode of ``record`` (an :meth:`episode_record` of an env built the same way) and

@@ -166,6 +166,7 @@ class RunCheckpoint:
                                          seed=self.settings.seed + int(ck["num_timesteps"]), parameters=False)
         self._callback = None
         self._callback_state = ck.get("callback") if replayed else None  # else the episodes restart, and the sums
-        for i, st in enumerate(json.loads(rng["intention_wrappers"])):
-            self.venv.env_method("set_rng_state", st, indices=[i])
+        if not replayed:  # a replay brought the intention wrappers' streams to their saved states already
+            for i, st in enumerate(json.loads(rng["intention_wrappers"])):
+                self.venv.env_method("set_rng_state", st, indices=[i])
         set_global_rng_state(rng)  # last: building g above draws its initial weights from torch's
