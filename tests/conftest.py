@@ -136,3 +136,9 @@ def reacher_demos(demo_file_factory):
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The ``heavy`` tests first (a stable sort, so the rest keep their order): xdist hands the next test to
+    whichever worker is free, so a minute-long test collected last leaves the other worker idle meanwhile."""
+    items.sort(key=lambda item: item.get_closest_marker("heavy") is None)

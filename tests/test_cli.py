@@ -92,6 +92,7 @@ def test_help_explains_options():
         assert opt in r.stdout
 
 
+@pytest.mark.heavy
 def test_sigkill_then_resume(tmp_path, kill_after_checkpoint, pm_demos, pm_estep):
     """A discover run killed with SIGKILL resumes from its last checkpoint and finishes (the E-step's labels
     from the pytest run's cache)."""
@@ -110,6 +111,7 @@ def test_sigkill_then_resume(tmp_path, kill_after_checkpoint, pm_demos, pm_estep
     assert (out / "library" / "library.json").exists()
 
 
+@pytest.mark.heavy
 def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path, sigterm_once_learning, pm_demos, pm_estep):
     """SIGTERM stops a discover run at the next rollout boundary with its checkpoint written there (not the
     last periodic one, which never came: --checkpoint-every is beyond the run), exits 130 naming --resume,
@@ -151,6 +153,7 @@ def test_the_readme_python_snippet_runs(tmp_path, monkeypatch, capsys):
     assert "coverage" in capsys.readouterr().out
 
 
+@pytest.mark.heavy
 def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path, sigterm_once_learning):
     """`hirl run` trains its two discovery runs as two `hirl discover` processes: a SIGTERM to it reaches both,
     each writes its checkpoint and stops, the job exits 130 naming --resume, and `hirl run --resume` finishes

@@ -39,6 +39,7 @@ def _run(demos, tmp_path, lam):
 
 
 @pytest.mark.timeout(1800)  # a hang guard only: over 10 min on a slow 2-core machine beside two trainings
+@pytest.mark.heavy
 def test_intention_cost_separates_the_modes(demos, tmp_path):
     m_info, gan_info = _run(demos, tmp_path, 0.2)
     assert m_info["coverage"] == 2, m_info["success_matrix"]
@@ -50,6 +51,7 @@ def test_intention_cost_separates_the_modes(demos, tmp_path):
 
 
 @pytest.mark.timeout(1800)
+@pytest.mark.heavy
 def test_gail_collapses_with_the_same_code_and_budget(demos, tmp_path):
     m_gail, gan_gail = _run(demos, tmp_path, 0.0)
     assert m_gail["coverage"] < 2, m_gail["success_matrix"]
@@ -76,6 +78,7 @@ def _run_staged(demos, tmp_path, prior):
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.heavy
 def test_state_dependent_intentions_split_skills_the_state_decides(staged_demos, tmp_path):
     """Point mass whose two skills start apart (home -> goal 0, goal 0 -> goal 1), as the gripper-pusher's
     grasp and push do. The E-step on the demo episodes and g(i|s) split them into two options, each of which
@@ -93,6 +96,7 @@ def test_state_dependent_intentions_split_skills_the_state_decides(staged_demos,
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.heavy
 def test_the_papers_uniform_intention_does_not_label_skills_the_state_decides(staged_demos, tmp_path):
     """The same demos, seed and budget with the paper's uniform per-episode intention: the posterior does not
     label the demos by skill."""
@@ -106,6 +110,7 @@ def three_goal_demos(demo_file_factory):
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.heavy
 def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
     """A guard beyond the two-skill cases: the point mass with 3 goals, 90 unlabelled demos, every setting at
     its default, 60k env steps. Measured: segmentation NMI 1.00 and 3 intentions (the E-step over 6 merged in
@@ -150,6 +155,7 @@ def test_more_intentions_than_skills_find_the_number_of_skills(pm_demos, tmp_pat
 
 
 @pytest.mark.timeout(900)
+@pytest.mark.heavy
 def test_a_continuous_intention_anchored_on_the_estep_groups_reaches_each_goal_at_its_anchor(pm_demos, tmp_path):
     """--continuous --segment episodes: the E-step's two groups are cloned at the codes -0.5 and 0.5, and at
     20k env steps each of those codes reaches its own goal (measured at seed 0; at 30k 1.00 / 1.00 at the

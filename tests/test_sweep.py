@@ -119,6 +119,7 @@ def _rows(out):
 
 
 @pytest.mark.xdist_group("ray")
+@pytest.mark.heavy
 def test_a_sweep_scores_as_its_trials_run_one_by_one_and_a_killed_one_resumes(tmp_path, pm_demos):
     """On a local Ray: a trial's scores are those of the same run made alone; a trial whose demos are of another
     env fails and is reported while the others finish (exit code 1). A resume that adds a trial runs that one
