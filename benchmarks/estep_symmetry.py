@@ -5,7 +5,7 @@ For each demo file (and K = the number of skills it holds) it prints the NMI aga
 
 - ``kmeans``: the first of hirl's two default starts (k-means over the episodes' mean standardised (s, a);
   the other is over the means of their thirds), then hard EM;
-- ``random r``: hard EM from a random episode labelling (seeds 1..R), with its fresh-fit log-likelihood,
+- ``random r``: hard EM from a random episode labelling (seeds 1..R), with its held-out log-likelihood per pair,
   so you can see whether the likelihood would have picked the skill split;
 - ``no episodes``: hard EM where every pair is its own unit (the demo structure thrown away: the paper's
   shuffled pairs), from k-means over the pairs.
@@ -54,13 +54,13 @@ def main() -> None:
         start = es.kmeans_labels()
         labels, it = es.refine(start)
         print(f"  kmeans       start NMI {nmi(d.labels, start):.3f} -> EM NMI {nmi(d.labels, labels):.3f} "
-              f"({it} iterations), fresh-fit log-lik {es.score(labels):.0f}  [{time.time() - t:.0f} s]")
+              f"({it} iterations), held-out log-lik per pair {es.score(labels):.4f}  [{time.time() - t:.0f} s]")
         for r in range(1, (3 if args.restarts is None else args.restarts) + 1):
             torch.manual_seed(r)
             es_r = EStep(d.obs, d.actions, d.episode, k, seed=r)
             lab, it = es_r.refine(es_r.random_labels())
-            print(f"  random {r}     EM NMI {nmi(d.labels, lab):.3f} ({it} iterations), fresh-fit log-lik "
-                  f"{es_r.score(lab):.0f}")
+            print(f"  random {r}     EM NMI {nmi(d.labels, lab):.3f} ({it} iterations), held-out log-lik per pair "
+                  f"{es_r.score(lab):.4f}")
         torch.manual_seed(0)
         pairs = EStep(d.obs, d.actions, np.arange(len(d)), k, seed=0, max_iterations=5)
         lab, it = pairs.refine(pairs.kmeans_labels())

@@ -40,3 +40,19 @@ def test_reacher_separates_with_the_intention_cost(tmp_path, n, steps, seed):
 def test_reacher2_gail_baseline_collapses(tmp_path):
     m = _discover_and_score(tmp_path, 2, 1_000_000, 0, lambda_i=0.0)
     assert m["coverage"] < 2 and m["generation_nmi"] < 0.2, m["success_matrix"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_the_estep_picks_the_pure_start_on_reacher5(tmp_path):
+    """Reacher-5 (500 demos, seed 0), the E-step at its default (10 clusters, seed 2): of the two k-means starts,
+    hard EM from the whole-episode one mixes targets 1 and 2 (purity 0.95) and from the thirds one stays pure;
+    the held-out score picks the thirds one. The in-sample score picked the mixed one here (NMI 0.86)."""
+    import numpy as np
+
+    from hirl.options.segmentation import infer_intentions
+
+    d = load_demos(_demos(tmp_path, 5))
+    seg = infer_intentions(d.obs, d.actions, d.episode, 10, seed=2, merge_threshold=1.0)
+    purity = sum(np.bincount(d.labels[seg.labels == j]).max() for j in np.unique(seg.labels)) / len(seg.labels)
+    assert purity >= 0.99, (purity, seg.merged)

@@ -14,8 +14,9 @@ demo file still says which pairs follow each other within one demo, and that is 
   episode's standardised (s, a) pairs, and the means of its three thirds side by side (its beginning,
   middle and end: two skills that share their way out but end apart, like Reacher-5's target 1 and target 2
   reached the same way round, have close means and distinct ends). Each start, and any restarts from random
-  episode labellings, is refined and scored by the log-likelihood of fresh fits, and the best labelling wins
-  on its own terms.
+  episode labellings, is refined and scored on held-out episodes: each intention's policy is fitted afresh
+  on half of its episodes and scores the other half's actions; the best mean log-likelihood per pair wins.
+  In-sample the scores of a pure and a mixed labelling differ by less than the fits' own noise.
   Then, with ``merge_threshold`` > 0, intentions that are one skill split in two are merged: each
   intention's policy is fitted once on half of its episodes, two intentions are close when either one's
   policy explains the other's held-out episodes as well as the other's own (less than ``merge_threshold``
@@ -64,12 +65,13 @@ class Segmentation:
     labels: np.ndarray
     """(N,) intention of each pair (in the demo set's order)."""
     log_likelihood: float
-    """Total log-likelihood of the demo actions under the per-intention BC fits of the chosen labelling."""
+    """The chosen labelling's score: the mean log-likelihood per held-out demo pair (:meth:`EStep.score`), or
+    its Viterbi objective (segments with switches)."""
     iterations: int
     """Hard-EM iterations of the chosen restart."""
     restart_scores: list[float] = field(default_factory=list)
-    """The score of every start, the best kept: fresh-fit log-likelihood (one intention per episode, the first
-    the k-means start) or the Viterbi objective (segments with switches, the first the equal parts)."""
+    """The score of every start, the best kept: held-out log-likelihood per pair (one intention per episode, the
+    k-means starts first) or the Viterbi objective (segments with switches, the first the equal parts)."""
     merged: list[list[int]] = field(default_factory=list)
     """The groups of intentions merged after the E-step (each into its first), e.g. [[0, 3], [1, 2, 5]]."""
 
@@ -326,15 +328,31 @@ class EStep:
                 labels[s:e] = j
         return labels
 
+    def held_half(self, labels: np.ndarray) -> np.ndarray:
+        """(N,) True on every other episode of each intention (its 2nd, 4th, ...): the episodes held out."""
+        held = np.zeros(len(labels), bool)
+        seen: dict[int, int] = {}
+        for s, e in self.bounds:
+            j = int(labels[s])
+            held[s:e] = seen.get(j, 0) % 2 == 1
+            seen[j] = seen.get(j, 0) + 1
+        return held
+
     def score(self, labels: np.ndarray) -> float:
-        """Log-likelihood of the demo actions under fresh BC fits of ``labels`` (equal budget for every
-        labelling, so restarts compare fairly)."""
+        """Mean log-likelihood per held-out pair: each intention's policy fitted afresh on one half of its
+        episodes (:meth:`held_half`) and scored on the other half, with the same budget for every labelling.
+        In-sample, a policy fits two skills' episodes nearly as well as one skill's (it learns each episode's
+        way from its first states), so a labelling that mixes two skills in one intention loses a few nats in
+        ~100,000 and the fits' own noise decides; on episodes it was not fitted on, the mixed policy cannot
+        tell which skill an episode's first states lead to (Reacher-5, seed 2: 0.04 nats per pair against
+        0.00-0.01 between fits)."""
+        held = self.held_half(labels)
         models = self._new_models()
         opt = self._optimizer(models)
         for _ in range(3):
-            self.fit(models, opt, labels)
-        ll = self.pair_log_likelihood(models)
-        return float(ll[np.arange(len(labels)), labels].sum())
+            self._fit_many(models, opt, [np.flatnonzero(~held & (labels == j)) for j in range(len(models))])
+        ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
+        return float(ll[held].mean() if held.any() else ll.mean())  # one episode per intention: in-sample
 
     def run(self) -> Segmentation:
         torch.manual_seed(self.seed)
@@ -377,12 +395,8 @@ class EStep:
         """Merge the intentions that are interchangeable on each other's held-out episodes (module docstring);
         the labels and the groups merged."""
         labels = labels.copy()
-        held = np.zeros(len(labels), bool)  # every other episode of each intention is held out
-        seen: dict[int, int] = {}
-        for s, e in self.bounds:
-            j = int(labels[s])
-            held[s:e] = seen.get(j, 0) % 2 == 1
-            seen[j] = seen.get(j, 0) + 1
+        held = self.held_half(labels)
+        seen = np.bincount([labels[s] for s, _ in self.bounds]).tolist()  # episodes per intention
         # an intention is scored on its held-out half where each half has MERGE_MIN_HALF episodes (a policy fitted
         # on one episode explains its own twin's poorly: the point mass's 40 demos at K = 8 kept three groups);
         # with no intention that large, where it has any episode held out
