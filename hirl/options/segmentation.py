@@ -338,19 +338,25 @@ class EStep:
             seen[j] = seen.get(j, 0) + 1
         return held
 
+    def fit_kept_halves(self, labels: np.ndarray, held: np.ndarray, ids: Sequence[int]) -> _OptionBCs:
+        """Fresh policies, one per intention of ``ids``, each fitted (3 x ``fit_steps`` Adam steps, the same
+        budget for every labelling) on its pairs outside ``held``."""
+        models = self._new_models(len(ids))
+        opt = self._optimizer(models)
+        for _ in range(3):
+            self._fit_many(models, opt, [np.flatnonzero(~held & (labels == j)) for j in ids])
+        return models
+
     def score(self, labels: np.ndarray) -> float:
         """Mean log-likelihood per held-out pair: each intention's policy fitted afresh on one half of its
         episodes (:meth:`held_half`) and scored on the other half, with the same budget for every labelling.
         In-sample, a policy fits two skills' episodes nearly as well as one skill's (it learns each episode's
         way from its first states), so a labelling that mixes two skills in one intention loses a few nats in
         ~100,000 and the fits' own noise decides; on episodes it was not fitted on, the mixed policy cannot
-        tell which skill an episode's first states lead to (Reacher-5, seed 2: 0.04 nats per pair against
-        0.00-0.01 between fits)."""
+        tell which skill an episode's first states lead to (Reacher-5, seed 2: 0.05 nats per pair against
+        0.01-0.02 between fits)."""
         held = self.held_half(labels)
-        models = self._new_models()
-        opt = self._optimizer(models)
-        for _ in range(3):
-            self._fit_many(models, opt, [np.flatnonzero(~held & (labels == j)) for j in range(len(models))])
+        models = self.fit_kept_halves(labels, held, range(self.k))
         ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
         return float(ll[held].mean() if held.any() else ll.mean())  # one episode per intention: in-sample
 
@@ -404,10 +410,7 @@ class EStep:
         scored = [j for j in ids if seen[j] >= 2 * MERGE_MIN_HALF] or [j for j in ids if seen[j] >= 2]
         if not scored:  # no intention has two episodes to hold one out: nothing to compare
             return labels, []
-        ms = self._new_models(len(scored))
-        opt = self._optimizer(ms)
-        for _ in range(3):  # each on its intention's other half, score()'s budget
-            self._fit_many(ms, opt, [np.flatnonzero(~held & (labels == j)) for j in scored])
+        ms = self.fit_kept_halves(labels, held, scored)
         row = {j: r for r, j in enumerate(scored)}
         extra: dict[int, list[int]] = {j: [] for j in scored}
         with torch.no_grad():
