@@ -360,14 +360,17 @@ def format_table(m: dict[str, Any]) -> str:
     skills = m["skills"]
     head = "intention".ljust(12) + "".join(s[:10].rjust(11) for s in skills)
     lines += ["success rate per intention x skill:", head]
+    def name(code: list[float]) -> str:  # a category's index, or a continuous code (0.05 apart at --codes 41)
+        return str(int(np.argmax(code))) if len(code) > 1 else f"{code[0]:+.2f}"
+
     for code, row in zip(m["intentions"], m["success_matrix"], strict=True):
-        name = str(int(np.argmax(code))) if len(code) > 1 else f"{code[0]:+.1f}"
-        lines.append(name.ljust(12) + "".join(f"{v:11.2f}" for v in row))
+        lines.append(name(code).ljust(12) + "".join(f"{v:11.2f}" for v in row))
     lines.append("")
     lines.append("skill".ljust(12) + "matched".rjust(9) + "success".rjust(9) + "norm.ret".rjust(10))
     for k, s in enumerate(skills):
         mi = m["matched_intention"][k]
-        lines.append(s[:12].ljust(12) + str(mi).rjust(9) + f"{m['per_skill_success'][k]:9.2f}"
+        lines.append(s[:12].ljust(12) + (name(m["intentions"][mi]) if mi is not None else "-").rjust(9)
+                     + f"{m['per_skill_success'][k]:9.2f}"
                      + f"{m['normalized_return'][k]:10.2f}")
     if "per_skill_success_by_prior" in m:
         lines.append("success per skill when g(i|s_0) picks among the intentions that do it: "

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -220,11 +221,17 @@ def library_figures(libs: list[OptionLibrary], out: Path, *, episodes: int = 10,
     finally:
         for pool in set(pools.values()):  # (libraries on one env spec share theirs)
             pool.close()
-    from hirl.switching import full_task_kwargs
+    from hirl.switching import full_task_kwargs, matched_intentions
 
     if full_task_kwargs(libs[0]) is not None and libs[0].metrics:
-        figs.append(("Manual switch, " + " then ".join(libs[0].skill_names) + " (paper Fig. 6); video: switch.gif",
-                     time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
+        title = "Manual switch, " + " then ".join(libs[0].skill_names) + " (paper Fig. 6); video: switch.gif"
+        try:
+            matched_intentions(libs[0])
+        except ValueError as exc:  # a skill no intention does: there is no switch to show
+            print(f"report: no manual-switch figure: {exc}", file=sys.stderr)
+            figs.append((title, None))
+        else:
+            figs.append((title, time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
     return figs
 
 
@@ -286,10 +293,17 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
         # the composition scored the manual switch on its own episodes already: that one, else score it here
         composed = Path(compose) / "summary.json" if compose is not None else None
         done = json.loads(composed.read_text()).get("manual_switch", {}) if composed and composed.exists() else {}
-        switch = done if "manual_switch_success" in done else manual_switch(
-            libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
+        if "manual_switch_success" in done or "skipped" in done:
+            switch = done
+        else:
+            try:
+                switch = manual_switch(libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
+            except ValueError as exc:  # a skill no intention does: there is no switch to score
+                switch = {"skipped": str(exc)}
     lines = ["# hirl report", ""]
-    if switch is not None:
+    if switch is not None and "skipped" in switch:
+        lines += [f"Manual switch on the full task: not scored ({switch['skipped']}).", ""]
+    elif switch is not None:
         lines += [f"Manual switch on the full task ({switch['manual_switch_task']}): success "
                   f"{switch['manual_switch_success']:.2f} over {switch['manual_switch_episodes']} episodes "
                   f"(seeds {switch['manual_switch_seed']}..), intentions {switch['manual_switch_plan']}, "

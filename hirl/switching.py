@@ -26,9 +26,13 @@ def matched_intentions(library: OptionLibrary) -> list[int]:
     """Intention matched to each skill, from the library's stored metrics (``hirl evaluate`` writes them)."""
     m = library.metrics or {}
     got = m.get("matched_intention")
-    if not got or any(g is None for g in got):
+    if not got:
         raise ValueError(f"option library {library.path}: no intention matched to every skill in its metrics; "
                          "run `hirl evaluate` on it first")
+    if any(g is None for g in got):
+        missed = [name for name, g in zip(library.skill_names, got, strict=False) if g is None]
+        raise ValueError(f"option library {library.path}: no intention does {', '.join(missed)} "
+                         "(see the warnings of `hirl discover`)")
     return [int(g) for g in got]
 
 

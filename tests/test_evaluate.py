@@ -117,3 +117,19 @@ def test_a_continuous_library_is_scored_on_the_grid_of_codes_asked_for(tmp_path,
     assert sorted(grids[3]) == [-1.0, 0.0, 1.0] and sorted(grids[5]) == [-1.0, -0.5, 0.0, 0.5, 1.0]
     for c in (-1.0, 0.0, 1.0):
         assert grids[3][c] == grids[5][c]
+
+
+def test_the_table_names_continuous_codes_as_finely_as_they_are_scored():
+    """``hirl evaluate --codes 41`` scores codes 0.05 apart: each row, and each skill's matched intention, is
+    named by its own code (at one decimal -0.95, -0.9 and -0.85 would print alike)."""
+    from hirl.evaluate import format_table
+
+    codes = [[round(-1 + 0.05 * j, 2)] for j in range(41)]
+    m = {"env_id": "e", "env_kwargs": {}, "generator": "ppo", "lambda_i": 0.2, "episodes": 2, "seed": 0,
+         "skills": ["a", "b"], "intentions": codes, "success_matrix": [[0.0, 0.0]] * 41,
+         "matched_intention": [1, None], "per_skill_success": [0.5, 0.0], "normalized_return": [0.5, 0.0],
+         "coverage": 1, "num_skills": 2, "min_normalized_return": 0.0, "generation_nmi": 0.0, "behaviour_nmi": 0.0}
+    lines = format_table(m).splitlines()
+    names = [ln.split()[0] for ln in lines[4:45]]
+    assert len(set(names)) == 41 and names[1] == "-0.95" and names[20] == "+0.00"
+    assert lines[47].split()[:2] == ["a", "-0.95"] and lines[48].split()[:2] == ["b", "-"]

@@ -309,6 +309,25 @@ def test_a_flat_baseline_started_before_the_options_is_the_one_compose_trains(pm
     assert sums[0]["manual_switch"] == sums[1]["manual_switch"] and "manual_switch_success" in sums[1]["manual_switch"]
 
 
+def test_a_library_with_a_skill_no_intention_does_gets_its_report_without_the_manual_switch(pm_library, tmp_path,
+                                                                                           capsys):
+    """A split that missed a skill (a weak run's library: a skill matched to no intention) still gets its
+    report and figures; the manual switch, which needs an intention per skill, is neither drawn nor scored,
+    and the report says why."""
+    import shutil
+
+    from hirl.report import write_report
+
+    copy = tmp_path / "lib"
+    shutil.copytree(pm_library, copy)
+    lib = OptionLibrary.load(copy)
+    lib.save_metrics({**lib.metrics, "matched_intention": [lib.metrics["matched_intention"][0], None]})
+    report = write_report([copy], tmp_path / "r", episodes=2).read_text()
+    assert "Manual switch on the full task: not scored (" in report and "no intention does goal1" in report
+    assert (tmp_path / "r" / "final_positions.png").exists() and not (tmp_path / "r" / "time_lapse.png").exists()
+    assert "no manual-switch figure" in capsys.readouterr().err
+
+
 def test_report_figures_drawn_in_a_process_are_the_ones_drawn_in_the_report(pm_library, tmp_path):
     """hirl run draws the report's figures of the options in a process while the composition trains: the same
     figures and report as drawn by write_report itself."""

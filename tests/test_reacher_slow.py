@@ -44,15 +44,18 @@ def test_reacher2_gail_baseline_collapses(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
-def test_the_estep_picks_the_pure_start_on_reacher5(tmp_path):
-    """Reacher-5 (500 demos, seed 0), the E-step at its default (10 clusters, seed 2): of the two k-means starts,
-    hard EM from the whole-episode one mixes targets 1 and 2 (purity 0.95) and from the thirds one stays pure;
-    the held-out score picks the thirds one. The in-sample score picked the mixed one here (NMI 0.86)."""
+@pytest.mark.parametrize(("targets", "seed"), [(5, 2), (6, 0)])
+def test_the_estep_picks_a_pure_start_on_reacher(tmp_path, targets, seed):
+    """Reacher-5 and -6 (100 demos per target, seed 0), the E-step at its default (2N clusters): on Reacher-5
+    seed 2 hard EM from the whole-episode start mixes targets 1 and 2 (purity 0.95) and from the thirds start
+    stays pure, and the held-out score picks the thirds one (the in-sample score picked the mixed one: NMI
+    0.86); on Reacher-6 seed 0 hard EM from either of those mixes neighbouring targets (0.94) and from the
+    travel start stays pure (0.99), and the held-out score picks it."""
     import numpy as np
 
     from hirl.options.segmentation import infer_intentions
 
-    d = load_demos(_demos(tmp_path, 5))
-    seg = infer_intentions(d.obs, d.actions, d.episode, 10, seed=2, merge_threshold=1.0)
+    d = load_demos(_demos(tmp_path, targets))
+    seg = infer_intentions(d.obs, d.actions, d.episode, 2 * targets, seed=seed, merge_threshold=1.0)
     purity = sum(np.bincount(d.labels[seg.labels == j]).max() for j in np.unique(seg.labels)) / len(seg.labels)
     assert purity >= 0.99, (purity, seg.merged)

@@ -15,6 +15,7 @@ from hirl.evaluate import boundary_error
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.prior import IntentionPrior
 from hirl.options.segmentation import (
+    STARTS,
     EStep,
     LinearOptions,
     _OptionBC,
@@ -55,7 +56,8 @@ def test_viterbi_pays_for_switches():
 @pytest.mark.parametrize("which", ["staged", "alike"])
 def test_estep_finds_the_skills_without_their_labels(which, request):
     d = request.getfixturevalue(which)
-    seg = infer_intentions(d.obs, d.actions, d.episode, 2, seed=0, fit_steps=150, restarts=1)
+    cheap = dict(seed=0, fit_steps=150, restarts=1, starts=("whole",))  # the subject is what is read, not the start
+    seg = infer_intentions(d.obs, d.actions, d.episode, 2, **cheap)
     assert nmi(d.labels, seg.labels) > 0.95
     # one intention per demo episode
     for s, e in episode_bounds(d.episode):
@@ -63,7 +65,7 @@ def test_estep_finds_the_skills_without_their_labels(which, request):
     # the hidden labels are never read: permuted or deleted, the result is the same
     for labels in (np.random.default_rng(0).permutation(d.labels), np.full_like(d.labels, -1)):
         other = dataclasses.replace(d, labels=labels)
-        again = infer_intentions(other.obs, other.actions, other.episode, 2, seed=0, fit_steps=150, restarts=1)
+        again = infer_intentions(other.obs, other.actions, other.episode, 2, **cheap)
         np.testing.assert_array_equal(again.labels, seg.labels)
 
 
@@ -72,12 +74,13 @@ def test_more_intentions_than_skills_merge_to_the_skills(alike):
     (each intention's policy explains its twin's held-out episodes as well as the twin's own); without the
     merge (threshold 0), all four intentions stay in use."""
     d = alike
-    seg = infer_intentions(d.obs, d.actions, d.episode, 4, seed=0, fit_steps=150, merge_threshold=1.0)
+    cheap = dict(seed=0, fit_steps=150, starts=("whole",))  # the subject is the merge, not the start
+    seg = infer_intentions(d.obs, d.actions, d.episode, 4, merge_threshold=1.0, **cheap)
     used = np.unique(seg.labels)
     assert len(used) == 2 and nmi(d.labels, seg.labels) > 0.95
     assert {g[0] for g in seg.merged} <= set(used.tolist())  # each group merged into its first
     assert {i for g in seg.merged for i in g} | set(used.tolist()) == {0, 1, 2, 3}
-    plain = infer_intentions(d.obs, d.actions, d.episode, 4, seed=0, fit_steps=150)
+    plain = infer_intentions(d.obs, d.actions, d.episode, 4, **cheap)
     assert len(np.unique(plain.labels)) == 4 and plain.merged == []
 
 
@@ -101,11 +104,32 @@ def _mirrored_episodes(n: int = 40, length: int = 30) -> tuple[np.ndarray, np.nd
 def test_the_kmeans_start_over_thirds_tells_apart_skills_with_the_same_mean():
     obs, act, ep, lab = _mirrored_episodes()
     es = EStep(obs, act, ep, 2, seed=0)
-    assert nmi(lab, es.kmeans_labels(1)) < 0.2  # the whole-episode means are alike: k-means splits the noise
-    assert nmi(lab, es.kmeans_labels(3)) == 1.0
-    assert es.summary_parts == (1, 3)  # the default: both starts
-    with pytest.raises(ValueError, match="summary_parts"):
-        EStep(obs, act, ep, 2, summary_parts=(0,))
+    assert nmi(lab, es.kmeans_labels("whole")) < 0.2  # the whole-episode means are alike: k-means splits the noise
+    assert nmi(lab, es.kmeans_labels("thirds")) == 1.0
+    assert es.starts == STARTS == ("whole", "thirds", "travel")  # the default: every start
+    with pytest.raises(ValueError, match="starts must be one or more of whole, thirds, travel"):
+        EStep(obs, act, ep, 2, starts=("halves",))
+    with pytest.raises(ValueError, match="start must be one of"):
+        es.kmeans_labels("halves")
+
+
+def test_the_kmeans_start_over_the_travel_tells_apart_skills_that_start_anywhere():
+    """Two skills that go opposite ways (x rises or falls by 3) from starts spread wider than that (x0 ~ N(0, 5)),
+    with the same actions: the means of the whole episode and of its thirds are ruled by where it starts, the
+    last third minus the first by where it goes."""
+    rng = np.random.default_rng(0)
+    obs, act, ep, lab = [], [], [], []
+    t = np.arange(30) / 30
+    for i in range(40):
+        sign = 1.0 if i % 2 == 0 else -1.0
+        obs.append(np.stack([rng.normal(0, 5) + sign * 3 * t, t], 1))
+        act.append(np.cos(2 * np.pi * t)[:, None])
+        ep.append(np.full(30, i))
+        lab.append(np.full(30, int(sign < 0)))
+    obs, act, ep, lab = map(np.concatenate, (obs, act, ep, lab))
+    es = EStep(obs, act, ep, 2, seed=0)
+    assert nmi(lab, es.kmeans_labels("whole")) < 0.3 and nmi(lab, es.kmeans_labels("thirds")) < 0.3
+    assert nmi(lab, es.kmeans_labels("travel")) == 1.0
 
 
 def test_each_start_is_scored_and_one_that_loses_changes_nothing_that_follows(monkeypatch):
@@ -113,9 +137,9 @@ def test_each_start_is_scored_and_one_that_loses_changes_nothing_that_follows(mo
     result and the random state the merge goes on from are those of the first start alone."""
     obs, act, ep, _ = _mirrored_episodes()
     kw = dict(seed=0, fit_steps=60, merge_threshold=1.0)
-    alone = EStep(obs, act, ep, 4, summary_parts=(1,), **kw)
+    alone = EStep(obs, act, ep, 4, starts=("whole",), **kw)
     seg_alone = alone.run()
-    both = EStep(obs, act, ep, 4, **kw)
+    every = EStep(obs, act, ep, 4, **kw)
     real_score = EStep.score
     calls: list[float] = []
 
@@ -124,15 +148,15 @@ def test_each_start_is_scored_and_one_that_loses_changes_nothing_that_follows(mo
         return calls[-1] - 1e6 * (len(calls) - 1)  # every later start scores lower
 
     monkeypatch.setattr(EStep, "score", first_wins)
-    seg_both = both.run()
-    assert len(seg_both.restart_scores) == 2 and len(calls) == 2
-    np.testing.assert_array_equal(seg_both.labels, seg_alone.labels)
-    assert seg_both.merged == seg_alone.merged
-    assert both.rng.bit_generator.state == alone.rng.bit_generator.state
-    order = iter([0.0, 1.0])  # the second start scored higher: its labelling is kept
+    seg_every = every.run()
+    assert len(seg_every.restart_scores) == 3 and len(calls) == 3
+    np.testing.assert_array_equal(seg_every.labels, seg_alone.labels)
+    assert seg_every.merged == seg_alone.merged
+    assert every.rng.bit_generator.state == alone.rng.bit_generator.state
+    order = iter([0.0, 1.0, 0.5])  # the second start scored highest: its labelling is kept
     monkeypatch.setattr(EStep, "score", lambda self, labels: next(order))
     seg = EStep(obs, act, ep, 2, seed=0, fit_steps=60).run()
-    assert seg.restart_scores == [0.0, 1.0] and seg.log_likelihood == 1.0
+    assert seg.restart_scores == [0.0, 1.0, 0.5] and seg.log_likelihood == 1.0
 
 
 def test_merging_joins_groups_only_where_every_pair_across_them_is_close():

@@ -10,10 +10,12 @@ demo file still says which pairs follow each other within one demo, and that is 
   (its own network: the options compete for the episodes) is fitted to the pairs of its episodes, and every
   episode moves to the intention whose policy gives its actions the highest log-likelihood, until no episode
   moves. Hard EM keeps the groups it starts from where one policy can fit two skills (their episodes apart
-  in state after the first steps), so the start matters. There are two k-means starts: the mean of the
-  episode's standardised (s, a) pairs, and the means of its three thirds side by side (its beginning,
-  middle and end: two skills that share their way out but end apart, like Reacher-5's target 1 and target 2
-  reached the same way round, have close means and distinct ends). Each start, and any restarts from random
+  in state after the first steps), so the start matters. There are three k-means starts: the mean of the
+  episode's standardised (s, a) pairs; the means of its three thirds side by side (its beginning, middle and
+  end: two skills that share their way out but end apart, like Reacher-5's target 1 and target 2 reached
+  the same way round, have close means and distinct ends); and its travel, the mean of its last third minus
+  the mean of its first (where it goes from where it began: on Reacher-6, seed 0, neighbouring targets mix
+  in hard EM from either of the other two starts and stay apart from this one). Each start, and any restarts from random
   episode labellings, is refined and scored on held-out episodes: each intention's policy is fitted afresh
   on half of its episodes and scores the other half's actions; the best mean log-likelihood per pair wins.
   In-sample the scores of a pure and a mixed labelling differ by less than the fits' own noise.
@@ -217,8 +219,10 @@ either of them and any other group (module docstring)."""
 MERGE_MIN_HALF = 2
 """Episodes each half of an intention needs for the merge to score it (module docstring)."""
 
-SUMMARY_PARTS = (1, 3)
-"""The E-step's k-means starts: each episode summarised by the means of this many equal parts of it."""
+STARTS = ("whole", "thirds", "travel")
+"""The E-step's k-means starts, each a summary of an episode's standardised (s, a) pairs: ``whole`` their mean,
+``thirds`` the means of its three thirds side by side, ``travel`` the mean of its last third minus the mean
+of its first (where it goes from where it began)."""
 
 
 class EStep:
@@ -227,13 +231,13 @@ class EStep:
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
                  restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float = MERGE_APART,
-                 summary_parts: Sequence[int] = SUMMARY_PARTS):
+                 starts: Sequence[str] = STARTS):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
-        if not summary_parts or min(summary_parts) < 1:
-            raise ValueError(f"summary_parts must be one or more part counts >= 1, got {summary_parts}")
+        if not starts or set(starts) - set(STARTS):
+            raise ValueError(f"starts must be one or more of {', '.join(STARTS)}, got {list(starts)}")
         self.k, self.seed = int(k), int(seed)
-        self.summary_parts = tuple(int(p) for p in summary_parts)
+        self.starts = tuple(starts)
         self.hidden, self.fit_steps, self.batch = int(hidden), int(fit_steps), int(batch)
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.merge_threshold = float(merge_threshold)
@@ -247,14 +251,20 @@ class EStep:
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
     # -- initial labellings --------------------------------------------------------------------------------------
-    def kmeans_labels(self, parts: int = 1) -> np.ndarray:
-        """k-means (10 starts) over a summary of each episode: the mean standardised (s, a) of each of ``parts``
-        consecutive equal parts of it, side by side (an episode shorter than ``parts`` repeats its pairs)."""
+    def kmeans_labels(self, start: str = "whole") -> np.ndarray:
+        """k-means (10 starts) over a summary of each episode (``STARTS``; an episode shorter than three pairs
+        repeats its pairs in its thirds)."""
         from sklearn.cluster import KMeans
 
+        if start not in STARTS:
+            raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
+
         def summary(s: int, e: int) -> np.ndarray:
-            cuts = np.linspace(s, e, parts + 1).round().astype(int)
-            return np.concatenate([self.z[a: max(b, a + 1)].mean(0) for a, b in itertools.pairwise(cuts)])
+            if start == "whole":
+                return self.z[s:e].mean(0)
+            cuts = np.linspace(s, e, 4).round().astype(int)
+            thirds = [self.z[a: max(b, a + 1)].mean(0) for a, b in itertools.pairwise(cuts)]
+            return np.concatenate(thirds) if start == "thirds" else thirds[2] - thirds[0]
 
         feats = np.stack([summary(s, e) for s, e in self.bounds])
         n_clusters = min(self.k, len(self.bounds))
@@ -362,8 +372,8 @@ class EStep:
 
     def run(self) -> Segmentation:
         torch.manual_seed(self.seed)
-        starts = [self.kmeans_labels(p) for p in self.summary_parts] + [self.random_labels()
-                                                                         for _ in range(self.restarts)]
+        starts = [self.kmeans_labels(name) for name in self.starts] + [self.random_labels()
+                                                                            for _ in range(self.restarts)]
         best: tuple[float, np.ndarray, int, Any, torch.Tensor] | None = None
         scores: list[float] = []
         for init in starts:

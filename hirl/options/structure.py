@@ -23,7 +23,7 @@ from hirl.options.segmentation import (
     MERGE_APART,
     MERGE_MIN_HALF,
     MERGE_SURE,
-    SUMMARY_PARTS,
+    STARTS,
     Segmentation,
     groups_of_text,
 )
@@ -34,7 +34,7 @@ ESTEP_FILE = "estep.npz"
 
 MERGE_RULE = (f"complete linkage over intentions of {2 * MERGE_MIN_HALF} or more episodes; over {MERGE_SURE} "
               f"of the threshold, joins at most {MERGE_APART} of the cheapest pair to any other group")
-"""Part of the E-step cache's key, with the k-means starts (``SUMMARY_PARTS``) and ``START_PICK``: labels merged
+"""Part of the E-step cache's key, with the k-means starts (``STARTS``) and ``START_PICK``: labels merged
 by an earlier rule (each merged group refitted and scored as one policy), from other starts or picked among them
 another way are not read back by a new run. A resume takes its labels from its checkpoint, whatever the rule
 (:func:`checkpoint_segmentation`)."""
@@ -63,7 +63,7 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
 
     key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "seed": settings.seed,
                       "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE,
-                      "starts": list(SUMMARY_PARTS), "pick": START_PICK})
+                      "starts": list(STARTS), "pick": START_PICK})
     path = out / ESTEP_FILE if out is not None else None
     if path is not None and path.exists():
         with np.load(path) as f:
