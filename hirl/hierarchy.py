@@ -333,12 +333,19 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: A
                          "wall_time": agent.training["wall_time"]}
     if cfg.eval_episodes:
         if "manual_switch" not in summary:
-            summary["manual_switch"] = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw,
-                                                             progress=cfg.progress)
+            summary["manual_switch"] = _manual_switch(lib, cfg, kw)
         if lib.prior is not None and "learned_switch" not in summary:
             summary["learned_switch"] = _learned_switch(lib, cfg, kw)
     atomic_write_bytes(out / "summary.json", json.dumps(summary, indent=1).encode())
     return agents
+
+
+def _manual_switch(lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) -> dict[str, Any]:
+    """The paper's manual switch scored on the composition's task and seeds (ends on success), or why not."""
+    from hirl.switching import manual_switch_or_why_not
+
+    return manual_switch_or_why_not(lib, episodes=cfg.eval_episodes, seed=10_000, env_kwargs=kw,
+                                    progress=cfg.progress)
 
 
 def _learned_switch(lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) -> dict[str, Any]:
@@ -374,7 +381,7 @@ def _flat_in_own_process(cfg: ComposeConfig) -> None:
     lib, env_id, kw = load_library_for(cfg)
     _train_kind(cfg, "flat", lib, env_id, kw, position=1)
     if cfg.eval_episodes:
-        switch = manual_switch_on_task(lib, episodes=cfg.eval_episodes, env_kwargs=kw, progress=cfg.progress)
+        switch = _manual_switch(lib, cfg, kw)
         atomic_write_bytes(cfg.out / _SWITCH_FILE, json.dumps(switch).encode())
 
 
@@ -392,17 +399,6 @@ def _flat_before_options(cfg: ComposeConfig, env_id: str, kw: dict[str, Any]) ->
     _train_kind(cfg, "flat", None, env_id, kw, position=2)
 
 
-def manual_switch_on_task(lib: OptionLibrary, *, episodes: int, env_kwargs: dict[str, Any],
-                          seed: int = 10_000, progress: bool = False) -> dict[str, Any]:
-    """The paper's manual switch scored on the composition's task and seeds (ends on success), or why not."""
-    from hirl.switching import manual_switch
-
-    try:
-        return manual_switch(lib, episodes=episodes, seed=seed, env_kwargs=env_kwargs, progress=progress)
-    except ValueError as exc:  # no matched intentions: the library was not scored
-        return {"skipped": str(exc)}
-
-
 __all__ = ["AGENT_KIND", "CHECKPOINT_KIND", "FORMAT_VERSION", "Agent", "OptionEnv", "TaskReward", "compose",
            "compose_task_kwargs", "evaluate_agent", "format_agent_table", "full_task_env", "load_library_for",
-           "manual_switch_on_task", "start_flat_baseline", "task_kwargs"]
+           "start_flat_baseline", "task_kwargs"]

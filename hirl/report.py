@@ -286,20 +286,15 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
     libs = _load_libraries(library_dirs)
     figs = _figures_of(figures, out) if figures is not None else library_figures(libs, out, episodes=episodes,
                                                                                  seed=seed)
-    from hirl.switching import full_task_kwargs, manual_switch
+    from hirl.switching import full_task_kwargs, manual_switch_or_why_not
 
     switch: dict[str, Any] | None = None
     if full_task_kwargs(libs[0]) is not None and libs[0].metrics:
         # the composition scored the manual switch on its own episodes already: that one, else score it here
         composed = Path(compose) / "summary.json" if compose is not None else None
         done = json.loads(composed.read_text()).get("manual_switch", {}) if composed and composed.exists() else {}
-        if "manual_switch_success" in done or "skipped" in done:
-            switch = done
-        else:
-            try:
-                switch = manual_switch(libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
-            except ValueError as exc:  # a skill no intention does: there is no switch to score
-                switch = {"skipped": str(exc)}
+        switch = done if "manual_switch_success" in done or "skipped" in done else manual_switch_or_why_not(
+            libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
     lines = ["# hirl report", ""]
     if switch is not None and "skipped" in switch:
         lines += [f"Manual switch on the full task: not scored ({switch['skipped']}).", ""]

@@ -87,6 +87,15 @@ def _chain_on_task(library: OptionLibrary, first: Any, switch: Any, *, episodes:
             "trace_episode_0": trace}
 
 
+def manual_switch_or_why_not(library: OptionLibrary, **kwargs: Any) -> dict[str, Any]:
+    """:func:`manual_switch` with ``kwargs``, or ``{"skipped": why}`` where the library has no switch to score (a
+    skill no intention does, a library not scored yet, an env with no chained full task)."""
+    try:
+        return manual_switch(library, **kwargs)
+    except ValueError as exc:
+        return {"skipped": str(exc)}
+
+
 def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30_000, deterministic: bool = True,
                   order: tuple[int, ...] = (0, 1), env_kwargs: dict[str, Any] | None = None,
                   progress: bool = False) -> dict[str, Any]:
