@@ -155,8 +155,32 @@ def test_each_start_is_scored_and_one_that_loses_changes_nothing_that_follows(mo
     assert every.rng.bit_generator.state == alone.rng.bit_generator.state
     order = iter([0.0, 1.0, 0.5])  # the second start scored highest: its labelling is kept
     monkeypatch.setattr(EStep, "score", lambda self, labels: next(order))
-    seg = EStep(obs, act, ep, 2, seed=0, fit_steps=60).run()
-    assert seg.restart_scores == [0.0, 1.0, 0.5] and seg.log_likelihood == 1.0
+    seg = EStep(obs, act, ep, 2, seed=0, fit_steps=60, restarts=1).run()  # (at K = 2 the travel start groups
+    assert seg.restart_scores == [0.0, 1.0, 1.0, 0.5] and seg.log_likelihood == 1.0  # as the thirds one does)
+
+
+def test_a_start_that_groups_the_episodes_as_an_earlier_one_is_refined_once(monkeypatch):
+    """Four episodes at K = 4: every k-means start puts each episode in its own group, so the E-step refines
+    and scores that partition once and repeats its score for the other two starts. Where the starts differ,
+    each is refined."""
+    obs, act, ep, _ = _mirrored_episodes(n=4)
+    e = EStep(obs, act, ep, 4, seed=0, fit_steps=20)
+    assert e.partition(np.repeat([3, 1, 3, 0], 30)) == e.partition(np.repeat([0, 2, 0, 1], 30)) == (0, 1, 0, 2)
+    assert e.partition(np.repeat([0, 1, 1, 2], 30)) != (0, 1, 0, 2)
+    real_refine = EStep.refine
+    refined: list[tuple[int, ...]] = []
+
+    def counted(self, labels):
+        refined.append(self.partition(labels))
+        return real_refine(self, labels)
+
+    monkeypatch.setattr(EStep, "refine", counted)
+    seg = e.run()
+    assert refined == [(0, 1, 2, 3)] and len(set(seg.restart_scores)) == 1 and len(seg.restart_scores) == 3
+    refined.clear()
+    obs, act, ep, _ = _mirrored_episodes(n=12)
+    EStep(obs, act, ep, 2, seed=0, fit_steps=20, starts=("whole", "thirds")).run()
+    assert len(refined) == 2 and refined[0] != refined[1]  # the mirrored skills: the whole start mixes them
 
 
 def test_merging_joins_groups_only_where_every_pair_across_them_is_close():

@@ -17,8 +17,10 @@ demo file still says which pairs follow each other within one demo, and that is 
   the mean of its first (where it goes from where it began: on Reacher-6, seed 0, neighbouring targets mix
   in hard EM from either of the other two starts and stay apart from this one). Each start, and any restarts from random
   episode labellings, is refined and scored on held-out episodes: each intention's policy is fitted afresh
-  on half of its episodes and scores the other half's actions; the best mean log-likelihood per pair wins.
-  In-sample the scores of a pure and a mixed labelling differ by less than the fits' own noise.
+  on half of its episodes and scores the other half's actions; the best mean log-likelihood per pair wins
+  (a start that groups the episodes as an earlier one did is refined once: on a few episodes, each its own
+  group, the three starts coincide). In-sample the scores of a pure and a mixed labelling differ by less
+  than the fits' own noise.
   Then, with ``merge_threshold`` > 0, intentions that are one skill split in two are merged: each
   intention's policy is fitted once on half of its episodes, two intentions are close when either one's
   policy explains the other's held-out episodes as well as the other's own (less than ``merge_threshold``
@@ -73,7 +75,8 @@ class Segmentation:
     """Hard-EM iterations of the chosen restart."""
     restart_scores: list[float] = field(default_factory=list)
     """The score of every start, the best kept: held-out log-likelihood per pair (one intention per episode, the
-    k-means starts first) or the Viterbi objective (segments with switches, the first the equal parts)."""
+    k-means starts first; a start that groups the episodes as an earlier one did is not refined again and
+    repeats its score) or the Viterbi objective (segments with switches, the first the equal parts)."""
     merged: list[list[int]] = field(default_factory=list)
     """The groups of intentions merged after the E-step (each into its first), e.g. [[0, 3], [1, 2, 5]]."""
 
@@ -271,6 +274,13 @@ class EStep:
         unit_labels = KMeans(n_clusters, n_init=10, random_state=self.seed).fit_predict(feats)
         return self._spread(unit_labels)
 
+    def partition(self, labels: np.ndarray) -> tuple[int, ...]:
+        """The split of the episodes that ``labels`` make, whatever the intentions' numbers: each episode's
+        intention renumbered in order of first use (two labellings give the same tuple iff they group the
+        episodes alike)."""
+        order: dict[int, int] = {}
+        return tuple(order.setdefault(int(labels[s]), len(order)) for s, _ in self.bounds)
+
     def random_labels(self) -> np.ndarray:
         return self._spread(self.rng.integers(0, self.k, size=len(self.bounds)))
 
@@ -376,9 +386,14 @@ class EStep:
                                                                             for _ in range(self.restarts)]
         best: tuple[float, np.ndarray, int, Any, torch.Tensor] | None = None
         scores: list[float] = []
+        done: dict[tuple[int, ...], float] = {}  # each partition of the episodes started from, and its score
         for init in starts:
+            part = self.partition(init)
+            if part in done:  # a start that splits the episodes as an earlier one did is refined once
+                scores.append(done[part])
+                continue
             labels, iters = self.refine(init)
-            sc = self.score(labels)
+            sc = done[part] = self.score(labels)
             scores.append(sc)
             if best is None or sc > best[0]:  # with the random states it left: the merge goes on from them
                 best = (sc, labels, iters, self.rng.bit_generator.state, torch.get_rng_state())

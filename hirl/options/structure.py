@@ -38,7 +38,7 @@ MERGE_RULE = (f"complete linkage over intentions of {2 * MERGE_MIN_HALF} or more
 by an earlier rule (each merged group refitted and scored as one policy), from other starts or picked among them
 another way are not read back by a new run. A resume takes its labels from its checkpoint, whatever the rule
 (:func:`checkpoint_segmentation`)."""
-START_PICK = "held-out log-likelihood per pair"
+START_PICK = "held-out log-likelihood per pair, each distinct partition refined once"
 """How the E-step picks among its starts (:meth:`hirl.options.segmentation.EStep.score`)."""
 
 
