@@ -156,15 +156,17 @@ def test_more_intentions_than_skills_find_the_number_of_skills(pm_demos, tmp_pat
 
 @pytest.mark.timeout(900)
 @pytest.mark.heavy
-def test_a_continuous_intention_anchored_on_the_estep_groups_reaches_each_goal_at_its_anchor(pm_demos, tmp_path):
+def test_a_continuous_intention_anchored_on_the_estep_groups_reaches_each_goal_at_its_anchor(pm_demos, pm_estep,
+                                                                                             tmp_path):
     """--continuous --segment episodes: the E-step's two groups are cloned at the codes -0.5 and 0.5, and at
     20k env steps each of those codes reaches its own goal (measured at seed 0; at 30k 1.00 / 1.00 at the
     anchors, where the paper's continuous configuration is at 0.00 at every one of 5 codes). Fails when the BC
     term picks the codes itself (bc_codes="policy", checked)."""
     from hirl.evaluate import rollout_options
 
-    cfg = DiscoverConfig(demos=pm_demos, out=tmp_path / "c", continuous=True, segment="episodes", steps=20_000,
-                         n_steps=512, gamma=0.99, seed=0, progress=False, eval_episodes=0)
+    # the default E-step's labels of these demos (the subject is the anchoring, not the E-step)
+    cfg = DiscoverConfig(demos=pm_demos, out=pm_estep(tmp_path / "c"), continuous=True, segment="episodes",
+                         steps=20_000, n_steps=512, gamma=0.99, seed=0, progress=False, eval_episodes=0)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
     assert gan.prior is None and sorted(set(gan._segment_codes()[:, 0].tolist())) == [-0.5, 0.5]
     r = rollout_options(gan.to_library(), episodes=20, per_dim=5)  # codes -1, -0.5, 0, 0.5, 1
