@@ -272,41 +272,33 @@ def test_unsafe_or_broken_agent_files_are_refused(pm_library, tmp_path):
         compose(ComposeConfig(library=pm_library, out=d, steps=600, resume=True, eval_episodes=0, progress=False))
 
 
-def test_flat_baseline_beside_is_the_agent_trained_after(pm_library, tmp_path):
+@pytest.mark.heavy
+def test_a_flat_baseline_beside_or_started_before_the_options_is_the_one_trained_after(pm_library, tmp_path):
     """--flat-baseline trains flat PPO in its own process beside the hierarchical agent, then scores the manual
-    switch there: the same agents and scores as training them one after the other."""
-    base = {"library": pm_library, "steps": 1_500, "option_steps": 5, "n_steps": 32, "eval_episodes": 4,
-            "flat_baseline": True, "progress": False}
-    beside = compose(ComposeConfig(out=tmp_path / "beside", parallel=True, **base))
-    after = compose(ComposeConfig(out=tmp_path / "after", parallel=False, **base))
-    for kind in ("hierarchical", "flat"):
-        a, b = beside[kind].policy.state_dict(), after[kind].policy.state_dict()
-        assert all(torch.equal(a[k], b[k]) for k in a), kind
-        assert beside[kind].metrics == after[kind].metrics, kind
-    sums = [json.loads((tmp_path / d / "summary.json").read_text()) for d in ("beside", "after")]
-    assert sums[0]["flat"]["env_steps"] >= 1_500
-    # the manual switch, scored in the flat process beside, scores as in this one
-    assert sums[0]["manual_switch"] == sums[1]["manual_switch"] and "manual_switch_success" in sums[0]["manual_switch"]
-    assert not (tmp_path / "beside" / "manual_switch.json").exists()
-
-
-def test_a_flat_baseline_started_before_the_options_is_the_one_compose_trains(pm_library, tmp_path):
-    """hirl run starts the flat baseline with discovery (it needs no options) and compose waits for it: the same
-    agent and scores as the flat baseline compose trains itself."""
+    switch there; hirl run starts it with discovery (it needs no options) and compose waits for it. Either way,
+    the same agents and scores as compose training them one after the other."""
     from hirl.hierarchy import load_library_for, start_flat_baseline
 
     base = {"library": pm_library, "steps": 1_500, "option_steps": 5, "n_steps": 32, "eval_episodes": 4,
             "flat_baseline": True, "progress": False}
-    own = compose(ComposeConfig(out=tmp_path / "own", parallel=False, **base))
+    after = compose(ComposeConfig(out=tmp_path / "after", parallel=False, **base))
+    beside = compose(ComposeConfig(out=tmp_path / "beside", parallel=True, **base))
     cfg = ComposeConfig(out=tmp_path / "early", force=True, **base)
     _, env_id, kw = load_library_for(cfg)
     (tmp_path / "early").mkdir()
     early = compose(cfg, flat=start_flat_baseline(cfg, env_id, json.loads(json.dumps(kw))))
-    a, b = own["flat"].policy.state_dict(), early["flat"].policy.state_dict()
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    assert own["flat"].metrics == early["flat"].metrics
-    sums = [json.loads((tmp_path / d / "summary.json").read_text()) for d in ("own", "early")]
-    assert sums[0]["manual_switch"] == sums[1]["manual_switch"] and "manual_switch_success" in sums[1]["manual_switch"]
+    for run, kinds in ((beside, ("hierarchical", "flat")), (early, ("flat",))):
+        for kind in kinds:
+            a, b = run[kind].policy.state_dict(), after[kind].policy.state_dict()
+            assert all(torch.equal(a[k], b[k]) for k in a), kind
+            assert run[kind].metrics == after[kind].metrics, kind
+    sums = {d: json.loads((tmp_path / d / "summary.json").read_text()) for d in ("after", "beside", "early")}
+    assert sums["beside"]["flat"]["env_steps"] >= 1_500
+    # the manual switch, scored in the flat process, scores as in this one
+    for d in ("beside", "early"):
+        assert sums[d]["manual_switch"] == sums["after"]["manual_switch"], d
+        assert "manual_switch_success" in sums[d]["manual_switch"]
+    assert not (tmp_path / "beside" / "manual_switch.json").exists()
 
 
 def test_a_library_with_a_skill_no_intention_does_gets_its_report_without_the_manual_switch(pm_library, tmp_path,
