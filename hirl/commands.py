@@ -208,7 +208,11 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
         _say(f"training resets: {set_up} starts set up, {restored} restored from the start cache ({slots} per start "
              "mode; --start-cache 0 sets every one up)")
     if gan.segment_stats:  # how the labelling of the demos (--segment) and g(i|s) came out
-        st = gan.segment_stats
+        st = dict(gan.segment_stats)
+        if gan.segment_labels is not None and demos.labelled:  # scoring: the labels training never saw
+            from sklearn.metrics import normalized_mutual_info_score
+
+            st["segment_nmi"] = float(normalized_mutual_info_score(demos.labels, gan.segment_labels))
         (cfg.out / "segment.json").write_text(json.dumps(st, indent=1))
         nmi = st.get("segment_nmi")
         _say(f"labels of the demos ({cfg.segment_mode})"

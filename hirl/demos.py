@@ -26,6 +26,7 @@ skill labels stay in the :class:`DemoSet` for scoring. The paper's configuration
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -80,6 +81,16 @@ class DemoSet:
     @property
     def num_episodes(self) -> int:
         return len(np.unique(self.episode))
+
+    def unlabelled(self) -> DemoSet:
+        """The same demos with every hidden label -1: what discovery is handed (it may learn from the states,
+        actions and episode order only; the labels are for scoring, :mod:`hirl.options.imitation`)."""
+        return dataclasses.replace(self, labels=np.full(len(self), -1, np.int64))
+
+    @property
+    def labelled(self) -> bool:
+        """Whether every pair has its hidden skill label (scoring the segmentation needs them)."""
+        return bool(len(self)) and bool((self.labels >= 0).all())
 
     def shuffled_pairs(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """All (s, a) pairs in a random order: what the discovery stage trains on."""

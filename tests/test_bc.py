@@ -33,7 +33,7 @@ def test_gmm_warm_start_clones_each_segment_into_its_intention(tmp_path, pm_demo
     gan.warm_start()
     labels = gmm_segments(demos.obs, demos.actions, 2, seed=cfg.seed)
     assert gan.segment_stats["posterior/accuracy"] > 0.9
-    assert 0.0 <= gan.segment_stats["segment_nmi"] <= 1.0
+    assert (gan.demos.labels == -1).all()  # the trainer is handed the demos without their hidden labels
     pred = gan.posterior.predict(gan.expert_obs, gan.expert_act).numpy()
     assert (pred == labels).mean() > 0.9
     lp = mixture_log_probs(policy_log_prob(gan.learner.policy), gan.expert_obs,

@@ -62,11 +62,7 @@ def test_estep_finds_the_skills_without_their_labels(which, request):
     # one intention per demo episode
     for s, e in episode_bounds(d.episode):
         assert len(set(seg.labels[s:e].tolist())) == 1
-    # the hidden labels are never read: permuted or deleted, the result is the same
-    for labels in (np.random.default_rng(0).permutation(d.labels), np.full_like(d.labels, -1)):
-        other = dataclasses.replace(d, labels=labels)
-        again = infer_intentions(other.obs, other.actions, other.episode, 2, **cheap)
-        np.testing.assert_array_equal(again.labels, seg.labels)
+    # that a run never reads the hidden labels is checked black-box in test_pure_imitation.py
 
 
 def test_more_intentions_than_skills_merge_to_the_skills(alike):

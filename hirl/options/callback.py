@@ -1,7 +1,8 @@
 """The SB3 callback that runs the GAN inside the learner's loop: D and the posterior trained on each
 rollout (on-policy) or every ``disc_every`` steps (off-policy), rewards relabelled, the paper's two
 instability signs logged (discriminator accuracy, posterior loss), the per-intention ground-truth returns
-kept for the figures (scoring only), progress shown and atomic checkpoints written."""
+read from the envs' score channel for the figures (scoring only, :mod:`hirl.options.imitation`), progress
+shown and atomic checkpoints written."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from hirl.errors import NonFiniteError
+from hirl.options.imitation import PureImitationError
 from hirl.options.reward import relabel_rollout
 from hirl.progress import StepBar
 
@@ -25,7 +27,7 @@ class GANCallback(BaseCallback):
 
     def __init__(self, gan: IntentionGAN, *, progress: bool, state: dict[str, Any] | None = None):
         """``state``: a checkpoint's (:meth:`~hirl.options.run_checkpoint.RunCheckpoint.save_checkpoint`), whose
-        episodes under way the envs have replayed: their sums so far, and when D last trained."""
+        episodes under way the envs have replayed: when D last trained."""
         super().__init__()
         self.gan = gan
         c = gan.config
@@ -33,11 +35,8 @@ class GANCallback(BaseCallback):
                            position=c.progress_position)
         self.last_ckpt = 0
         self.last_disc: int | None = None  # set at the first start (off-policy: D trains every disc_every steps)
-        self.ep_returns: np.ndarray | None = None
         if state is not None:
             self.last_disc = int(state["last_disc"]) if int(state["last_disc"]) >= 0 else None
-            ep = state.get("ep_returns")
-            self.ep_returns = None if ep is None else ep.numpy().copy()
         self.off_prior: np.ndarray | None = None  # (n_steps, n_envs): rollout steps run outside g's choice
         self._on_policy = False
         self.halted = False
@@ -60,22 +59,14 @@ class GANCallback(BaseCallback):
         gan = self.gan
         infos = self.locals["infos"]
         dones = self.locals["dones"]
-        ep = self.ep_returns
-        if ep is None and "skill_rewards" in infos[0]:
-            ep = self.ep_returns = np.zeros((len(infos), len(infos[0]["skill_rewards"])))
-        if ep is not None:
-            for e, info in enumerate(infos):
-                ep[e] += info["skill_rewards"]
-            if dones.any():
-                obs_before = self.model._last_obs
-                assert isinstance(obs_before, np.ndarray)
-                h = gan.history
-                for e in np.flatnonzero(dones):
-                    h.episode_steps.append(int(self.model.num_timesteps))
-                    h.episode_code.append(np.asarray(obs_before[e, gan.obs_dim:], float).round(4).tolist())
-                    h.episode_returns.append(ep[e].round(4).tolist())
-                    h.episode_success.append([bool(x) for x in infos[e]["skill_success"]])
-                    ep[e] = 0
+        paid = self.locals.get("rewards")
+        if paid is not None and np.any(np.asarray(paid) != 0):
+            raise PureImitationError(
+                f"the training envs paid the learner a reward ({np.asarray(paid).tolist()}) at env step "
+                f"{self.model.num_timesteps}: discovery learns from the learned reward only; build its envs with "
+                "hirl.options.imitation.imitation_env")
+        if dones.any():
+            self._score_episodes(np.flatnonzero(dones))
         if self._on_policy and gan.prior is not None and gan.settings.explore > 0:
             buf = self.model.rollout_buffer  # type: ignore[attr-defined]
             if self.off_prior is None or self.off_prior.shape != buf.rewards.shape:
@@ -102,6 +93,23 @@ class GANCallback(BaseCallback):
                 self._log(stats)
         self.bar.advance_to(self.model.num_timesteps)
         return not self.halted
+
+    def _score_episodes(self, ended: np.ndarray) -> None:
+        """Scoring only: the ground truth of the episodes that just ended, read from the envs' score channel
+        (:meth:`~hirl.options.imitation.ImitationGate.finished_episode`) into the run's history, for the figures
+        and the tensorboard's ``score/`` (nothing that trains reads the history)."""
+        gan = self.gan
+        scores = self.training_env.env_method("finished_episode", indices=[int(e) for e in ended])
+        obs_before = self.model._last_obs
+        assert isinstance(obs_before, np.ndarray)
+        h = gan.history
+        for e, score in zip(ended, scores, strict=True):
+            if score is None or score.returns is None or score.success is None:
+                continue  # an env without ground truth: nothing to score
+            h.episode_steps.append(int(self.model.num_timesteps))
+            h.episode_code.append(np.asarray(obs_before[e, gan.obs_dim:], float).round(4).tolist())
+            h.episode_returns.append(score.returns.round(4).tolist())
+            h.episode_success.append([bool(x) for x in score.success])
 
     def _on_rollout_start(self) -> None:
         gan = self.gan

@@ -12,10 +12,10 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from hirl.config import DiscoverSettings
-from hirl.envs import make_env
 from hirl.envs.episode_record import EpisodeRecorder
 from hirl.envs.start_cache import use_start_cache
 from hirl.errors import HirlError
+from hirl.options.imitation import imitation_env
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.policies import policy_class_of, policy_kwargs_of, sb3_policy_kwargs
 from hirl.options.reward import RelabelingReplayBuffer
@@ -29,10 +29,11 @@ def intention_space_of(config: DiscoverSettings) -> IntentionSpace:
 
 def make_intention_env(env_id: str, env_kwargs: dict[str, Any], space: IntentionSpace, *,
                        start_cache: tuple[int, int] = (0, 0)) -> gym.Env:
-    """A training env: the intention wrapper over the env, its start cache on (``(slots, seed)``, where the env
-    offers one; :mod:`hirl.envs.start_cache`), its episode under way recorded for a checkpoint
-    (:mod:`hirl.envs.episode_record`)."""
-    env = make_env(env_id, **env_kwargs)
+    """A training env: the env behind the pure-imitation gate (:mod:`hirl.options.imitation`: no reward, no
+    success ending, no ground truth past it), the intention wrapper over it, its start cache on (``(slots,
+    seed)``, where the env offers one; :mod:`hirl.envs.start_cache`), its episode under way recorded for a
+    checkpoint (:mod:`hirl.envs.episode_record`)."""
+    env = imitation_env(env_id, env_kwargs)
     use_start_cache(env, *start_cache)
     return EpisodeRecorder(IntentionWrapper(env, space))
 

@@ -1,11 +1,14 @@
 """The generator's reward: log D(s,a) (in a chosen GAIL form) + lambda_I * log p(i|s,a).
 
-The env reward never reaches the learner. :class:`LearnedReward` computes the reward of a batch of
-*policy observations* (``[s, code(i)]``) and actions; the learners get it by relabelling:
+It is the only reward discovery learns from. The env's never reaches the learner: the training envs pay 0
+(:class:`~hirl.options.imitation.ImitationGate`), and hirl's callback stops a run whose envs paid anything
+else. :class:`LearnedReward` computes the reward of a batch of *policy observations* (``[s, code(i)]``) and
+actions; the learners get it by relabelling:
 
-- on-policy (PPO/TRPO): :func:`relabel_rollout` rewrites a finished rollout buffer's rewards and
-  recomputes returns and advantages (the env paid 0, so only SB3's time-limit bootstrap terms remain);
-- off-policy (SAC): :class:`RelabelingReplayBuffer` recomputes the rewards of every sampled batch with
+- on-policy (PPO/TRPO): :func:`relabel_rollout` adds it to a finished rollout buffer's rewards, which hold
+  nothing but SB3's own time-limit bootstrap terms (gamma V(s_T) where an episode was truncated), and
+  recomputes returns and advantages;
+- off-policy (SAC): :class:`RelabelingReplayBuffer` replaces the rewards of every sampled batch by those of
   the current D and posterior.
 
 lambda_I = 0 runs exactly the same code: the posterior still trains and is monitored, its term is
@@ -22,7 +25,7 @@ import torch
 from stable_baselines3.common.buffers import ReplayBuffer, RolloutBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from hirl.errors import NonFiniteError
+from hirl.errors import HirlError, NonFiniteError
 from hirl.options.networks import Discriminator, IntentionPosterior
 
 
@@ -70,8 +73,9 @@ class LearnedReward:
 
 def relabel_rollout(buffer: RolloutBuffer, reward_fn: LearnedReward, last_values: torch.Tensor,
                     dones: np.ndarray, off_prior: np.ndarray | None = None) -> None:
-    """Add the learned reward to a full rollout buffer and recompute returns and advantages (``off_prior``:
-    a (steps, envs) mask of the steps where D's term is off)."""
+    """Add the learned reward to a full rollout buffer (whose rewards are SB3's time-limit bootstrap terms only:
+    the envs paid 0) and recompute returns and advantages (``off_prior``: a (steps, envs) mask of the steps
+    where D's term is off)."""
     obs = torch.as_tensor(buffer.observations.reshape(-1, buffer.observations.shape[-1]))
     act = torch.as_tensor(buffer.actions.reshape(-1, buffer.actions.shape[-1]))
     if off_prior is None:
@@ -86,8 +90,8 @@ def relabel_rollout(buffer: RolloutBuffer, reward_fn: LearnedReward, last_values
 class RelabelingReplayBuffer(ReplayBuffer):
     """A replay buffer whose sampled rewards come from a reward function of (obs, action) at sample time.
 
-    ``reward_fn`` is attached after construction (``buffer.reward_fn = ...``); until then the stored env
-    reward is returned.
+    ``reward_fn`` is attached after construction (``buffer.reward_fn = ...``); a sample before that is an
+    error (the stored rewards are never handed out).
     """
 
     reward_fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
@@ -95,7 +99,7 @@ class RelabelingReplayBuffer(ReplayBuffer):
     def _get_samples(self, batch_inds: np.ndarray, env: Any = None) -> ReplayBufferSamples:
         samples = super()._get_samples(batch_inds, env)
         if self.reward_fn is None:
-            return samples
+            raise HirlError("RelabelingReplayBuffer sampled before its reward_fn was attached")
         reward = self.reward_fn(samples.observations, samples.actions).reshape(-1, 1)
         return ReplayBufferSamples(samples.observations, samples.actions, samples.next_observations,
                                    samples.dones, reward.to(samples.rewards.dtype))

@@ -96,9 +96,8 @@ class RunCheckpoint:
             },
         }
         cb = self._callback
-        if cb is not None:  # its sums over the episodes under way, and when D last trained (off-policy)
-            ep = None if cb.ep_returns is None else torch.from_numpy(cb.ep_returns.copy())
-            payload["callback"] = {"last_disc": int(cb.last_disc if cb.last_disc is not None else -1), "ep_returns": ep}
+        if cb is not None:  # when D last trained (off-policy)
+            payload["callback"] = {"last_disc": int(cb.last_disc if cb.last_disc is not None else -1)}
         if self.segment_labels is not None:
             payload["segment_labels"] = torch.as_tensor(self.segment_labels)
             payload["segment_stats"] = json.dumps(self.segment_stats)

@@ -110,8 +110,8 @@ class DemoStructure:
     def infer_structure(self) -> dict[str, float]:
         """Label the demo pairs (``--segment``: the E-step on the demo episodes, or a Gaussian mixture), fit the
         state-dependent prior g(i|s) to the labels (``--prior state``) and hand it to the rollout envs. Called
-        once, before the warm start; a checkpoint keeps the result. Returns what it measured (the labels' NMI
-        with the demos' hidden labels is computed for the report only, never used)."""
+        once, before the warm start; a checkpoint keeps the result. Returns what it measured (the trainer's demos
+        carry no hidden labels: scoring the labelling against them is the caller's, e.g. ``hirl discover``)."""
         c = self.config
         mode = c.segment_mode
         stats: dict[str, float] = {}
@@ -135,10 +135,6 @@ class DemoStructure:
             from hirl.options.warmstart import gmm_segments
 
             self.segment_labels = gmm_segments(self.demos.obs, self.demos.actions, self.space.num_intentions, c.seed)
-        if self.segment_labels is not None and (self.demos.labels >= 0).all():
-            from sklearn.metrics import normalized_mutual_info_score
-
-            stats["segment_nmi"] = float(normalized_mutual_info_score(self.demos.labels, self.segment_labels))
         if c.state_prior and self.segment_labels is not None:
             from hirl.options.prior import IntentionPrior
 

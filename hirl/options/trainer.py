@@ -60,7 +60,8 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
                  env_kwargs: dict[str, Any] | None = None):
         self.config = config
         self.settings = hp = config.settings  # the hyper-parameters (frozen); config adds the run options
-        self.demos = demos
+        # the demos without their hidden labels, from here on (pure imitation: hirl.options.imitation)
+        demos = self.demos = demos.unlabelled()
         self.env_id = env_id or config.env or demos.env_id
         kw = env_kwargs if env_kwargs is not None else config.env_kwargs_dict()
         self.env_kwargs = dict(demos.env_kwargs if kw is None else kw)
