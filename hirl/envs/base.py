@@ -1,7 +1,7 @@
 """What every hirl environment offers beyond gymnasium: named skills, scripted experts and scoring.
 
 A *multi-skill* env is an ordinary gymnasium env whose step ``info`` also carries the ground truth of
-each skill, for scoring only (training never reads it):
+each skill, for scoring only:
 
 - ``info["skill_rewards"]``: float array of shape ``(num_skills,)``, the reward each skill's task would
   have paid for this step;
@@ -9,9 +9,12 @@ each skill, for scoring only (training never reads it):
   holds after this step;
 - ``info["effector"]``: the xy position of what moves (point, fingertip, gripper), for figures.
 
-The env's own ``reward`` is 0: there is no single task in a mixture. :class:`SkillTaskWrapper` turns the
-env into the labelled single-skill task (reward of skill ``k``, one-hot ``k`` in the observation), which
-is how experts are trained with RL and how the labelled upper bound is measured.
+The env's own ``reward`` is its full task's where it has one (the gripper-pusher pays 1 per step with the
+block in the goal; composition learns from it) and 0 where it is a mixture with no single task. Discovery
+never sees it, nor ``info``, nor an end of episode on a success test: its training envs are built behind
+:class:`hirl.options.imitation.ImitationGate`. :class:`SkillTaskWrapper` turns the env into the labelled
+single-skill task (reward of skill ``k``, one-hot ``k`` in the observation), which is how experts are trained
+with RL and how the labelled upper bound is measured. The protocol in full: docs/envs.md.
 """
 
 from __future__ import annotations
