@@ -164,7 +164,7 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
 
     from hirl.demos import load_demos
     from hirl.diagnose import REMEDY, split_warnings
-    from hirl.evaluate import read_reference_returns, score
+    from hirl.evaluate import NothingToScore, read_reference_returns, score
     from hirl.options.segmentation import groups_text
     from hirl.options.trainer import IntentionGAN
 
@@ -224,7 +224,11 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
     if cfg.eval_episodes:
         ref = (read_reference_returns(cfg.reference_returns, lib.env_id, lib.env_kwargs,
                                       eval_episodes=cfg.eval_episodes) if cfg.reference_returns else None)
-        lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos, progress=cfg.progress, reference=ref))
+        try:
+            lib.save_metrics(score(lib, episodes=cfg.eval_episodes, demos=demos, progress=cfg.progress,
+                                   reference=ref))
+        except NothingToScore as exc:
+            _say(f"not scored: {exc}")
     m = lib.metrics
     if m:
         _say(f"coverage {m['coverage']}/{m['num_skills']}, per-skill success {m['per_skill_success']}, "

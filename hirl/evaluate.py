@@ -35,6 +35,7 @@ import torch
 
 from hirl.envs import make_env
 from hirl.envs.base import skill_info
+from hirl.errors import HirlError
 from hirl.options.library import OptionLibrary
 from hirl.options.segmentation import groups_text
 from hirl.rollouts import (  # the batched rollouts scoring runs on, re-exported
@@ -273,6 +274,25 @@ def effective_intentions(library: OptionLibrary, obs: np.ndarray, actions: np.nd
             "merged_intentions": [g for g in groups.values() if len(g) > 1]}
 
 
+class NothingToScore(HirlError):
+    """The env reports no ground truth (``info["skill_success"]`` and ``info["skill_rewards"]``): a library
+    trained on it is a library, but there is nothing to score it against."""
+
+
+def check_ground_truth(make_env: Any, env_id: str) -> None:
+    """A :class:`NothingToScore` unless one step of the env reports every skill's success and reward."""
+    env = make_env()
+    try:
+        env.reset(seed=0)
+        info = env.step(env.action_space.sample())[4]
+    finally:
+        env.close()
+    missing = [k for k in ("skill_success", "skill_rewards") if k not in info]
+    if missing:
+        raise NothingToScore(f"{env_id} reports no {' or '.join(missing)} in its step info: there is no ground truth "
+                             "to score the options against (docs/envs.md)")
+
+
 def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
           demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False,
           reference: dict[str, Any] | None = None, per_dim: int = 11) -> dict[str, Any]:
@@ -280,6 +300,7 @@ def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, det
     ``reference``: the reference returns, as :func:`read_reference_returns` gives them, else measured here;
     ``per_dim``: a continuous intention's codes per dimension, see :func:`rollout_options`)."""
     label = f"score {library.env_id}" if progress else None
+    check_ground_truth(library.make_env, library.env_id)
     with EnvPool(library.make_env) as pool:
         r = rollouts or rollout_options(library, episodes=episodes, seed=seed, deterministic=deterministic,
                                         per_dim=per_dim, progress=label, pool=pool)

@@ -72,10 +72,10 @@ def write_minari(target: str | os.PathLike[str], demos: list[dict[str, Any]], *,
                  env_kwargs: dict[str, Any] | None = None, force: bool = False) -> Path:
     """Write ``demos`` (as :func:`hirl.demos.collect_demos` returns them) as the Minari dataset at ``target``
     (``ROOT/NAME-vN``), with the env's skill names; returns its directory."""
-    import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
 
+    from hirl.envs import make_env
     from hirl.envs.base import skill_info
 
     check_dataset_dir(target)
@@ -100,7 +100,7 @@ def write_minari(target: str | os.PathLike[str], demos: list[dict[str, Any]], *,
             rewards=[float(np.sum(r)) for r in np.asarray(d["rewards"], float).reshape(t, -1)],
             terminations=[False] * t, truncations=list(truncated),
             infos={"skill": np.concatenate([labels, labels[-1:]])}))
-    env = gym.make(env_id, **kw)
+    env = make_env(env_id, **kw)
     skill_names = tuple(skill_info(env).skill_names)
     try:
         with _root(root), warnings.catch_warnings():

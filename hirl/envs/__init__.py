@@ -61,16 +61,36 @@ def robosuite_alias(name: str) -> tuple[str, tuple[str, ...], Callable[[dict[str
         return "hirl/GripperPusher-v0", OBS_KEYS, from_robosuite_kwargs
     return None
 
-def make_env(env_id: str, **kwargs: Any) -> gym.Env:
-    """``gym.make`` for an env id and kwargs a user gave: an id gymnasium does not know, or kwargs the env's
-    constructor refuses (its TypeError / ValueError), become one :class:`~hirl.errors.ConfigError` naming
-    ``--env`` or ``--env-kwargs`` and the env's own message."""
+def env_spec(env_id: str) -> gym.envs.registration.EnvSpec:
+    """The registered spec of ``env_id``, as ``gym.make`` finds it: a registered id, or gymnasium's
+    ``module:EnvId``, which imports ``module`` (where ``EnvId`` is registered) first. An id a demo file or a
+    library recorded resolves the same way. Unknown ids and modules are a :class:`~hirl.errors.ConfigError`."""
+    import importlib
+
     from hirl.errors import ConfigError
 
+    module, _, name = env_id.rpartition(":") if ":" in env_id else ("", "", env_id)
+    if module:
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise ConfigError(f"--env {env_id}: cannot import module {module!r} ({exc}); it must be importable "
+                              "from where hirl runs (e.g. on PYTHONPATH) and register its env with "
+                              "gymnasium.register") from None
     try:
-        spec = gym.spec(env_id)
+        return gym.spec(name)
     except gym.error.Error as exc:
-        raise ConfigError(f"--env {env_id}: {exc} (hirl's envs: {', '.join(ENV_IDS)})") from None
+        where = f" (module {module} imported)" if module else f" (hirl's envs: {', '.join(ENV_IDS)})"
+        raise ConfigError(f"--env {env_id}: {exc}{where}") from None
+
+
+def make_env(env_id: str, **kwargs: Any) -> gym.Env:
+    """``gym.make`` for an env id (:func:`env_spec`) and kwargs a user gave: an id gymnasium does not know, or
+    kwargs the env's constructor refuses (its TypeError / ValueError), become one
+    :class:`~hirl.errors.ConfigError` naming ``--env`` or ``--env-kwargs`` and the env's own message."""
+    from hirl.errors import ConfigError
+
+    spec = env_spec(env_id)
     try:
         return gym.make(spec, **kwargs)
     except (TypeError, ValueError) as exc:
@@ -84,13 +104,8 @@ def full_task_of(env_id: str) -> dict[str, Any] | None:
     then push from the table, the point mass's goal 0 then goal 1), or None where skills are not chained."""
     from gymnasium.envs.registration import load_env_creator
 
-    from hirl.errors import ConfigError
-
     # read off the env class: building a robosuite env only to look at a class attribute costs ~0.5 s
-    try:
-        entry = gym.spec(env_id).entry_point
-    except gym.error.Error as exc:
-        raise ConfigError(f"--env {env_id}: {exc} (hirl's envs: {', '.join(ENV_IDS)})") from None
+    entry = env_spec(env_id).entry_point
     cls = load_env_creator(entry) if isinstance(entry, str) else entry
     task = getattr(cls, "FULL_TASK", None)
     return None if task is None else dict(task)
@@ -99,5 +114,5 @@ def full_task_of(env_id: str) -> dict[str, Any] | None:
 if "robosuite" in sys.modules:  # robosuite already loaded: make robosuite.make("GripperPusher") work too
     import hirl.envs.gripper_pusher  # noqa: F401
 
-__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "full_task_of", "make_env", "register_envs",
-           "robosuite_alias", "skill_info"]
+__all__ = ["ENV_IDS", "Expert", "MultiSkillEnv", "SkillTaskWrapper", "env_spec", "full_task_of", "make_env",
+           "register_envs", "robosuite_alias", "skill_info"]

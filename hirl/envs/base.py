@@ -55,7 +55,7 @@ def skill_info(env: gym.Env) -> MultiSkillEnv:
         name = spec.id if spec is not None else type(base).__name__
         raise ConfigError(
             f"--env {name}: {type(base).__name__} is not a hirl multi-skill env (it needs `skill_names` and "
-            "`make_expert(skill, rng)`, see hirl.envs.base.MultiSkillEnv); use one of hirl's envs")
+            "`make_expert(skill, rng)`: docs/envs.md); use one of hirl's envs or adapt yours")
     return base
 
 

@@ -70,9 +70,12 @@ def shared_start_cache(key: str, slots: int, seed: int) -> StartCache:
 def offers_start_cache(env_id: str) -> bool:
     """Whether the env registered as ``env_id`` has a start cache to turn on (its class defines
     ``use_start_cache``), known without building one."""
+    from hirl.envs import env_spec
+    from hirl.errors import ConfigError
+
     try:
-        creator = gym.envs.registration.load_env_creator(gym.spec(env_id).entry_point)  # type: ignore[arg-type]
-    except (gym.error.Error, ImportError, AttributeError, ValueError):
+        creator = gym.envs.registration.load_env_creator(env_spec(env_id).entry_point)  # type: ignore[arg-type]
+    except (ConfigError, gym.error.Error, ImportError, AttributeError, ValueError):
         return False
     return callable(getattr(creator, "use_start_cache", None))
 

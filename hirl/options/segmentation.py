@@ -46,7 +46,8 @@ demo file still says which pairs follow each other within one demo, and that is 
   parts (equal parts, then ``restarts`` random cut points shared by the demos); the path with the best
   Viterbi objective wins. An MLP option fits a whole chain alone, so the options would not compete.
 
-Nothing here reads a demo's hidden skill label, start mode or success test (tested by permuting them).
+Nothing here is given a demo's hidden skill label, start mode or success test: the trainer hands the E-step
+the demos without their labels (tests/test_pure_imitation.py checks a run with them deleted or permuted).
 """
 
 from __future__ import annotations
