@@ -152,3 +152,15 @@ def test_reacher_styles_are_two_skills_told_apart_by_the_path():
         assert (np.array(radii) < 0.1).all() if k % 2 else (np.array(radii) > 0.13).all()
     with pytest.raises(ValueError, match="styles"):
         gym.make("hirl/MultiReacher-v0", styles="zigzag")
+
+
+def test_robosuite_start_up_notices_are_silenced_and_its_real_warnings_still_show():
+    import subprocess
+    import sys
+
+    code = ("import hirl, gymnasium as gym; gym.make('hirl/GripperPusher-v0').close(); "
+            "from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER as L; L.warning('a real warning')")
+    err = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120).stderr
+    assert "a real warning" in err
+    for notice in ("private macro file", "robosuite_models", "mink"):
+        assert notice not in err, err

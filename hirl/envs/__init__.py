@@ -23,6 +23,9 @@ from typing import Any
 import gymnasium as gym
 
 from hirl.envs.base import Expert, MultiSkillEnv, SkillTaskWrapper, skill_info
+from hirl.envs.robosuite_noise import silence_startup_notices
+
+silence_startup_notices()  # before robosuite is first imported
 
 ENV_IDS = ("hirl/PointMass-v0", "hirl/MultiReacher-v0", "hirl/GripperPusher-v0", "hirl/MultiWalker-v0",
            "hirl/MultiHumanoid-v0")
