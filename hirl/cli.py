@@ -24,6 +24,7 @@ import io
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -132,6 +133,23 @@ def _sweep(cfg: SweepConfig) -> Any:
     return cmd_sweep(cfg)
 
 
+WRITERS = ("demos", "discover", "compose", "sweep", "run")
+"""The commands that own their --out while they write (hirl.run_lock)."""
+
+
+def _owning_output(name: str, cfg: Any, argv: list[str]) -> contextlib.AbstractContextManager[Any]:
+    """The lock of ``cfg.out`` for a command that writes there, else nothing."""
+    if name not in WRITERS:
+        return contextlib.nullcontext()
+    from hirl.commands import writable_dir
+    from hirl.run_lock import lock_path, owned
+
+    out = Path(cfg.out)
+    # (a refused run removes the folder it made for its lock)
+    writable_dir(out.parent if name == "demos" else out, "--out" if name != "demos" else "--out: the folder of")
+    return owned(lock_path(out, is_file=name == "demos"), " ".join(["hirl", *argv]))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -140,7 +158,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                     "compose": cmd_compose,
                                     "evaluate": cmd_evaluate,
                                     "report": cmd_report, "sweep": _sweep, "run": run_main_job}
-        result = handlers[name](cfg)
+        with _owning_output(name, cfg, argv):
+            result = handlers[name](cfg)
         if name == "sweep" and result["failed"]:
             return 1  # the sweep ran and wrote its tables; some trials failed (each named on stderr)
     except Interrupted as exc:

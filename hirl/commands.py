@@ -44,16 +44,23 @@ def _remove_unused_outputs() -> None:
     _CREATED.clear()
 
 
+def created_dir(path: Path) -> Path:
+    """Create ``path`` (a directory) if needed; a refused run removes it again where it made it and left it
+    holding nothing (:func:`_remove_unused_outputs`)."""
+    top = next((q for q in [path, *path.parents][::-1] if not q.exists()), None)  # the first folder made here
+    path.mkdir(parents=True, exist_ok=True)
+    if top is not None:
+        _CREATED.append(top)
+    return path
+
+
 def writable_dir(path: Path, what: str) -> Path:
     """Create ``path`` (a directory) if needed and check a file can be written in it, before any work is
     done, so a bad ``--out`` costs nothing; a :class:`HirlError` names the option, the path and the reason."""
     import tempfile
 
-    top = next((q for q in [path, *path.parents][::-1] if not q.exists()), None)  # the first folder made here
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        if top is not None:
-            _CREATED.append(top)
+        created_dir(path)
         with tempfile.NamedTemporaryFile(dir=path, prefix=".hirl-write-test."):
             pass
     except OSError as exc:
