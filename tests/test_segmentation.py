@@ -372,3 +372,20 @@ def test_gmm_segments_finds_state_separated_skills():
     labels = gmm_segments(obs, act, 2, seed=0)
     assert set(labels) == {0, 1}
     assert normalized_mutual_info_score(truth, labels) > 0.95
+
+
+@pytest.mark.parametrize("start", ["whole", "thirds", "travel"])
+def test_episodes_of_one_pair_are_summarised_by_their_own_pair(start):
+    """A demo file of one-step episodes: each episode's thirds are its one pair (never the next episode's, nor
+    an empty slice's NaN, which k-means refuses)."""
+    from hirl.options.segmentation import EStep
+
+    rng = np.random.default_rng(0)
+    side = np.repeat([-1.0, 1.0], 6)
+    obs = (side[:, None] + 0.01 * rng.standard_normal((12, 2))).astype(np.float32)
+    est = EStep(obs, obs.copy(), np.arange(12), 2, seed=0, starts=(start,))
+    labels = est.kmeans_labels(start)
+    if start == "travel":  # one pair travels nowhere: every episode's summary is 0
+        assert set(labels.tolist()) <= {0, 1}
+    else:
+        assert nmi(side, labels) == 1.0

@@ -53,6 +53,7 @@ the demos without their labels (tests/test_pure_imitation.py checks a run with t
 from __future__ import annotations
 
 import itertools
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -257,8 +258,9 @@ class EStep:
     # -- initial labellings --------------------------------------------------------------------------------------
     def kmeans_labels(self, start: str = "whole") -> np.ndarray:
         """k-means (10 starts) over a summary of each episode (``STARTS``; an episode shorter than three pairs
-        repeats its pairs in its thirds)."""
+        repeats its own pairs in its thirds, one of a single pair included)."""
         from sklearn.cluster import KMeans
+        from sklearn.exceptions import ConvergenceWarning
 
         if start not in STARTS:
             raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
@@ -267,12 +269,14 @@ class EStep:
             if start == "whole":
                 return self.z[s:e].mean(0)
             cuts = np.linspace(s, e, 4).round().astype(int)
-            thirds = [self.z[a: max(b, a + 1)].mean(0) for a, b in itertools.pairwise(cuts)]
+            thirds = [self.z[min(a, e - 1): max(b, min(a, e - 1) + 1)].mean(0) for a, b in itertools.pairwise(cuts)]
             return np.concatenate(thirds) if start == "thirds" else thirds[2] - thirds[0]
 
         feats = np.stack([summary(s, e) for s, e in self.bounds])
         n_clusters = min(self.k, len(self.bounds))
-        unit_labels = KMeans(n_clusters, n_init=10, random_state=self.seed).fit_predict(feats)
+        with warnings.catch_warnings():  # fewer distinct episodes than clusters: some clusters stay empty
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            unit_labels = KMeans(n_clusters, n_init=10, random_state=self.seed).fit_predict(feats)
         return self._spread(unit_labels)
 
     def partition(self, labels: np.ndarray) -> tuple[int, ...]:
