@@ -75,9 +75,21 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
     the run's own labelling of the demo pairs; default argmax p(i|s,a) per pair). Empty when all is well or
     the library has one intention or continuous ones."""
     k = library.intention.num_intentions if library.intention.categorical else 0
-    if k < 2 or float(library.config.get("lambda_i") or 0.0) <= 0:  # GAIL: no intentions to tell apart
-        return []
     out: list[str] = []
+    asked = int(library.config.get("intentions") or 0)
+    if library.intention.categorical and 0 < k < asked:
+        stats = library.history.get("segment_stats") or {}
+        merged = stats.get("estep/merged")
+        how = (f"the E-step merged its groups {merged} (--merge-threshold {library.config.get('merge_threshold')})"
+               if merged else "the E-step found fewer groups")
+        out.append(f"the policy has {k} intention{'s' if k != 1 else ''} for --intentions {asked}: {how}, taking "
+                   f"them for one behaviour each; if the demos hold {asked} skills, a lower --merge-threshold "
+                   "(0: no merge) or more demos per skill")
+    if k < 1 or float(library.config.get("lambda_i") or 0.0) <= 0:  # GAIL: no intentions to tell apart
+        return out
+    if k < 2:  # one intention: nothing for the posterior to tell apart, but its success can still be read
+        _success_warnings(library, out)
+        return out
     log_k = math.log(k)
     losses = [x for x in library.history.get("posterior_loss", []) if x == x]
     h_demo = posterior_entropy(library.posterior, demos.obs, demos.actions)
@@ -100,6 +112,12 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
     if unused:
         out.append(f"intention(s) {unused} label {', '.join(f'{share[i]:.1%}' for i in unused)} of the demo pairs "
                    f"(a fair share is {1 / k:.0%}): the demos' skills are split over fewer intentions")
+    _success_warnings(library, out)
+    return out
+
+
+def _success_warnings(library: Any, out: list[str]) -> None:
+    """The warnings read off the run's own scores (its success matrix), appended to ``out``."""
     m = library.metrics or {}
     if m.get("success_matrix"):
         s = np.asarray(m["success_matrix"]) >= 0.5  # (intention, skill)
@@ -136,4 +154,3 @@ def split_warnings(library: Any, demos: Any, labels: np.ndarray | None = None) -
             out.append("an intention mixes skills: " + "; ".join(mixed) + " (its demos hold two skills; let the "
                        "E-step start from more intentions, e.g. --estep-clusters 3K: it merges those the demos do "
                        "not need)")
-    return out

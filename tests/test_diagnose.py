@@ -74,3 +74,22 @@ def test_each_sign_of_an_incomplete_split_is_named_and_a_sound_split_is_quiet():
     gail = _library(loss=0.01, labels=np.zeros(300, int), success=overlap, sharp=False)
     gail.config["lambda_i"] = 0.0
     assert split_warnings(gail, demos) == []
+
+
+def test_a_library_with_fewer_intentions_than_asked_says_which_merge_made_it():
+    """The rough two-skill case: the E-step merged all its groups, the policy has one intention doing both
+    skills at 0.70 / 0.76, and nothing else would be said (one intention: no posterior to read)."""
+    rng = np.random.default_rng(0)
+    demos = SimpleNamespace(obs=rng.normal(size=(100, 2)).astype(np.float32),
+                            actions=rng.normal(size=(100, 1)).astype(np.float32), episode=None)
+    one = _library(loss=0.0, labels=np.zeros(100, int), success=[[0.70, 0.76]], sharp=True, k=1)
+    one.metrics["skills"] = ["grasp", "push"]
+    one.config.update(intentions=2, merge_threshold=1.0)
+    one.history["segment_stats"] = {"estep/merged": "0+1+2+3"}
+    first, *rest = split_warnings(one, demos)
+    assert first.startswith("the policy has 1 intention for --intentions 2: the E-step merged its groups 0+1+2+3 "
+                            "(--merge-threshold 1.0)") and "lower --merge-threshold" in first
+    assert any("intention 0 succeeds at ['grasp', 'push']" in w for w in rest)
+    two = _library(loss=0.01, labels=np.repeat([0, 1], 50), success=np.eye(2).tolist(), sharp=True, k=2)
+    two.config.update(intentions=2)
+    assert split_warnings(two, demos) == []  # as many as asked: quiet
