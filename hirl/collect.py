@@ -13,6 +13,7 @@ from tqdm.auto import tqdm
 from hirl.envs import make_env
 from hirl.envs.base import check_skill, skill_info
 from hirl.errors import HirlError
+from hirl.rough import Roughness, roughen
 
 
 def collect_demos(
@@ -26,6 +27,7 @@ def collect_demos(
     end_on_success: tuple[int, ...] = (),
     after_success: int = 0,
     chain: bool = False,
+    rough: Roughness | None = None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
     """Roll out the env's experts, skills in turn, and return the demos (dicts of arrays and labels).
@@ -41,12 +43,15 @@ def collect_demos(
     from the table, ending when the task succeeds) done by the experts in turn, each until its skill's success
     test holds; the demo records nothing about where it switched except the hidden per-step ``labels``
     (scoring only). A demo is kept when the task succeeds.
+
+    ``rough``: the experts act as a person teleoperating does (:mod:`hirl.rough`: noise, pauses, random
+    actions, detours), their draws from the same stream.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if chain:
         return _collect_chains(env_id, episodes=episodes, env_kwargs=env_kwargs, seed=seed,
-                               only_successful=only_successful, progress=progress)
+                               only_successful=only_successful, rough=rough, progress=progress)
     env = make_env(env_id, **(env_kwargs or {}))
     base = skill_info(env)
     names = base.skill_names
@@ -60,7 +65,7 @@ def collect_demos(
     def one(index: int, ep_seed: int) -> dict[str, Any]:
         skill = skills[index % len(skills)]
         tries[skill] += 1
-        expert = base.make_expert(skill, rng)
+        expert = _roughened(base.make_expert(skill, rng), rough, rng, env)
         obs, _ = env.reset(seed=ep_seed, options=reset_options(skill) if reset_options else None)
         rec = _Record()
         left: int | None = None  # steps to go once the skill's test held (end_on_success)
@@ -90,6 +95,12 @@ def collect_demos(
 
     return _collect(env, one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
                     desc=f"demos {env_id}", progress=progress)
+
+
+def _roughened(expert: Any, rough: Roughness | None, rng: np.random.Generator, env: Any) -> Any:
+    if rough is None or not rough.any:
+        return expert
+    return roughen(expert, rough, rng, env.action_space.low, env.action_space.high)
 
 
 class _Record:
@@ -136,7 +147,7 @@ def _collect(env: Any, one: Callable[[int, int], dict[str, Any]],
 
 
 def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | None, seed: int,
-                    only_successful: bool, progress: bool) -> list[dict[str, Any]]:
+                    only_successful: bool, rough: Roughness | None, progress: bool) -> list[dict[str, Any]]:
     """Full-task demos: the experts of the skills in order, each until its success test holds."""
     from hirl.envs import full_task_of
 
@@ -149,7 +160,7 @@ def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | 
     rng = np.random.default_rng(seed)
 
     def one(index: int, ep_seed: int) -> dict[str, Any]:
-        experts = [base.make_expert(k, rng) for k in range(len(names))]
+        experts = [_roughened(base.make_expert(k, rng), rough, rng, env) for k in range(len(names))]
         obs, _ = env.reset(seed=ep_seed)
         rec = _Record()
         done, phase = False, 0

@@ -151,16 +151,19 @@ def cmd_demos(cfg: DemosConfig) -> None:
     if cfg.out.exists() and not cfg.force:
         raise HirlError(f"--out {cfg.out} exists; pass --force to overwrite it")
     writable_dir(cfg.out.parent, "--out: the folder of")
+    rough = cfg.roughness_settings()
     demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
                           skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
                           after_success=cfg.after_success,
-                          only_successful=not cfg.keep_failed, chain=cfg.chain, progress=cfg.progress)
+                          only_successful=not cfg.keep_failed, chain=cfg.chain, rough=rough,
+                          progress=cfg.progress)
     if cfg.format == "minari":
         from hirl.minari_io import write_minari
 
         write_minari(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
     else:
-        write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force)
+        write_demos(cfg.out, demos, env_id=cfg.env, env_kwargs=kw, force=cfg.force,
+                    roughness=rough.to_dict() if rough is not None else None)
     d = load_demos(cfg.out)
     passed = sum(bool(x["success"]) for x in demos)
     _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}; {passed} passed "

@@ -141,8 +141,10 @@ def write_demos(
     env_id: str,
     env_kwargs: dict[str, Any] | None = None,
     force: bool = False,
+    roughness: dict[str, Any] | None = None,
 ) -> Path:
-    """Write ``demos`` (as from :func:`collect_demos`) to an HDF5 file, atomically."""
+    """Write ``demos`` (as from :func:`collect_demos`) to an HDF5 file, atomically (``roughness``: how rough
+    the experts acted, recorded as ``attrs["roughness"]``, :mod:`hirl.rough`)."""
     path = Path(path)
     if path.exists() and not force:
         raise FileExistsError(f"{path} exists; pass --force (force=True) to overwrite it")
@@ -151,6 +153,8 @@ def write_demos(
     names = skill_info(env).skill_names
     with atomic_target(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs["hirl_format"] = FORMAT_VERSION
+        if roughness:
+            f.attrs["roughness"] = json.dumps(roughness)
         f.attrs["skill_names"] = json.dumps(list(names))
         f.attrs["observation_space"] = json.dumps(describe_space(env.observation_space))
         f.attrs["action_space"] = json.dumps(describe_space(env.action_space))

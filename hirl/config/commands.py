@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -42,6 +43,12 @@ class DemosConfig:
     keep_failed: bool = False
     """Keep expert episodes that fail their skill's test (each demo records its success); by default they
     are replaced by new episodes. For experts still in training, e.g. the humanoid's."""
+    rough: bool = False
+    """Rough demos, as a person teleoperating gives: action noise 0.3, pauses of 3-9 steps (3 % of the
+    steps start one), 5 % random actions, detours of 5-10 steps (2 %). Recorded in the file."""
+    roughness: str | None = None
+    """JSON object of roughness settings over --rough's (or over none): noise, pause, pause_steps, epsilon,
+    detour, detour_steps, e.g. '{"noise": 0.5, "pause": 0.1}'."""
     force: bool = False
     """Overwrite an existing file."""
     progress: bool = True
@@ -54,6 +61,22 @@ class DemosConfig:
         if self.after_success < 0:
             raise ConfigError(f"after_success: must be >= 0, got {self.after_success}")
         parse_env_kwargs(self.env_kwargs)
+        self.roughness_settings()
+
+    def roughness_settings(self) -> Any:
+        """The :class:`~hirl.rough.Roughness` of --rough and --roughness (None: the experts as they are)."""
+        from hirl.rough import ROUGH, Roughness
+
+        base = ROUGH.to_dict() if self.rough else {}
+        if self.roughness is not None:
+            try:
+                extra = json.loads(self.roughness)
+            except ValueError as exc:
+                raise ConfigError(f"roughness: not valid JSON ({exc}); e.g. '{{\"noise\": 0.5}}'") from None
+            if not isinstance(extra, dict):
+                raise ConfigError("roughness: must be a JSON object, e.g. '{\"noise\": 0.5}'")
+            base.update(extra)
+        return Roughness.from_dict(base) if base else None
 
 
 @dataclass

@@ -1,0 +1,59 @@
+"""Rough demos (hirl.rough, `hirl demos --rough`): the expert pauses, takes detours and acts noisily, the same
+way from the same seed; the file says how rough; a run whose E-step merges rough demos into fewer intentions
+than asked says so at its end."""
+
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from hirl.cli import main
+from hirl.errors import ConfigError
+from hirl.rough import ROUGH, Roughness, roughen
+
+
+def _steer(_obs):
+    return np.array([0.5, -0.5], np.float32)
+
+
+def test_a_rough_expert_pauses_detours_and_is_noisy_the_same_way_from_the_same_seed():
+    low, high = -np.ones(2), np.ones(2)
+    rough = Roughness(pause=0.2, pause_steps=(3, 3), detour=0.0)
+    acts = [roughen(_steer, rough, np.random.default_rng(0), low, high) for _ in range(2)]
+    a, b = (np.stack([f(None) for _ in range(200)]) for f in acts)
+    np.testing.assert_array_equal(a, b)
+    paused = np.all(a == 0, axis=1)
+    assert 0.3 < paused.mean() < 0.6  # pauses of 3 steps, starting at 20 % of the others
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, paused.astype(int), 0])))[::2]
+    assert set(runs[:-1].tolist()) <= {3, 6, 9}  # whole pauses (one may start as another ends; the last cut off)
+    noisy_expert = roughen(_steer, Roughness(noise=0.3), np.random.default_rng(1), low, high)
+    noisy = np.stack([noisy_expert(None) for _ in range(500)])
+    assert abs(noisy[:, 0].std() - 0.3) < 0.05 and np.all(np.abs(noisy) <= 1)
+    assert roughen(_steer, Roughness(), np.random.default_rng(0), low, high) is _steer  # none: the expert itself
+    with pytest.raises(ConfigError, match="pause_steps"):
+        Roughness(pause_steps=(5, 2))
+
+
+def test_rough_demos_that_the_estep_merges_into_one_intention_are_named_at_the_end(tmp_path, capsys):
+    """A two-skill scene where the state decides the skill, 25 rough demos per skill: the E-step takes them for
+    one behaviour. The run says so, with the merge, and what to try."""
+    demos = tmp_path / "rough.hdf5"
+    assert main(["demos", "--env", "hirl/PointMass-v0", "--env-kwargs", '{"start": "staged"}', "--episodes", "50",
+                 "--roughness", '{"noise": 0.6, "pause": 0.1}', "--out", str(demos), "--no-progress"]) == 0
+    with h5py.File(demos) as f:
+        assert json.loads(f.attrs["roughness"])["noise"] == 0.6
+    capsys.readouterr()
+    assert main(["discover", "--demos", str(demos), "--intentions", "2", "--steps", "512", "--n-steps", "256",
+                 "--eval-episodes", "4", "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "merged 0+1+2+3: the policy has 1 intention (--intentions 2)" in err
+    assert ("warning: the split looks incomplete: the policy has 1 intention for --intentions 2: the E-step merged "
+            "its groups 0+1+2+3") in err and "lower --merge-threshold" in err
+
+
+def test_the_rough_preset_is_what_the_help_says():
+    assert (ROUGH.noise, ROUGH.pause, ROUGH.pause_steps, ROUGH.epsilon, ROUGH.detour, ROUGH.detour_steps) == (
+        0.3, 0.03, (3, 9), 0.05, 0.02, (5, 10))
