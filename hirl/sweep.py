@@ -314,6 +314,24 @@ def _trial_bar(out: Path, trials: list[Trial], show: bool) -> Any:
         bar.close()
 
 
+def reach_cluster(address: str, timeout: float) -> None:
+    """Raise a :class:`HirlError` within ``timeout`` s unless the Ray head at ``address`` (``HOST:PORT`` or
+    ``ray://HOST:PORT``; ``auto`` is left to Ray) accepts a connection: Ray's own client retries for minutes."""
+    import socket
+
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not port.isdigit():
+        raise HirlError(f"--address {address}: expected HOST:PORT or ray://HOST:PORT")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise HirlError(f"--address {address}: no Ray cluster answered within {timeout:g} s ({exc.strerror or exc}); "
+                        "start one there (`ray start --head`), or leave --address out to run here") from None
+
+
 def cmd_sweep(cfg: SweepConfig) -> dict[str, Any]:
     """``hirl sweep``: plan, run the trials on Ray Tune (local or ``--address``), write the tables and the figure.
     Returns {"trials": ..., "failed": [names]}."""
@@ -410,6 +428,8 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial], names: list[s
     cores = os.cpu_count() or 1
     if local:  # the local Ray's workers (the trials) at this command's own priority; Ray's default adds 15
         os.environ.setdefault("RAY_worker_niceness", "0")
+    if not local:
+        reach_cluster(str(cfg.address), cfg.connect_timeout)
     try:
         ray.init(address=cfg.address, num_cpus=cores if local else None, include_dashboard=False,
                  log_to_driver=False, logging_level=logging.ERROR, runtime_env={"env_vars": env_vars})

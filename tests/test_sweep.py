@@ -241,3 +241,14 @@ def test_the_tables_of_a_sweep_still_running(tmp_path, pm_demos):
     assert [r["status"] for r in result["trials"]] == ["ok", "unfinished"]
     assert _rows(out)["seed=0"]["min_per_skill_success"] == "0.9" and _rows(out)["seed=0"]["code"] == "abc"
     assert "| seed=0 | ok |" in (out / "results.md").read_text()
+
+
+def test_an_address_with_no_ray_there_is_one_line_within_the_bound(tmp_path, pm_demos, capsys):
+    from hirl.cli import main
+
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, "[grid]\nseed = [0]\n"))
+    t = time.time()
+    rc = main(["sweep", str(f), "--out", str(tmp_path / "sw"), "--address", "127.0.0.1:1", "--connect-timeout", "5"])
+    err = capsys.readouterr().err
+    assert rc == 2 and time.time() - t < 20, err
+    assert "--address 127.0.0.1:1: no Ray cluster answered within 5 s" in err and len(err.strip().splitlines()) == 1

@@ -266,6 +266,8 @@ class SweepConfig:
     address: str | None = None
     """An existing Ray cluster to run on (e.g. ray://HEAD:10001 or HEAD:6379); default: a local Ray that hirl
     starts, one trial per core."""
+    connect_timeout: float = 30.0
+    """Seconds to wait for the Ray cluster at --address to answer before giving up with one line."""
     concurrent: int = 0
     """Trials at once (0: one per core here, or as many as the cluster's CPUs allow)."""
     resume: bool = False
@@ -282,5 +284,7 @@ class SweepConfig:
         check_fields(self)
         if self.concurrent < 0:
             raise ConfigError(f"concurrent: must be >= 0, got {self.concurrent}")
+        if not self.connect_timeout > 0:
+            raise ConfigError(f"connect_timeout: must be > 0 seconds, got {self.connect_timeout}")
         if self.resume and self.force:
             raise ConfigError("resume and force: choose one (--resume continues the sweep, --force starts over)")
