@@ -20,13 +20,16 @@ skill's test is replaced, as any expert episode is (``--keep-failed`` keeps it, 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from hirl.envs.base import Expert
 from hirl.errors import ConfigError
+
+Expert = Callable[[np.ndarray], np.ndarray]
+"""An expert: observation in, action out (hirl.envs.base.Expert)."""
 
 
 @dataclass(frozen=True)

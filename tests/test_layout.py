@@ -75,7 +75,7 @@ def test_every_hirl_name_the_benchmarks_import_exists():
 
 LAYERS = [
     ("hirl.errors", "hirl.spaces", "hirl.checkpoint", "hirl.progress", "hirl.learner_state", "hirl.config",
-     "hirl.spawn"),
+     "hirl.spawn", "hirl.run_lock", "hirl.rough"),
     ("hirl.envs",),
     ("hirl.collect", "hirl.demos", "hirl.minari_io"),
     ("hirl.options", "hirl.rollouts"),

@@ -23,12 +23,11 @@ from typing import Any
 import gymnasium as gym
 
 from hirl.envs.base import Expert, MultiSkillEnv, SkillTaskWrapper, skill_info
+from hirl.envs.ids import ENV_IDS, env_spec
 from hirl.envs.robosuite_noise import silence_startup_notices
 
 silence_startup_notices()  # before robosuite is first imported
 
-ENV_IDS = ("hirl/PointMass-v0", "hirl/MultiReacher-v0", "hirl/GripperPusher-v0", "hirl/MultiWalker-v0",
-           "hirl/MultiHumanoid-v0")
 
 
 def register_envs() -> None:
@@ -63,29 +62,6 @@ def robosuite_alias(name: str) -> tuple[str, tuple[str, ...], Callable[[dict[str
 
         return "hirl/GripperPusher-v0", OBS_KEYS, from_robosuite_kwargs
     return None
-
-def env_spec(env_id: str) -> gym.envs.registration.EnvSpec:
-    """The registered spec of ``env_id``, as ``gym.make`` finds it: a registered id, or gymnasium's
-    ``module:EnvId``, which imports ``module`` (where ``EnvId`` is registered) first. An id a demo file or a
-    library recorded resolves the same way. Unknown ids and modules are a :class:`~hirl.errors.ConfigError`."""
-    import importlib
-
-    from hirl.errors import ConfigError
-
-    module, _, name = env_id.rpartition(":") if ":" in env_id else ("", "", env_id)
-    if module:
-        try:
-            importlib.import_module(module)
-        except ImportError as exc:
-            raise ConfigError(f"--env {env_id}: cannot import module {module!r} ({exc}); it must be importable "
-                              "from where hirl runs (e.g. on PYTHONPATH) and register its env with "
-                              "gymnasium.register") from None
-    try:
-        return gym.spec(name)
-    except gym.error.Error as exc:
-        where = f" (module {module} imported)" if module else f" (hirl's envs: {', '.join(ENV_IDS)})"
-        raise ConfigError(f"--env {env_id}: {exc}{where}") from None
-
 
 def make_env(env_id: str, **kwargs: Any) -> gym.Env:
     """``gym.make`` for an env id (:func:`env_spec`) and kwargs a user gave: an id gymnasium does not know, or

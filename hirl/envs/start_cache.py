@@ -70,7 +70,7 @@ def shared_start_cache(key: str, slots: int, seed: int) -> StartCache:
 def offers_start_cache(env_id: str) -> bool:
     """Whether the env registered as ``env_id`` has a start cache to turn on (its class defines
     ``use_start_cache``), known without building one."""
-    from hirl.envs import env_spec
+    from hirl.envs.ids import env_spec
     from hirl.errors import ConfigError
 
     try:

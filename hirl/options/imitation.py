@@ -64,7 +64,7 @@ def _takes_keyword(env_id: str, name: str) -> bool:
     MuJoCo env hands those on to its base class, which refuses them)."""
     from gymnasium.envs.registration import load_env_creator
 
-    from hirl.envs import env_spec
+    from hirl.envs.ids import env_spec
 
     entry = env_spec(env_id).entry_point
     creator = load_env_creator(entry) if isinstance(entry, str) else entry
