@@ -151,7 +151,8 @@ def test_more_intentions_than_skills_find_the_number_of_skills(pm_demos, tmp_pat
     assert m["effective_k"] == 2 and len(m["intentions_used"]) == 2, m
     assert m["coverage"] == 2 and min(m["per_skill_success"]) >= 0.9, m["success_matrix"]
     lib.save_metrics(m)
-    assert split_warnings(lib, demos) == []
+    fewer, *rest = split_warnings(lib, demos)  # asked for 4: the end of the run says it has 2, and nothing else
+    assert fewer.startswith("the policy has 2 intentions for --intentions 4") and rest == []
 
 
 @pytest.mark.timeout(900)
