@@ -136,14 +136,15 @@ def test_the_default_run_learns_nothing_from_rewards_success_endings_ground_trut
 
 @pytest.mark.heavy
 @pytest.mark.parametrize("setting", [
-    {"generator": "sac", "steps": 256, "learning_starts": 128, "disc_every": 64, "buffer_size": 2000,
-     "batch_size": 32},
+    {"generator": "sac", "steps": 384, "learning_starts": 128, "disc_every": 64, "buffer_size": 2000,
+     "batch_size": 32, "prior": "uniform", "segment": "none"},
     {"generator": "trpo", "bc_coef": 0.0, "prior": "uniform", "segment": "none", "bc_steps": 0},
     {"prior": "uniform", "segment": "none", "bc_steps": 0},  # the paper's configuration
-], ids=["sac-state-prior", "trpo-uniform", "ppo-uniform"])
+], ids=["sac", "trpo", "ppo-uniform"])
 def test_every_generator_and_prior_learns_nothing_from_rewards_or_labels(setting, small_demos, tmp_path):
-    """The other generators, each prior, and the paper's configuration: the loud env with the labels deleted, and
-    the env without ground truth with the labels permuted, train what the plain run trains."""
+    """The other generators (with the BC term where they take it) and the paper's configuration (the state prior
+    is the default test's): the loud env with the labels deleted, and the env without ground truth with the
+    labels permuted, train what the plain run trains."""
     kw = {"steps": 512, "n_steps": 128, "bc_steps": 30, **setting}
     base = _train(tmp_path, "env", small_demos, **kw)
     loud = _train(tmp_path, "loud", _rewrite_labels(small_demos, tmp_path / "del.hdf5", "deleted"), LOUD,
