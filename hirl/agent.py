@@ -23,6 +23,7 @@ from hirl.checkpoint import (
     read_json_meta,
     save_checkpoint,
 )
+from hirl.config import HELD_OUT_SEED
 from hirl.envs import full_task_of, make_env
 from hirl.errors import CheckpointError, HirlError
 from hirl.options.library import OptionLibrary
@@ -228,7 +229,7 @@ class _StepHook(gym.Wrapper):
 
 
 # -- evaluation --------------------------------------------------------------------------------------------------
-def evaluate_agent(agent: Agent, *, episodes: int = 100, seed: int = 10_000, deterministic: bool = True,
+def evaluate_agent(agent: Agent, *, episodes: int = 100, seed: int = HELD_OUT_SEED, deterministic: bool = True,
                    progress: bool = False) -> dict[str, Any]:
     """Full-task success over episodes seeded ``seed .. seed+episodes-1`` (success = the task's
     ``is_success`` when the episode ends; the task ends on success), env steps and, for a hierarchical

@@ -33,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from hirl.config import HELD_OUT_SEED
 from hirl.envs import make_env
 from hirl.envs.base import skill_info
 from hirl.errors import HirlError
@@ -63,8 +64,9 @@ def nmi(labels: Any, pred: Any) -> float:
     return float(normalized_mutual_info_score(labels, pred))
 
 
-def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
-                    per_dim: int = 11, progress: str | None = None, pool: EnvPool | None = None) -> Rollouts:
+def rollout_options(library: OptionLibrary, *, episodes: int = 50, seed: int = HELD_OUT_SEED,
+                    deterministic: bool = True, per_dim: int = 11, progress: str | None = None,
+                    pool: EnvPool | None = None) -> Rollouts:
     """Every intention's rollouts (every category, or ``per_dim`` points per dimension of a continuous one);
     ``pool``: envs of the library's env to reuse (default: made and closed here)."""
     codes = library.intention.evaluation_points(per_dim)
@@ -95,7 +97,7 @@ def reference_key(env_id: str, env_kwargs: dict[str, Any], eval_episodes: int, s
 
 
 def write_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any], *, eval_episodes: int,
-                            seed: int = 10_000) -> dict[str, Any]:
+                            seed: int = HELD_OUT_SEED) -> dict[str, Any]:
     """Measure the reference returns that :func:`score` with ``eval_episodes`` would measure, and write them to
     ``path`` (atomically) under their key, for runs that score on the same env and seeds to read."""
     from hirl.checkpoint import atomic_write_bytes
@@ -107,7 +109,7 @@ def write_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any],
 
 
 def read_reference_returns(path: Path, env_id: str, env_kwargs: dict[str, Any], *, eval_episodes: int,
-                           seed: int = 10_000) -> dict[str, Any] | None:
+                           seed: int = HELD_OUT_SEED) -> dict[str, Any] | None:
     """The reference returns in ``path`` where they were measured for this env, kwargs, episodes and seed,
     else None (then :func:`score` measures them)."""
     try:
@@ -293,7 +295,7 @@ def check_ground_truth(make_env: Any, env_id: str) -> None:
                              "to score the options against (docs/envs.md)")
 
 
-def score(library: OptionLibrary, *, episodes: int = 50, seed: int = 10_000, deterministic: bool = True,
+def score(library: OptionLibrary, *, episodes: int = 50, seed: int = HELD_OUT_SEED, deterministic: bool = True,
           demos: Any | None = None, rollouts: Rollouts | None = None, progress: bool = False,
           reference: dict[str, Any] | None = None, per_dim: int = 11) -> dict[str, Any]:
     """All the metrics of the module docstring, as one JSON-able dict (``progress``: bars over the episodes;

@@ -54,7 +54,7 @@ from hirl.checkpoint import (
     save_checkpoint,
     set_global_rng_state,
 )
-from hirl.config import ComposeConfig, parse_env_kwargs
+from hirl.config import HELD_OUT_SEED, ComposeConfig, parse_env_kwargs
 from hirl.config.compose import RUN_OPTIONS as COMPOSE_RUN_OPTIONS
 from hirl.config.rules import refuse_changed_settings
 from hirl.envs import make_env
@@ -344,7 +344,7 @@ def _manual_switch(lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) -
     """The paper's manual switch scored on the composition's task and seeds (ends on success), or why not."""
     from hirl.switching import manual_switch_or_why_not
 
-    return manual_switch_or_why_not(lib, episodes=cfg.eval_episodes, seed=10_000, env_kwargs=kw,
+    return manual_switch_or_why_not(lib, episodes=cfg.eval_episodes, seed=HELD_OUT_SEED, env_kwargs=kw,
                                     progress=cfg.progress)
 
 

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from hirl.checkpoint import atomic_write_bytes
+from hirl.config import HELD_OUT_SEED
 from hirl.evaluate import format_table
 from hirl.options.library import OptionLibrary, library_dir
 from hirl.rollouts import EnvPool, run_policy_batch
@@ -231,7 +232,8 @@ def library_figures(libs: list[OptionLibrary], out: Path, *, episodes: int = 10,
             print(f"report: no manual-switch figure: {exc}", file=sys.stderr)
             figs.append((title, None))
         else:
-            figs.append((title, time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif", seed=seed + 10_000)))
+            figs.append((title, time_lapse(libs[0], out / "time_lapse.png", out / "switch.gif",
+                                           seed=seed + HELD_OUT_SEED)))
     return figs
 
 
@@ -294,7 +296,7 @@ def write_report(library_dirs: list[str | os.PathLike[str]], out: str | os.PathL
         composed = Path(compose) / "summary.json" if compose is not None else None
         done = json.loads(composed.read_text()).get("manual_switch", {}) if composed and composed.exists() else {}
         switch = done if "manual_switch_success" in done or "skipped" in done else manual_switch_or_why_not(
-            libs[0], episodes=switch_episodes, seed=seed + 10_000, progress=True)
+            libs[0], episodes=switch_episodes, seed=seed + HELD_OUT_SEED, progress=True)
     lines = ["# hirl report", ""]
     if switch is not None and "skipped" in switch:
         lines += [f"Manual switch on the full task: not scored ({switch['skipped']}).", ""]
@@ -427,7 +429,7 @@ def _strip(frames: list[np.ndarray], steps: list[int], tags: list[str], title: s
     return path
 
 
-def agent_video(agent: Any, gif: str | os.PathLike[str], *, seed: int = 10_000, every: int = 2,
+def agent_video(agent: Any, gif: str | os.PathLike[str], *, seed: int = HELD_OUT_SEED, every: int = 2,
                 size: tuple[int, int] = (256, 256)) -> Path:
     """One full-task episode of a composed (or flat) agent: an animated GIF at ``gif`` and a strip of frames
     beside it (same name, ``.png``), each frame tagged with the option running."""

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from hirl.config import HELD_OUT_SEED
 from hirl.envs import full_task_of
 from hirl.options.library import OptionLibrary
 from hirl.rollouts import MAX_PARALLEL_ENVS
@@ -122,8 +123,9 @@ def manual_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 30
             "switched_fraction": r["switched_fraction"], "mean_switch_step": r["mean_switch_step"]}
 
 
-def learned_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = 10_000, deterministic: bool = True,
-                   env_kwargs: dict[str, Any] | None = None, progress: bool = False) -> dict[str, Any]:
+def learned_switch(library: OptionLibrary, *, episodes: int = 100, seed: int = HELD_OUT_SEED,
+                   deterministic: bool = True, env_kwargs: dict[str, Any] | None = None,
+                   progress: bool = False) -> dict[str, Any]:
     """The options chained by their own prior, with no high-level training: at a reset run argmax g(.|s);
     where the running option ends (g(its intention | s) < the library's termination) run argmax g(.|s)."""
     if library.prior is None:

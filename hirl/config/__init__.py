@@ -17,8 +17,8 @@ from hirl.config.commands import (
 )
 from hirl.config.compose import ComposeConfig, ComposeSettings
 from hirl.config.discover import DiscoverConfig, DiscoverSettings
-from hirl.config.rules import check_fields, config_from_dict, parse_env_kwargs, read_config_file
+from hirl.config.rules import HELD_OUT_SEED, check_fields, config_from_dict, parse_env_kwargs, read_config_file
 
-__all__ = ["MAIN_JOB_KWARGS", "ComposeConfig", "ComposeSettings", "DemosConfig", "DiscoverConfig", "DiscoverSettings",
-           "EvaluateConfig", "ExpertsConfig", "ReportConfig", "RunConfig", "SweepConfig", "check_fields",
-           "config_from_dict", "parse_env_kwargs", "read_config_file"]
+__all__ = ["HELD_OUT_SEED", "MAIN_JOB_KWARGS", "ComposeConfig", "ComposeSettings", "DemosConfig", "DiscoverConfig",
+           "DiscoverSettings", "EvaluateConfig", "ExpertsConfig", "ReportConfig", "RunConfig", "SweepConfig",
+           "check_fields", "config_from_dict", "parse_env_kwargs", "read_config_file"]

@@ -9,7 +9,7 @@ from typing import Any, Literal
 
 import tyro
 
-from hirl.config.rules import Generator, Prior, _need_all, check_fields, parse_env_kwargs
+from hirl.config.rules import HELD_OUT_SEED, Generator, Prior, _need_all, check_fields, parse_env_kwargs
 from hirl.errors import ConfigError
 
 
@@ -88,7 +88,7 @@ class EvaluateConfig:
     """Option library directory (made by `hirl discover`) or agent directory (made by `hirl compose`)."""
     episodes: int = 50
     """Evaluation episodes per intention."""
-    seed: int = 10_000
+    seed: int = HELD_OUT_SEED
     """Seed of the first evaluation episode (the same seeds for every intention)."""
     json: bool = False
     """Print the metrics as one JSON object on stdout."""

@@ -17,6 +17,10 @@ from typing import Any, Literal
 
 from hirl.errors import CheckpointError, ConfigError
 
+HELD_OUT_SEED = 10_000
+"""The seed of the first evaluation episode, everywhere hirl scores (options, agents, switches, reports):
+training and demo collection reset from seeds below it, so evaluation episodes are ones no run trained on."""
+
 
 def _fits(value: Any, hint: Any) -> bool:
     """Whether ``value`` is of the (resolved) type ``hint``: int, float (an int too), bool, str, Path,
