@@ -159,7 +159,7 @@ class BCTerm:
         """Add the BC term to every gradient step of the generator's actor (one loss: RL + bc_coef * BC).
 
         PPO: folded into PPO's own minibatch pass by the policy class (:class:`FoldedBCPolicy`, given a
-        :class:`~hirl.options.policies.BCTerm` that draws the expert rows and the weight). SAC: a pre-step hook
+        :class:`~hirl.options.policies.BCBatches` that draws the expert rows and the weight). SAC: a pre-step hook
         on the actor's optimizer adds bc_weight * grad(BC) after SB3's backward and clips the sum to SB3's norm.
         (Interleaving separate BC steps between updates was measured to fail: the rollouts then come from a
         policy the RL update keeps pulling away from, and the final policy -- the one without the last BC nudge
@@ -194,7 +194,7 @@ class BCTerm:
         assert isinstance(policy, FoldedBCPolicy)
         gan = self
 
-        class Term:  # the BCTerm the policy asks at each of PPO's minibatches
+        class Term:  # the BCBatches the policy asks at each of PPO's minibatches
             def draw(self) -> tuple[torch.Tensor, torch.Tensor, int, float] | None:
                 weight = weight_now()
                 if weight <= 0:

@@ -14,7 +14,7 @@ option's filled, the others 0, so the action layer's weights are per option too)
 on state and code, as before.
 
 Both policy classes carry hirl's folded behaviour-cloning term (:class:`FoldedBCPolicy`): given a
-:class:`BCTerm`, their ``evaluate_actions`` (which PPO calls in ``train()`` only) runs the actor once on the
+:class:`BCBatches`, their ``evaluate_actions`` (which PPO calls in ``train()`` only) runs the actor once on the
 rollout minibatch and a batch of expert rows together and joins the BC loss to PPO's, so SB3's single
 backward, gradient clip and optimizer step cover both. Without one they are SB3's classes unchanged.
 
@@ -40,7 +40,7 @@ from hirl.options.intention import IntentionSpace
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # as torch.distributions.Normal.log_prob writes it
 
 
-class BCTerm(Protocol):
+class BCBatches(Protocol):
     """What a :class:`FoldedBCPolicy` asks at each minibatch of PPO's update."""
 
     def draw(self) -> tuple[torch.Tensor, torch.Tensor, int, float] | None:
@@ -72,7 +72,7 @@ class FoldedBCPolicy(ActorCriticPolicy):
     gradient 1 into the BC loss): one forward and backward per minibatch, where a separate BC pass cost 16 %
     of the loop's throughput."""
 
-    bc_term: BCTerm | None = None
+    bc_term: BCBatches | None = None
 
     def forward(self, obs: torch.Tensor, deterministic: bool = False
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
