@@ -29,6 +29,7 @@ def collect_demos(
     chain: bool = False,
     rough: Roughness | None = None,
     progress: bool = True,
+    control: Any = None,
 ) -> list[dict[str, Any]]:
     """Roll out the env's experts, skills in turn, and return the demos (dicts of arrays and labels).
 
@@ -46,12 +47,15 @@ def collect_demos(
 
     ``rough``: the experts act as a person teleoperating does (:mod:`hirl.rough`: noise, pauses, random
     actions, detours), their draws from the same stream.
+
+    ``control``: an object whose ``stop_requested`` turns true to stop (a signal, :func:`hirl.checkpoint.
+    stop_on_signal`): the episode under way is finished and the demos so far are returned.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     if chain:
         return _collect_chains(env_id, episodes=episodes, env_kwargs=env_kwargs, seed=seed,
-                               only_successful=only_successful, rough=rough, progress=progress)
+                               only_successful=only_successful, rough=rough, progress=progress, control=control)
     env = make_env(env_id, **(env_kwargs or {}))
     base = skill_info(env)
     names = base.skill_names
@@ -94,7 +98,7 @@ def collect_demos(
                 f"experts --resume`), or keep failed episodes too with --keep-failed")
 
     return _collect(env, one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
-                    desc=f"demos {env_id}", progress=progress)
+                    desc=f"demos {env_id}", progress=progress, control=control)
 
 
 def _roughened(expert: Any, rough: Roughness | None, rng: np.random.Generator, env: Any) -> Any:
@@ -123,7 +127,7 @@ class _Record:
 
 def _collect(env: Any, one: Callable[[int, int], dict[str, Any]],
              give_up: Callable[[list[dict[str, Any]], int], str], *, episodes: int, seed: int,
-             only_successful: bool, desc: str, progress: bool) -> list[dict[str, Any]]:
+             only_successful: bool, desc: str, progress: bool, control: Any = None) -> list[dict[str, Any]]:
     """Episodes ``one(index, seed + attempt)`` until ``episodes`` demos are kept (with ``only_successful``,
     those that passed); a :class:`HirlError` with ``give_up``'s message after 10 x episodes + 100 attempts.
     ``env`` (the one ``one`` steps) is closed at the end, whatever happened."""
@@ -131,7 +135,7 @@ def _collect(env: Any, one: Callable[[int, int], dict[str, Any]],
     attempt = 0
     bar = tqdm(total=episodes, desc=desc, disable=not progress, unit="ep")
     try:
-        while len(demos) < episodes:
+        while len(demos) < episodes and not getattr(control, "stop_requested", False):
             if attempt > 10 * episodes + 100:
                 raise HirlError(give_up(demos, attempt))
             demo = one(len(demos), seed + attempt)
@@ -147,7 +151,8 @@ def _collect(env: Any, one: Callable[[int, int], dict[str, Any]],
 
 
 def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | None, seed: int,
-                    only_successful: bool, rough: Roughness | None, progress: bool) -> list[dict[str, Any]]:
+                    only_successful: bool, rough: Roughness | None, progress: bool,
+                    control: Any = None) -> list[dict[str, Any]]:
     """Full-task demos: the experts of the skills in order, each until its success test holds."""
     from hirl.envs import full_task_of
 
@@ -181,4 +186,4 @@ def _collect_chains(env_id: str, *, episodes: int, env_kwargs: dict[str, Any] | 
                 f"{attempt} episodes); keep failed episodes too with --keep-failed")
 
     return _collect(env, one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
-                    desc=f"chained demos {env_id}", progress=progress)
+                    desc=f"chained demos {env_id}", progress=progress, control=control)

@@ -138,6 +138,9 @@ def _train_experts(cfg: ExpertsConfig, kw: dict[str, Any], names: tuple[str, ...
 
 
 def cmd_demos(cfg: DemosConfig) -> None:
+    from types import SimpleNamespace
+
+    from hirl.checkpoint import stop_on_signal
     from hirl.config import parse_env_kwargs
     from hirl.demos import collect_demos, load_demos, write_demos
 
@@ -152,11 +155,18 @@ def cmd_demos(cfg: DemosConfig) -> None:
         raise HirlError(f"--out {cfg.out} exists; pass --force to overwrite it")
     writable_dir(cfg.out.parent, "--out: the folder of")
     rough = cfg.roughness_settings()
-    demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
-                          skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
-                          after_success=cfg.after_success,
-                          only_successful=not cfg.keep_failed, chain=cfg.chain, rough=rough,
-                          progress=cfg.progress)
+    control = SimpleNamespace(stop_requested=False)  # a first SIGINT / SIGTERM: finish the episode, keep the demos
+    try:
+        with stop_on_signal(control):
+            demos = collect_demos(cfg.env, env_kwargs=kw, episodes=cfg.episodes, seed=cfg.seed,
+                                  skills=list(cfg.skills) or None, end_on_success=tuple(cfg.end_on_success),
+                                  after_success=cfg.after_success, only_successful=not cfg.keep_failed,
+                                  chain=cfg.chain, rough=rough, progress=cfg.progress, control=control)
+    except KeyboardInterrupt:  # a second signal
+        raise Interrupted(f"hirl demos: stopped at once by a second signal: no file written to {cfg.out}") from None
+    if control.stop_requested and not demos:
+        raise Interrupted(f"hirl demos: stopped by a signal before the first demo was done: no file written to "
+                          f"{cfg.out}")
     if cfg.format == "minari":
         from hirl.minari_io import write_minari
 
@@ -168,6 +178,9 @@ def cmd_demos(cfg: DemosConfig) -> None:
     passed = sum(bool(x["success"]) for x in demos)
     _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}; {passed} passed "
          f"their skill's test) to {cfg.out}")
+    if control.stop_requested:
+        raise Interrupted(f"hirl demos: stopped by a signal after {len(demos)} of {cfg.episodes} demos: {cfg.out} is a "
+                          "valid demo file of those; make the rest into another --out (another --seed)")
 
 
 def cmd_discover(cfg: DiscoverConfig) -> Path:

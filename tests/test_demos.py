@@ -146,3 +146,28 @@ def test_demos_of_some_skills_load_and_say_which(tmp_path):
     bad = _corrupt(p, tmp_path / "bad.hdf5", lambda f: f.attrs.__setitem__("demo_skills", json.dumps([0, 1])))
     with pytest.raises(DemoFileError, match=r"'demo_skills'.*none of \['goal0'\]"):
         load_demos(bad)
+
+
+@pytest.mark.parametrize("fmt", ["hdf5", "minari"])
+def test_demos_stopped_by_a_signal_leave_a_valid_file_of_those_collected_and_say_so(tmp_path, fmt):
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / ("d.hdf5" if fmt == "hdf5" else "d-v0")
+    proc = subprocess.Popen([sys.executable, "-m", "hirl.cli", "demos", "--env", "hirl/PointMass-v0", "--episodes",
+                             "1000000", "--out", str(out), "--format", fmt], stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    deadline = time.time() + 120
+    while "ep/s" not in proc.stderr.read(200) and time.time() < deadline:  # the progress bar: collecting
+        pass
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    n = int(re.search(r"after (\d+) of 1000000 demos", err).group(1))
+    assert f"{out} is a valid demo file of those" in err
+    from hirl.demos import load_demos
+
+    assert load_demos(out).num_episodes == n > 0
