@@ -69,3 +69,32 @@ def test_an_unknown_module_or_id_is_one_line(cli, tmp_path):
         rc, err = cli("demos", "--env", env_id, "--episodes", 2, "--out", tmp_path / "never.hdf5")
         assert rc == 2 and said in err, err
         assert len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("how, says", [("raise", "step() raised RuntimeError at step"),
+                                       ("nan", "step() returned a non-finite observation (NaN or inf) at step"),
+                                       ("shape", "step() returned an observation of shape (7,) at step")])
+def test_an_env_that_fails_is_named_its_checkpoint_kept_and_the_run_resumes_once_fixed(cli, pm_demos, tmp_path,
+                                                                                       how, says):
+    import user_envs
+
+    flaky = user_envs.FlakyPointMass
+    out = tmp_path / "run"
+    args = ["discover", "--demos", pm_demos, "--env", "user_envs:usertest/FlakyPointMass-v0", "--steps", 1024,
+            "--n-steps", 128, "--checkpoint-every", 256, "--prior", "uniform", "--segment", "none", "--bc-steps", 0,
+            "--eval-episodes", 0, "--out", out, "--no-progress"]
+    flaky.steps, flaky.FAIL_AT, flaky.FAIL_HOW = 0, 700, how
+    try:
+        rc, err = cli(*args)
+        assert rc == 2 and "--env user_envs:usertest/FlakyPointMass-v0: " + says in err, err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+        import torch
+
+        kept = torch.load(out / "checkpoint.pt", weights_only=True)["num_timesteps"]
+        assert 256 <= kept < 700
+        flaky.FAIL_AT = None  # the env fixed
+        rc, err = cli(*args, "--resume")
+        assert rc == 0, err
+        assert (out / "library" / "library.json").exists()
+    finally:
+        flaky.FAIL_AT = None

@@ -83,26 +83,51 @@ def imitation_kwargs(env_id: str, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     return kw
 
 
+class EnvFailure(HirlError):
+    """The env itself failed: it raised, or returned an observation of the wrong shape or a NaN."""
+
+
 class ImitationGate(gym.Wrapper):
     """Pays 0, passes an empty ``info``, refuses an end of episode on a success test; keeps the ground truth
-    in a scoring-only channel (module docstring). The innermost hirl layer of every discovery env."""
+    in a scoring-only channel (module docstring). The innermost hirl layer of every discovery env; an env that
+    raises, or returns a NaN or an observation of the wrong shape, is an :class:`EnvFailure` naming the env,
+    the call and the step (the run's last checkpoint stays as it was: ``--resume`` once the env is fixed)."""
 
-    def __init__(self, env: gym.Env):
+    def __init__(self, env: gym.Env, name: str | None = None):
+        """``name``: the env's id as the user gave it (default: its spec's id, or its class's name)."""
         super().__init__(env)
         self._running = EpisodeScore()
         self._finished: EpisodeScore | None = None
+        spec = getattr(env, "spec", None)
+        self.env_name = name or (spec.id if spec is not None else type(env.unwrapped).__name__)
+
+    def _call(self, call: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        where = "at a reset" if call == "reset" else f"at step {self._running.steps + 1} of an episode"
+        try:
+            out = fn(*args, **kwargs)
+        except HirlError:
+            raise
+        except Exception as exc:
+            raise EnvFailure(f"--env {self.env_name}: {call}() raised {type(exc).__name__} {where}: {exc}") from exc
+        obs = np.asarray(out[0])
+        shape = self.observation_space.shape
+        if obs.shape != shape:
+            raise EnvFailure(f"--env {self.env_name}: {call}() returned an observation of shape {obs.shape} {where}; "
+                             f"its observation space has shape {shape}")
+        if not np.isfinite(obs).all():
+            raise EnvFailure(f"--env {self.env_name}: {call}() returned a non-finite observation (NaN or inf) {where}")
+        return out
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        obs, _ = self.env.reset(seed=seed, options=options)
+        obs, _ = self._call("reset", self.env.reset, seed=seed, options=options)
         self._running = EpisodeScore()
         return obs, {}
 
     def step(self, action):
-        obs, _, terminated, truncated, info = self.env.step(action)
+        obs, _, terminated, truncated, info = self._call("step", self.env.step, action)
         self._running.add(info)
         if terminated and "skill_success" in info and bool(np.any(info["skill_success"])):
-            spec = getattr(self.env, "spec", None)
-            name = spec.id if spec is not None else type(self.env.unwrapped).__name__
+            name = self.env_name
             names = getattr(self.env.unwrapped, "skill_names", None)
             held = [str(names[k]) if names is not None and k < len(names) else str(k)
                     for k in np.flatnonzero(info["skill_success"])]
@@ -124,4 +149,4 @@ def imitation_env(env_id: str, env_kwargs: dict[str, Any]) -> gym.Env:
     :class:`ImitationGate`."""
     from hirl.envs import make_env
 
-    return ImitationGate(make_env(env_id, **imitation_kwargs(env_id, env_kwargs)))
+    return ImitationGate(make_env(env_id, **imitation_kwargs(env_id, env_kwargs)), name=env_id)
