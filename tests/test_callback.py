@@ -25,7 +25,7 @@ def test_non_finite_observation_stops_discovery_with_the_step(tmp_path, pm_demos
 
     monkeypatch.setattr(PointMassEnv, "_obs", obs)
     gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos), demos=load_demos(pm_demos))
-    with pytest.raises(NonFiniteError, match=r"non-finite observation.*env step \d+"):
+    with pytest.raises(NonFiniteError, match=r"PointMass-v0: step\(\) returned a non-finite observation.*at step \d+"):
         gan.learn()
 
 

@@ -31,7 +31,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from hirl.errors import HirlError
+from hirl.errors import HirlError, NonFiniteError
 
 SCORE_KEYS = ("skill_rewards", "skill_success")
 """The ground-truth keys of a step's ``info`` that the score channel keeps (hirl.envs.base)."""
@@ -87,6 +87,10 @@ class EnvFailure(HirlError):
     """The env itself failed: it raised, or returned an observation of the wrong shape or a NaN."""
 
 
+class NonFiniteObservation(EnvFailure, NonFiniteError):
+    """The env returned a NaN or inf in an observation."""
+
+
 class ImitationGate(gym.Wrapper):
     """Pays 0, passes an empty ``info``, refuses an end of episode on a success test; keeps the ground truth
     in a scoring-only channel (module docstring). The innermost hirl layer of every discovery env; an env that
@@ -115,7 +119,8 @@ class ImitationGate(gym.Wrapper):
             raise EnvFailure(f"--env {self.env_name}: {call}() returned an observation of shape {obs.shape} {where}; "
                              f"its observation space has shape {shape}")
         if not np.isfinite(obs).all():
-            raise EnvFailure(f"--env {self.env_name}: {call}() returned a non-finite observation (NaN or inf) {where}")
+            raise NonFiniteObservation(f"--env {self.env_name}: {call}() returned a non-finite observation "
+                                       f"(NaN or inf) {where}")
         return out
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
