@@ -187,7 +187,8 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
 
     from hirl.demos import load_demos
     from hirl.diagnose import REMEDY, split_warnings
-    from hirl.evaluate import NothingToScore, read_reference_returns, score
+    from hirl.envs.base import NothingToScore
+    from hirl.evaluate import read_reference_returns, score
     from hirl.options.segmentation import groups_text
     from hirl.options.trainer import IntentionGAN
 

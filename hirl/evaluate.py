@@ -35,8 +35,7 @@ import torch
 
 from hirl.config import HELD_OUT_SEED
 from hirl.envs import make_env
-from hirl.envs.base import skill_info
-from hirl.errors import HirlError
+from hirl.envs.base import check_ground_truth, skill_info
 from hirl.options.library import OptionLibrary
 from hirl.options.segmentation import groups_text
 from hirl.rollouts import (  # the batched rollouts scoring runs on, re-exported
@@ -274,25 +273,6 @@ def effective_intentions(library: OptionLibrary, obs: np.ndarray, actions: np.nd
         groups.setdefault(int(c), []).append(i)
     return {"effective_k": len(groups), "intentions_used": used,
             "merged_intentions": [g for g in groups.values() if len(g) > 1]}
-
-
-class NothingToScore(HirlError):
-    """The env reports no ground truth (``info["skill_success"]`` and ``info["skill_rewards"]``): a library
-    trained on it is a library, but there is nothing to score it against."""
-
-
-def check_ground_truth(make_env: Any, env_id: str) -> None:
-    """A :class:`NothingToScore` unless one step of the env reports every skill's success and reward."""
-    env = make_env()
-    try:
-        env.reset(seed=0)
-        info = env.step(env.action_space.sample())[4]
-    finally:
-        env.close()
-    missing = [k for k in ("skill_success", "skill_rewards") if k not in info]
-    if missing:
-        raise NothingToScore(f"{env_id} reports no {' or '.join(missing)} in its step info: there is no ground truth "
-                             "to score the options against (docs/envs.md)")
 
 
 def score(library: OptionLibrary, *, episodes: int = 50, seed: int = HELD_OUT_SEED, deterministic: bool = True,

@@ -25,6 +25,8 @@ from typing import Any, Protocol, runtime_checkable
 import gymnasium as gym
 import numpy as np
 
+from hirl.errors import HirlError
+
 Expert = Callable[[np.ndarray], np.ndarray]
 """A policy for one skill: observation in, action out (already inside the action space)."""
 
@@ -120,3 +122,22 @@ def run_expert(env: gym.Env, skill: int, rng: np.random.Generator, *, seed: int 
         obs, _, terminated, truncated, info = env.step(expert(obs))
         done = terminated or truncated
     return info
+
+
+class NothingToScore(HirlError):
+    """The env reports no ground truth (``info["skill_success"]`` and ``info["skill_rewards"]``): a library
+    trained on it is a library, but there is nothing to score it against."""
+
+
+def check_ground_truth(make_env: Any, env_id: str) -> None:
+    """A :class:`NothingToScore` unless one step of the env reports every skill's success and reward."""
+    env = make_env()
+    try:
+        env.reset(seed=0)
+        info = env.step(env.action_space.sample())[4]
+    finally:
+        env.close()
+    missing = [k for k in ("skill_success", "skill_rewards") if k not in info]
+    if missing:
+        raise NothingToScore(f"{env_id} reports no {' or '.join(missing)} in its step info: there is no ground truth "
+                             "to score the options against (docs/envs.md)")
