@@ -25,7 +25,7 @@ without ground truth and on demos whose labels are deleted or permuted trains bi
 from __future__ import annotations
 
 import inspect
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -48,7 +48,6 @@ class EpisodeScore:
     steps: int = 0
     returns: np.ndarray | None = None
     success: np.ndarray | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def add(self, info: dict[str, Any]) -> None:
         self.steps += 1
