@@ -109,8 +109,8 @@ def three_goal_demos(demo_file_factory):
     return demo_file_factory("pm3_90.hdf5", "hirl/PointMass-v0", 90, env_kwargs={"num_goals": 3})
 
 
+@pytest.mark.slow  # 2 minutes; the default suite keeps the two-skill guards and the E-step's merge alone
 @pytest.mark.timeout(900)
-@pytest.mark.heavy
 def test_three_goals_with_the_default_settings(three_goal_demos, tmp_path):
     """A guard beyond the two-skill cases: the point mass with 3 goals, 90 unlabelled demos, every setting at
     its default, 60k env steps. Measured: segmentation NMI 1.00 and 3 intentions (the E-step over 6 merged in
