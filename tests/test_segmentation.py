@@ -12,14 +12,13 @@ from sklearn.metrics import normalized_mutual_info_score as nmi
 
 from hirl.demos import load_demos
 from hirl.evaluate import boundary_error
+from hirl.options.estep import _OptionBC, _OptionBCs
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.prior import IntentionPrior
 from hirl.options.segmentation import (
     STARTS,
     EStep,
     LinearOptions,
-    _OptionBC,
-    _OptionBCs,
     episode_bounds,
     infer_intentions,
     viterbi,

@@ -39,7 +39,7 @@ by an earlier rule (each merged group refitted and scored as one policy), from o
 another way are not read back by a new run. A resume takes its labels from its checkpoint, whatever the rule
 (:func:`checkpoint_segmentation`)."""
 START_PICK = "held-out log-likelihood per pair, each distinct partition refined once"
-"""How the E-step picks among its starts (:meth:`hirl.options.segmentation.EStep.score`)."""
+"""How the E-step picks among its starts (:meth:`hirl.options.estep.EStep.score`)."""
 
 
 def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:

@@ -1,0 +1,387 @@
+"""The E-step of demos that each hold one skill (``--segment episodes``): hard EM over the episodes with one
+small Gaussian BC policy per intention, three k-means starts picked on held-out episodes, and the merge of the
+intentions that are one skill (:mod:`hirl.options.segmentation` explains each part)."""
+
+from __future__ import annotations
+
+import itertools
+import warnings
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from hirl.options.segments import Segmentation, episode_bounds
+
+
+class _OptionBC(nn.Module):
+    """pi_k(a|s): a Gaussian with an MLP mean and a learned state-independent log std, one per intention."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.net: nn.Module = (nn.Linear(obs_dim, act_dim) if hidden == 0 else nn.Sequential(
+            nn.Linear(obs_dim, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh(), nn.Linear(hidden, act_dim)))
+        self.log_std = nn.Parameter(torch.full((act_dim,), -1.0))
+
+    def log_prob(self, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return _gaussian_log_prob(a, self.net(x), self.log_std)
+
+
+class _OptionBCs(nn.Module):
+    """K :class:`_OptionBC` policies held as one stack: each layer's weights and biases, and the log stds, one
+    (K, ...) tensor each, so a batched fit steps 7 tensors, not 7 K. Model ``j`` computes what its own
+    :class:`_OptionBC` computes, on the same numbers."""
+
+    def __init__(self, models: Sequence[_OptionBC]):
+        super().__init__()
+        layers = [_linears(m) for m in models]
+        self.weights = nn.ParameterList([nn.Parameter(torch.stack([ls[d].weight.detach() for ls in layers]))
+                                         for d in range(len(layers[0]))])
+        self.biases = nn.ParameterList([nn.Parameter(torch.stack([ls[d].bias.detach() for ls in layers]))
+                                        for d in range(len(layers[0]))])
+        self.log_std = nn.Parameter(torch.stack([m.log_std.detach() for m in models]))
+
+    @classmethod
+    def new(cls, k: int, obs_dim: int, act_dim: int, hidden: int) -> _OptionBCs:
+        """K fresh policies, initialised one after the other as K :class:`_OptionBC` are."""
+        return cls([_OptionBC(obs_dim, act_dim, hidden) for _ in range(k)])
+
+    def __len__(self) -> int:
+        return len(self.log_std)
+
+    def log_prob(self, j: int, x: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """log pi_j(a|s) of model ``j``."""
+        h = x
+        for d, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = F.linear(h, w[j], b[j])
+            if d < len(self.weights) - 1:
+                h = torch.tanh(h)
+        return _gaussian_log_prob(a, h, self.log_std[j])
+
+def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """log N(a; mean, exp(log_std)^2) summed over the action dimensions, without the constant."""
+    z = (a - mean) / log_std.exp()
+    return (-0.5 * z.pow(2) - log_std).sum(-1)
+
+def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], threshold: float, *,
+                     sure: float | None = None, apart: float = 1.0) -> list[list[int]]:
+    """Agglomerative clustering of ``items`` by complete linkage: start from one group per item and join the
+    two groups whose farthest pair (``costs[(i, j)]``, ``i < j``) is the closest, while that is under
+    ``threshold``. With ``sure``, a join that costs ``sure`` or more also needs the two groups apart from the
+    rest: its cost at most ``apart`` times the cheapest pair between either group and any third one (where
+    there is a third); the closest join that passes is made. Returns the groups, each sorted, ordered by their
+    first item."""
+    groups = [[int(i)] for i in sorted(items)]
+
+    def pair(i: int, j: int) -> float:
+        return costs[(min(i, j), max(i, j))]
+
+    def link(a: list[int], b: list[int]) -> float:
+        return max(pair(i, j) for i in a for j in b)
+
+    def passes(cost: float, x: int, y: int) -> bool:
+        if sure is None or cost < sure:
+            return True
+        both = groups[x] + groups[y]
+        rest = [pair(i, j) for z, g in enumerate(groups) if z not in (x, y) for i in g for j in both]
+        return not rest or cost <= apart * min(rest)
+
+    while len(groups) > 1:
+        joins = sorted((link(groups[x], groups[y]), x, y) for x in range(len(groups))
+                       for y in range(x + 1, len(groups)))
+        join = next(((x, y) for cost, x, y in joins if cost < threshold and passes(cost, x, y)), None)
+        if join is None:
+            break
+        x, y = join
+        groups[x] = sorted(groups[x] + groups.pop(y))
+    return sorted(groups)
+
+
+MERGE_SURE = 0.5
+"""The share of ``merge_threshold`` under which two intentions join whatever their neighbours (module docstring)."""
+
+MERGE_APART = 0.7
+"""Over ``MERGE_SURE``, two groups join only where their cost is at most this share of the cheapest cost between
+either of them and any other group (module docstring)."""
+
+MERGE_MIN_HALF = 2
+"""Episodes each half of an intention needs for the merge to score it (module docstring)."""
+
+STARTS = ("whole", "thirds", "travel")
+"""The E-step's k-means starts, each a summary of an episode's standardised (s, a) pairs: ``whole`` their mean,
+``thirds`` the means of its three thirds side by side, ``travel`` the mean of its last third minus the mean
+of its first (where it goes from where it began)."""
+
+class EStep:
+    """Hard EM over the demos' episodes, one intention per episode (see the module docstring)."""
+
+    def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
+                 hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
+                 restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float = MERGE_APART,
+                 starts: Sequence[str] = STARTS):
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        if not starts or set(starts) - set(STARTS):
+            raise ValueError(f"starts must be one or more of {', '.join(STARTS)}, got {list(starts)}")
+        self.k, self.seed = int(k), int(seed)
+        self.starts = tuple(starts)
+        self.hidden, self.fit_steps, self.batch = int(hidden), int(fit_steps), int(batch)
+        self.max_iterations, self.restarts = int(max_iterations), int(restarts)
+        self.merge_threshold = float(merge_threshold)
+        self.merge_apart = float(merge_apart)
+        self.bounds = episode_bounds(np.asarray(episode))
+        mean, std = obs.mean(0), obs.std(0) + 1e-3
+        self.x = torch.as_tensor((obs - mean) / std, dtype=torch.float32)
+        self.a = torch.as_tensor(actions, dtype=torch.float32)
+        z = np.concatenate([obs, actions], 1).astype(np.float64)
+        self.z = (z - z.mean(0)) / (z.std(0) + 1e-6)
+        self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
+
+    # -- initial labellings --------------------------------------------------------------------------------------
+    def kmeans_labels(self, start: str = "whole") -> np.ndarray:
+        """k-means (10 starts) over a summary of each episode (``STARTS``; an episode shorter than three pairs
+        repeats its own pairs in its thirds, one of a single pair included)."""
+        from sklearn.cluster import KMeans
+        from sklearn.exceptions import ConvergenceWarning
+
+        if start not in STARTS:
+            raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
+
+        def summary(s: int, e: int) -> np.ndarray:
+            if start == "whole":
+                return self.z[s:e].mean(0)
+            cuts = np.linspace(s, e, 4).round().astype(int)
+            thirds = [self.z[min(a, e - 1): max(b, min(a, e - 1) + 1)].mean(0) for a, b in itertools.pairwise(cuts)]
+            return np.concatenate(thirds) if start == "thirds" else thirds[2] - thirds[0]
+
+        feats = np.stack([summary(s, e) for s, e in self.bounds])
+        n_clusters = min(self.k, len(self.bounds))
+        with warnings.catch_warnings():  # fewer distinct episodes than clusters: some clusters stay empty
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            unit_labels = KMeans(n_clusters, n_init=10, random_state=self.seed).fit_predict(feats)
+        return self._spread(unit_labels)
+
+    def partition(self, labels: np.ndarray) -> tuple[int, ...]:
+        """The split of the episodes that ``labels`` make, whatever the intentions' numbers: each episode's
+        intention renumbered in order of first use (two labellings give the same tuple iff they group the
+        episodes alike)."""
+        order: dict[int, int] = {}
+        return tuple(order.setdefault(int(labels[s]), len(order)) for s, _ in self.bounds)
+
+    def random_labels(self) -> np.ndarray:
+        return self._spread(self.rng.integers(0, self.k, size=len(self.bounds)))
+
+    def _spread(self, unit_labels: np.ndarray) -> np.ndarray:
+        labels = np.empty(len(self.x), np.int64)
+        for (s, e), lab in zip(self.bounds, unit_labels, strict=True):
+            labels[s:e] = int(lab)
+        return labels
+
+    # -- M-step and E-step ---------------------------------------------------------------------------------------
+    def _new_models(self, k: int | None = None) -> _OptionBCs:
+        return _OptionBCs.new(self.k if k is None else k, self.x.shape[1], self.a.shape[1], self.hidden)
+
+    def fit(self, models: _OptionBCs, opt: torch.optim.Optimizer, labels: np.ndarray) -> None:
+        """``fit_steps`` Adam steps of each intention's BC policy on the pairs labelled with it."""
+        self._fit_many(models, opt, [np.flatnonzero(labels == j) for j in range(len(models))])
+
+    @staticmethod
+    def _optimizer(models: _OptionBCs) -> torch.optim.Optimizer:
+        """One Adam over the stacked parameters: the same steps as one Adam per model (Adam works element by
+        element; the models of a fit step together, and a model that never gets pairs gets zero gradients, which
+        leave its parameters as they are)."""
+        return torch.optim.Adam(models.parameters(), lr=1e-3, foreach=True)
+
+    @torch.no_grad()
+    def pair_log_likelihood(self, models: _OptionBCs) -> np.ndarray:
+        """(N, K) log pi_k(a|s) of every demo pair under every intention's BC policy."""
+        return torch.stack([models.log_prob(j, self.x, self.a) for j in range(len(models))], 1).numpy()
+
+    def assign(self, ll: np.ndarray) -> np.ndarray:
+        """The E-step: the intention whose policy explains each episode best."""
+        labels = np.empty(len(ll), np.int64)
+        for s, e in self.bounds:
+            labels[s:e] = int(ll[s:e].sum(0).argmax())
+        return labels
+
+    def refine(self, labels: np.ndarray) -> tuple[np.ndarray, int]:
+        """Hard EM from ``labels`` until no pair changes (or ``max_iterations``)."""
+        models = self._new_models()
+        opt = self._optimizer(models)
+        it = 0
+        for it in range(1, self.max_iterations + 1):  # noqa: B007 (the count is returned)
+            self.fit(models, opt, labels)
+            new = self.assign(self.pair_log_likelihood(models))
+            if len(np.unique(new)) < min(self.k, len(self.bounds)):
+                new = self._reseed_empty(new, self.pair_log_likelihood(models))
+            changed = int((new != labels).sum())
+            labels = new
+            if changed == 0:
+                break
+        return labels, it
+
+    def _reseed_empty(self, labels: np.ndarray, ll: np.ndarray) -> np.ndarray:
+        """Give an intention that lost every episode the episodes its rival explains worst (hard EM's collapse)."""
+        labels = labels.copy()
+        for j in range(self.k):
+            if (labels == j).any():
+                continue
+            ep_ll = np.array([ll[s:e, labels[s]].mean() for s, e in self.bounds])
+            big = np.bincount(labels, minlength=self.k).argmax()
+            cand = [i for i, (s, _) in enumerate(self.bounds) if labels[s] == big]
+            worst = sorted(cand, key=lambda i: ep_ll[i])[: max(1, len(cand) // (self.k + 1))]
+            for i in worst:
+                s, e = self.bounds[i]
+                labels[s:e] = j
+        return labels
+
+    def held_half(self, labels: np.ndarray) -> np.ndarray:
+        """(N,) True on every other episode of each intention (its 2nd, 4th, ...): the episodes held out."""
+        held = np.zeros(len(labels), bool)
+        seen: dict[int, int] = {}
+        for s, e in self.bounds:
+            j = int(labels[s])
+            held[s:e] = seen.get(j, 0) % 2 == 1
+            seen[j] = seen.get(j, 0) + 1
+        return held
+
+    def fit_kept_halves(self, labels: np.ndarray, held: np.ndarray, ids: Sequence[int]) -> _OptionBCs:
+        """Fresh policies, one per intention of ``ids``, each fitted (3 x ``fit_steps`` Adam steps, the same
+        budget for every labelling) on its pairs outside ``held``."""
+        models = self._new_models(len(ids))
+        opt = self._optimizer(models)
+        for _ in range(3):
+            self._fit_many(models, opt, [np.flatnonzero(~held & (labels == j)) for j in ids])
+        return models
+
+    def score(self, labels: np.ndarray) -> float:
+        """Mean log-likelihood per held-out pair: each intention's policy fitted afresh on one half of its
+        episodes (:meth:`held_half`) and scored on the other half, with the same budget for every labelling.
+        In-sample, a policy fits two skills' episodes nearly as well as one skill's (it learns each episode's
+        way from its first states), so a labelling that mixes two skills in one intention loses a few nats in
+        ~100,000 and the fits' own noise decides; on episodes it was not fitted on, the mixed policy cannot
+        tell which skill an episode's first states lead to (Reacher-5, seed 2: 0.05 nats per pair against
+        0.01-0.02 between fits)."""
+        held = self.held_half(labels)
+        models = self.fit_kept_halves(labels, held, range(self.k))
+        ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
+        return float(ll[held].mean() if held.any() else ll.mean())  # one episode per intention: in-sample
+
+    def run(self) -> Segmentation:
+        torch.manual_seed(self.seed)
+        starts = [self.kmeans_labels(name) for name in self.starts] + [self.random_labels()
+                                                                            for _ in range(self.restarts)]
+        best: tuple[float, np.ndarray, int, Any, torch.Tensor] | None = None
+        scores: list[float] = []
+        done: dict[tuple[int, ...], float] = {}  # each partition of the episodes started from, and its score
+        for init in starts:
+            part = self.partition(init)
+            if part in done:  # a start that splits the episodes as an earlier one did is refined once
+                scores.append(done[part])
+                continue
+            labels, iters = self.refine(init)
+            sc = done[part] = self.score(labels)
+            scores.append(sc)
+            if best is None or sc > best[0]:  # with the random states it left: the merge goes on from them
+                best = (sc, labels, iters, self.rng.bit_generator.state, torch.get_rng_state())
+        assert best is not None
+        self.rng.bit_generator.state = best[3]  # so a later start that loses changes nothing that follows
+        torch.set_rng_state(best[4])
+        with torch.random.fork_rng():  # the merge's fits leave torch's random state as the E-step left it
+            labels, merged = (self.merge(best[1]) if self.merge_threshold > 0 else (best[1], []))
+        return Segmentation(labels=labels, log_likelihood=best[0], iterations=best[2], restart_scores=scores,
+                            merged=merged)
+
+    # -- merging ---------------------------------------------------------------------------------------------------
+    def merge_costs(self, labels: np.ndarray, held: np.ndarray, ll: dict[int, np.ndarray]) -> dict[tuple[int, int],
+                                                                                                     float]:
+        """{(i, j): the nats per pair and action dimension lost when i's policy explains j's held-out pairs
+        instead of j's own, or j's explains i's, whichever loses less (one policy that does the other's work
+        can replace it)}; ``ll[j]``: each demo pair's log-likelihood under intention j's policy."""
+        dims = self.a.shape[1]
+        own = {j: ll[j][held & (labels == j)].mean() for j in ll}
+        costs = {}
+        for i in ll:
+            for j in ll:
+                if i < j:
+                    lose_j = own[j] - ll[i][held & (labels == j)].mean()
+                    lose_i = own[i] - ll[j][held & (labels == i)].mean()
+                    costs[(i, j)] = float(min(lose_i, lose_j)) / dims
+        return costs
+
+    def merge(self, labels: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
+        """Merge the intentions that are interchangeable on each other's held-out episodes (module docstring);
+        the labels and the groups merged."""
+        labels = labels.copy()
+        held = self.held_half(labels)
+        seen = np.bincount([labels[s] for s, _ in self.bounds]).tolist()  # episodes per intention
+        # an intention is scored on its held-out half where each half has MERGE_MIN_HALF episodes (a policy fitted
+        # on one episode explains its own twin's poorly: the point mass's 40 demos at K = 8 kept three groups);
+        # with no intention that large, where it has any episode held out
+        ids = np.unique(labels).tolist()
+        scored = [j for j in ids if seen[j] >= 2 * MERGE_MIN_HALF] or [j for j in ids if seen[j] >= 2]
+        if not scored:  # no intention has two episodes to hold one out: nothing to compare
+            return labels, []
+        ms = self.fit_kept_halves(labels, held, scored)
+        row = {j: r for r, j in enumerate(scored)}
+        extra: dict[int, list[int]] = {j: [] for j in scored}
+        with torch.no_grad():
+            for j in ids:  # one too small to score goes where it is best explained
+                if j not in row:
+                    mine = labels == j
+                    ll = {i: ms.log_prob(r, self.x[mine], self.a[mine]).sum().item() for i, r in row.items()}
+                    best = max(ll, key=lambda i: ll[i])
+                    labels[labels == j] = best
+                    extra[best].append(j)
+            pair_ll = {j: ms.log_prob(r, self.x, self.a).numpy() for j, r in row.items()}
+        groups = complete_linkage(self.merge_costs(labels, held, pair_ll), scored, self.merge_threshold,
+                                  sure=MERGE_SURE * self.merge_threshold, apart=self.merge_apart)
+        out = []
+        for g in groups:
+            members = sorted(g + [x for j in g for x in extra[j]])
+            labels[np.isin(labels, members)] = members[0]  # each group into its first
+            if len(members) > 1:
+                out.append(members)
+        return labels, out
+
+    def _fit_many(self, models: _OptionBCs, opt: torch.optim.Optimizer, idx: Sequence[np.ndarray]) -> None:
+        """``fit_steps`` Adam steps of each model on its pairs ``idx[j]`` (a model without pairs is left as
+        it is). The models step together: one batched product per stacked layer, each model's
+        loss the mean over its own minibatch, so each gets the gradient it would get alone."""
+        active = [j for j, ix in enumerate(idx) if len(ix)]
+        if not active:
+            return
+        # the minibatches, drawn model by model as one model at a time would draw them
+        draws = [[self.rng.choice(idx[j], size=min(self.batch, len(idx[j]))) for _ in range(self.fit_steps)]
+                 for j in active]
+        sizes = torch.as_tensor([len(d[0]) for d in draws], dtype=torch.float32)
+        width = int(sizes.max())
+        weight = (torch.arange(width)[None, :] < sizes[:, None]).float() / sizes[:, None]  # (M, width)
+        rows = np.zeros((self.fit_steps, len(active), width), np.int64)  # the padding rows weigh 0
+        for m, d in enumerate(draws):
+            rows[:, m, : len(d[0])] = np.stack(d)
+        rows_t = torch.as_tensor(rows)
+        sel = None if len(active) == len(models) else torch.as_tensor(active)
+
+        def rows_of(t: torch.Tensor) -> torch.Tensor:
+            return t if sel is None else t[sel]
+
+        layers = len(models.weights)
+        for step in range(self.fit_steps):
+            h, a = self.x[rows_t[step]], self.a[rows_t[step]]  # (M, width, .)
+            for k in range(layers):
+                h = torch.baddbmm(rows_of(models.biases[k])[:, None, :], h, rows_of(models.weights[k]).transpose(1, 2))
+                if k < layers - 1:
+                    h = torch.tanh(h)
+            log_std = rows_of(models.log_std)[:, None, :]
+            loss = -(weight * _gaussian_log_prob(a, h, log_std)).sum()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+def _linears(model: _OptionBC) -> list[nn.Linear]:
+    """The linear layers of a BC policy's mean network, in order (tanh between them)."""
+    return [m for m in model.net.modules() if isinstance(m, nn.Linear)]
