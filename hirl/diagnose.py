@@ -16,15 +16,14 @@ run scored itself, are the env's):
   skills (it does the whole task, not one option of it), or two succeed at the same skill while another
   skill has none that succeeds at it.
 - **a skill that has no option** (where the run scored itself): no intention succeeds at it in half its
-  episodes, and no other skill has two (Reacher-5 with one E-step start: one intention ends at target 1 in
-  32 % of its episodes and nowhere in 62 %).
+  episodes, and no other skill has two.
 - **a skill served weakly** (where the run scored itself): a skill some intention succeeds at in half its
-  episodes or more, but under 80 % by its best intention (by g(i|s_0)'s pick where several do it). On
-  Reacher-6 one intention held 99 of one target's demos and 21 of its neighbour's: it reached its target in
-  58 % of its episodes and no target in the others, which no warning above names.
+  episodes or more, but under 80 % by its best intention (by g(i|s_0)'s pick where several do it): an
+  intention given some of a neighbouring skill's demos can reach its own goal in part of its episodes and no
+  goal in the rest, which no warning above names.
 - **an intention that mixes skills** (where the run scored itself): its episodes succeed at one skill in
   most of them but under 90 %, and at another in 10 % or more: the labelling put two skills' demos in one
-  intention (on Reacher-3 with K = 3 the E-step does, on every seed; nothing in the likelihoods shows it).
+  intention, which nothing in the likelihoods shows.
 """
 
 from __future__ import annotations

@@ -184,8 +184,8 @@ MAIN_JOB_KWARGS: dict[str, dict[str, Any]] = {
     "hirl/GripperPusher-v0": {"carry_height": [0.01, 0.11], "carry_steps": 30},
 }
 """The main job's env kwargs when none are given: the gripper-pusher's push demos then start as low as 1 cm
-over the table, where a grasp leaves the block (with the env's default 5-11 cm the learnt push fails after
-some grasps; docs/results.md)."""
+over the table, where a grasp leaves the block (from the env's default 5-11 cm only, the learnt push does
+not take over from every grasp)."""
 
 
 @dataclass

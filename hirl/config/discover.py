@@ -90,7 +90,7 @@ class DiscoverSettings:
     n_epochs: int = 10
     """ppo: epochs per rollout."""
     gamma: float = 0.9
-    """Discount factor (0.9: short-horizon credit, which precise reaching needs; see docs/results.md)."""
+    """Discount factor (0.9: short-horizon credit, which precise reaching needs)."""
     normalize_obs: bool = True
     """Normalise the policy's env observation with fixed statistics of the demonstrations."""
     gae_lambda: float = 0.95
@@ -129,7 +129,7 @@ class DiscoverSettings:
     """--prior state: share of training episodes whose intention is drawn uniformly and kept to the end, so
     every option also acts outside the region g gives it; there the discriminator's term is off and only the
     intention cost (a posterior that also learns the demos' labels) rewards it, meant to teach an option not to do
-    another option's skill. 0 = off, the default (docs/results.md: what it did on the gripper-pusher)."""
+    another option's skill. 0 = off, the default."""
     switch_cost: float = 20.0
     """--segment switches: nats a switch of intention costs inside one demo in the Viterbi E-step."""
     merge_threshold: float = 1.0

@@ -1,7 +1,7 @@
 """The gripper-pusher's fast control path, as a mixin over a robosuite single-arm env.
 
 Fast control (``fast_control=True``): robosuite runs its whole OSC controller at each of the 25 physics
-substeps of a control step (~75 % of the step time). The fast path evaluates the OSC law's matrices
+substeps of a control step (most of the step time). The fast path evaluates the OSC law's matrices
 (Jacobian, operational-space inertia, nullspace) once per control step and re-evaluates only the PD
 feedback (position/orientation error, joint velocities, gravity/Coriolis bias) at each substep from the
 current state: the same control law with matrices held over 50 ms, written as one affine map of the raw

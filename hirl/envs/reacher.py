@@ -24,8 +24,8 @@ the target, the fingertip passes close to the base). Both are scored by the same
 by the fingertip's smallest distance from the base over the episode so far (below ``tuck_radius``: tucked).
 Use it with targets far from the base (``min_target_radius`` >= 0.15), where the direct path stays outside,
 and with ``placement="fixed"`` for discovery: with a new target every episode, "tucked for targets on the
-left, direct on the right" explains unlabelled demos as well as "always tucked" (measured: intentions
-then split by scene x style, not by style).
+left, direct on the right" explains unlabelled demos as well as "always tucked", and intentions then
+split by scene and style, not by style.
 
 Observation (``8 + 4N`` floats): ``cos q (2), sin q (2), dq (2), fingertip xy (2)``, then for each
 target its ``xy`` (2N) and the vector ``fingertip - target`` (2N). Action: two torques in ``[-1, 1]``.

@@ -161,9 +161,8 @@ class BCTerm:
         PPO: folded into PPO's own minibatch pass by the policy class (:class:`FoldedBCPolicy`, given a
         :class:`~hirl.options.policies.BCBatches` that draws the expert rows and the weight). SAC: a pre-step hook
         on the actor's optimizer adds bc_weight * grad(BC) after SB3's backward and clips the sum to SB3's norm.
-        (Interleaving separate BC steps between updates was measured to fail: the rollouts then come from a
-        policy the RL update keeps pulling away from, and the final policy -- the one without the last BC nudge
-        -- was far worse than the training curves.)
+        (Not separate BC steps between updates: the rollouts would then come from a policy the RL update keeps
+        pulling away from, and the final policy, without the last BC nudge, would not be the one trained.)
         """
         learner = self.learner  # (DiscoverConfig refuses the BC term with trpo)
         every = self.settings.bc_every

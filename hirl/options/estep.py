@@ -261,10 +261,9 @@ class EStep:
         """Mean log-likelihood per held-out pair: each intention's policy fitted afresh on one half of its
         episodes (:meth:`held_half`) and scored on the other half, with the same budget for every labelling.
         In-sample, a policy fits two skills' episodes nearly as well as one skill's (it learns each episode's
-        way from its first states), so a labelling that mixes two skills in one intention loses a few nats in
-        ~100,000 and the fits' own noise decides; on episodes it was not fitted on, the mixed policy cannot
-        tell which skill an episode's first states lead to (Reacher-5, seed 2: 0.05 nats per pair against
-        0.01-0.02 between fits)."""
+        way from its first states), so a labelling that mixes two skills in one intention loses less than the
+        fits' own noise; on episodes it was not fitted on, the mixed policy cannot tell which skill an
+        episode's first states lead to."""
         held = self.held_half(labels)
         models = self.fit_kept_halves(labels, held, range(self.k))
         ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]

@@ -3,7 +3,7 @@
 With SB3's ``MlpPolicy`` every intention shares the actor's hidden layers and the code only enters as an
 input, so what an option does where its demos never go is an extrapolation of the *other* options' data:
 on the gripper-pusher, the push option, run from the table (never in its demos or its rollouts), opened
-the hand as the grasp option does there, and grasped the block (docs/results.md). With a network
+the hand as the grasp option does there, and grasped the block. With a network
 per option, each option's actor is fitted on its own pairs only (the BC codes and the rollouts of the
 state-dependent prior) and carries nothing of the others'.
 
@@ -69,8 +69,7 @@ class _JoinLoss(torch.autograd.Function):
 class FoldedBCPolicy(ActorCriticPolicy):
     """SB3's actor-critic policy, plus an optional BC term folded into ``evaluate_actions`` (see the module
     docstring). The BC loss joins PPO's through the value output (an identity whose backward also sends
-    gradient 1 into the BC loss): one forward and backward per minibatch, where a separate BC pass cost 16 %
-    of the loop's throughput."""
+    gradient 1 into the BC loss): one forward and backward per minibatch, not a separate BC pass."""
 
     bc_term: BCBatches | None = None
 

@@ -12,12 +12,12 @@ demo file still says which pairs follow each other within one demo, and that is 
   moves. Hard EM keeps the groups it starts from where one policy can fit two skills (their episodes apart
   in state after the first steps), so the start matters. There are three k-means starts: the mean of the
   episode's standardised (s, a) pairs; the means of its three thirds side by side (its beginning, middle and
-  end: two skills that share their way out but end apart, like Reacher-5's target 1 and target 2 reached
-  the same way round, have close means and distinct ends); and its travel, the mean of its last third minus
-  the mean of its first (where it goes from where it began: on Reacher-6, seed 0, neighbouring targets mix
-  in hard EM from either of the other two starts and stay apart from this one). Each start, and any restarts from random
-  episode labellings, is refined and scored on held-out episodes: each intention's policy is fitted afresh
-  on half of its episodes and scores the other half's actions; the best mean log-likelihood per pair wins
+  end: two skills that share their way out but end apart have close means and distinct ends); and its
+  travel, the mean of its last third minus the mean of its first (where it goes from where it began:
+  neighbouring goals reached from one start can mix from either of the other two starts and stay apart
+  from this one). Each start, and any restarts from random episode labellings, is refined and scored on
+  held-out episodes: each intention's policy is fitted afresh on half of its episodes and scores the other
+  half's actions; the best mean log-likelihood per pair wins
   (a start that groups the episodes as an earlier one did is refined once: on a few episodes, each its own
   group, the three starts coincide). In-sample the scores of a pure and a mixed labelling differ by less
   than the fits' own noise.
@@ -27,13 +27,12 @@ demo file still says which pairs follow each other within one demo, and that is 
   nats lost per pair and action dimension), and groups of intentions join, the closest first, while every
   pair across the two groups is close (complete linkage). A join that costs half the threshold or more also
   needs the two groups apart from the rest: its cost at most 0.7 times the cheapest pair between either group
-  and any third one. One skill's halves cost 0.17 to 0.90 on Reacher-2 with the other target 2.9 or more
-  away; two neighbouring Reacher-6 targets cost 0.91 with the next target 1.01 away, and stay apart. An
-  intention with under 4 episodes is not scored
+  and any third one (one skill's halves and two neighbouring skills can cost alike; what tells them apart
+  is how far the rest is). An intention with under 4 episodes is not scored
   (a policy fitted on one episode explains even the same skill's next one poorly): it joins the group whose
   policies explain its episodes best. A merged group is never refitted and scored as
   one policy: a policy fitted on two skills' episodes explains a third one's more cheaply than either
-  skill's own does, so merges scored that way chain one target into the next (Reacher-5, -6). With more
+  skill's own does, so merges scored that way chain one goal into the next. With more
   intentions than skills, the demos end up labelled with the effective number of intentions.
 - **segments with switches** (``switches=True``, demos that chain skills in one trajectory): hard EM where
   the E-step is a Viterbi path per episode through the per-pair log-likelihoods with a sticky transition (a
