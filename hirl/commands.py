@@ -299,7 +299,7 @@ def _evaluate_agent(cfg: EvaluateConfig, agent_dir: Path) -> dict[str, Any]:
     agent = Agent.load(agent_dir)
     m = evaluate_agent(agent, episodes=cfg.episodes, seed=cfg.seed, deterministic=cfg.deterministic, progress=True)
     if cfg.video is not None:
-        from hirl.report import agent_video
+        from hirl.report_video import agent_video
 
         writable_dir(cfg.video.parent, "--video: the folder of")
         agent_video(agent, cfg.video, seed=cfg.seed)

@@ -430,7 +430,7 @@ def test_manual_switch_runs_the_chain(tiny_gp_library):
 def test_report_writes_time_lapse_and_video(tiny_gp_library, tmp_path):
     from PIL import Image
 
-    from hirl.report import time_lapse
+    from hirl.report_video import time_lapse
 
     png = time_lapse(tiny_gp_library, tmp_path / "tl.png", tmp_path / "switch.gif", seed=1, panels=3)
     assert png.stat().st_size > 10_000
