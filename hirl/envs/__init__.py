@@ -43,6 +43,9 @@ def register_envs() -> None:
     if "hirl/GripperPusher-v0" not in gym.registry:
         # the horizon is the env's own `horizon` kwarg (a truncation); robosuite is imported on make only
         gym.register(id="hirl/GripperPusher-v0", entry_point="hirl.envs.gripper_pusher_gym:GripperPusherEnv")
+    if "hirl/MetaWorldDrawer-v0" not in gym.registry:
+        # Meta-World (the optional extra) is imported on make only; the horizon is the env's own kwarg
+        gym.register(id="hirl/MetaWorldDrawer-v0", entry_point="hirl.envs.metaworld:MetaWorldDrawerEnv")
     for name, cls in (("MultiWalker", "MultiTaskWalkerEnv"), ("MultiHumanoid", "MultiTaskHumanoidEnv")):
         if f"hirl/{name}-v0" not in gym.registry:
             gym.register(id=f"hirl/{name}-v0", entry_point=f"hirl.envs.locomotion:{cls}", max_episode_steps=1000)

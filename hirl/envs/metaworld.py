@@ -1,0 +1,157 @@
+"""Meta-World v3 tasks as multi-skill envs (the optional extra: ``pip install metaworld``; docs/envs.md).
+
+Meta-World's own scene, physics, scripted policies and success tests; hirl adds the multi-skill protocol
+(``skill_names``, ``make_expert``, ground truth in ``info``) around them.
+
+``hirl/MetaWorldDrawer-v0``: the drawer of ``drawer-open-v3``, two skills in one scene where the state
+decides which applies, as the gripper-pusher's grasp and push do:
+
+- ``open``: from the drawer closed, pull it open. Its test is Meta-World's ``drawer-open-v3`` success
+  (``info["success"]`` of the env's own step).
+- ``close``: from the drawer open (the ``open`` expert's own end: a reset runs it until the drawer is open, so
+  the hand starts at the handle), push it shut. Its test is ``drawer-close-v3``'s: the handle within
+  ``CLOSE_RADIUS`` (its 0.04 + 0.015) of where it was with the drawer shut.
+
+The scene (the drawer's place on the table) is one of Meta-World's 50 ``MT1`` tasks of ``drawer-open-v3``,
+drawn by the reset's seed. The observation is Meta-World's 39 floats with the goal's 3 zeroed, as a
+partially observable Meta-World env shows them. The experts are Meta-World's ``SawyerDrawerOpenV3Policy`` and
+``SawyerDrawerCloseV3Policy`` with Gaussian noise from the given rng. Each skill's reward is how far the
+handle is from its shut place (``open``: plus, ``close``: minus). The env's reward is 0; the full task
+(``FULL_TASK``: open, then close, from the drawer shut) pays 1 on the step it succeeds.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from hirl.envs.base import Expert, check_skill
+from hirl.errors import HirlError
+
+CLOSE_RADIUS = 0.055
+"""drawer-close-v3's success radius around the handle's shut position (its TARGET_RADIUS 0.04 + 0.015)."""
+
+
+def _metaworld() -> Any:
+    try:
+        import metaworld
+    except ImportError as exc:
+        raise HirlError(f"the Meta-World envs need the metaworld package ({exc}); install it: pip install "
+                        "metaworld (docs/envs.md, 'Meta-World')") from None
+    return metaworld
+
+
+def _hide_goal(obs: np.ndarray) -> np.ndarray:
+    """Meta-World's observation with its last 3 floats (the goal's position) zeroed."""
+    out = np.array(obs, np.float64)
+    out[36:39] = 0.0
+    return out
+
+
+class MetaWorldDrawerEnv(gym.Env):
+    """Open and close Meta-World's drawer (see the module docstring)."""
+
+    metadata = {"render_modes": [], "render_fps": 80}  # noqa: RUF012
+    FULL_TASK = {"task": "open_close", "horizon": 300}  # noqa: RUF012
+    """The chained task: from the drawer shut, open it, then shut it."""
+
+    def __init__(self, *, horizon: int = 150, task: str | None = None, start: str = "mixed",
+                 terminate_on_success: bool = False, open_steps: int = 200):
+        mw = _metaworld()
+        if task not in (None, "open_close"):
+            raise ValueError(f"task must be None or 'open_close', got {task!r}")
+        if start not in ("mixed", "open", "close"):
+            raise ValueError(f"start must be 'mixed', 'open' or 'close', got {start!r}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._bench = mw.MT1("drawer-open-v3", seed=0)
+            self._env = self._bench.train_classes["drawer-open-v3"]()
+        from metaworld.policies import SawyerDrawerCloseV3Policy, SawyerDrawerOpenV3Policy
+
+        self._policies = (SawyerDrawerOpenV3Policy(), SawyerDrawerCloseV3Policy())
+        self.horizon, self.task, self.start = int(horizon), task, start
+        self.terminate_on_success, self.open_steps = bool(terminate_on_success), int(open_steps)
+        self.skill_names = ("open", "close")
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(39,), dtype=np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self._shut = np.zeros(3)
+        self._opened = False
+        self._t = 0
+        self.current_start = 0
+
+    # -- the protocol ---------------------------------------------------------------------------------------
+    def skill_reset_options(self, skill: int) -> dict[str, Any]:
+        return {"start": self.skill_names[check_skill(skill, self.skill_names)]}
+
+    def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
+        """Meta-World's scripted policy of ``skill``, with Gaussian action noise drawn from ``rng``."""
+        policy = self._policies[check_skill(skill, self.skill_names)]
+
+        def expert(obs: np.ndarray) -> np.ndarray:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "Constant(s) may be too high": it clips, as the env does
+                a = np.asarray(policy.get_action(np.asarray(obs, np.float64)), np.float64)
+            return np.clip(a + noise * rng.standard_normal(a.shape), -1.0, 1.0).astype(np.float32)
+
+        return expert
+
+    # -- gymnasium ------------------------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        rng = self.np_random
+        start = (options or {}).get("start")
+        if self.task == "open_close":
+            start = "open"
+        elif start is None:
+            start = self.start if self.start != "mixed" else ("open", "close")[int(rng.integers(2))]
+        if start not in self.skill_names:
+            raise ValueError(f"options['start'] must be one of {self.skill_names}, got {start!r}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._env.set_task(self._bench.train_tasks[int(rng.integers(len(self._bench.train_tasks)))])
+            obs, _ = self._env.reset(seed=int(rng.integers(2**31)))
+        self._shut = np.asarray(obs[4:7], np.float64).copy()
+        if start == "close":  # the open expert's own end: the drawer open, the hand at its handle
+            opener = self._policies[0]
+            for _ in range(self.open_steps):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    obs, _, _, _, info = self._env.step(opener.get_action(obs))
+                if info["success"]:
+                    break
+            else:
+                raise RuntimeError("drawer-open-v3's expert did not open the drawer for the close start")
+        self.current_start = self.skill_names.index(start)
+        self._opened = False
+        self._t = 0
+        return _hide_goal(obs), {}
+
+    def _success(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        shut = float(np.linalg.norm(np.asarray(obs[4:7], np.float64) - self._shut)) <= CLOSE_RADIUS
+        return np.array([bool(info["success"]), shut])
+
+    def step(self, action):
+        a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, _, _, _, mw_info = self._env.step(a)
+        self._t += 1
+        success = self._success(obs, mw_info)
+        out = float(np.linalg.norm(np.asarray(obs[4:7], np.float64) - self._shut))  # how far the drawer is open
+        info: dict[str, Any] = {"skill_success": success, "skill_rewards": np.array([out, -out]),
+                                "effector": np.asarray(obs[0:2], np.float64)}
+        reward, terminated = 0.0, False
+        if self.task == "open_close":
+            done = bool(self._opened and success[1])
+            self._opened = self._opened or bool(success[0])
+            info["is_success"] = done
+            info["shaped_reward"] = 1.0 if done else (0.5 if self._opened else 0.0)
+            reward, terminated = float(done), done and self.terminate_on_success
+        truncated = self._t >= self.horizon and not terminated
+        return _hide_goal(obs), reward, terminated, truncated, info
+
+    def close(self) -> None:
+        self._env.close()
