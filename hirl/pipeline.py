@@ -29,11 +29,23 @@ def run_main_job(cfg: RunConfig) -> Path:
     from hirl.envs import full_task_of
 
     out = writable_dir(cfg.out, "--out")
-    demos = out / "demos.hdf5"
     kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
-    # the experts' and random actions' reference returns, which both discover runs score against: measured once,
-    # on the other core while the demos are collected
-    reference = out / "reference_returns.json"
+    demos, reference = _demos_stage(cfg, out, kw)
+    libs, todo = _discover_plan(cfg, out, kw, demos, reference)
+    ccfg = _compose_plan(cfg, out, libs[0])
+    flat = _discover_stage(cfg, out, kw, todo, ccfg)
+    composed = cfg.compose and full_task_of(cfg.env) is not None
+    report = ReportConfig(libraries=tuple(libs), out=out / "report", compose=out / "compose" if composed else None)
+    figures = _compose_stage(cfg, ccfg, flat, libs, report) if ccfg is not None else []
+    return cmd_report(report, figures=figures[0] if figures else None)
+
+
+def _demos_stage(cfg: RunConfig, out: Path, kw: dict[str, Any]) -> tuple[Path, Path]:
+    """The expert demos (unless they exist), and beside them, on the other core, the experts' and random actions'
+    reference returns that both discover runs score against; -> (demo file, reference file)."""
+    from hirl.envs import full_task_of
+
+    demos, reference = out / "demos.hdf5", out / "reference_returns.json"
     measuring = None
     if cfg.eval_episodes and (cfg.force or read_reference_returns(reference, cfg.env, kw,
                                                                    eval_episodes=cfg.eval_episodes) is None):
@@ -50,8 +62,15 @@ def run_main_job(cfg: RunConfig) -> Path:
     finally:
         if measuring is not None:
             measuring.join()
+    return demos, reference
+
+
+def _discover_plan(cfg: RunConfig, out: Path, kw: dict[str, Any], demos: Path, reference: Path
+                   ) -> tuple[list[Path], list[dict[str, Any]]]:
+    """The discover runs (the main one first, then its baseline): every run's library, and the config values of
+    those still to train."""
     base = read_config_file(cfg.config) if cfg.config else {}
-    libs = []
+    libs: list[Path] = []
     todo: list[dict[str, Any]] = []
     runs = [(cfg.prior, cfg.lambda_i, cfg.prior)] + {"paper": [("paper", cfg.lambda_i, "uniform")],
                                                       "gail": [("gail", 0.0, "uniform")], "none": []}[cfg.baseline]
@@ -70,23 +89,34 @@ def run_main_job(cfg: RunConfig) -> Path:
             _say(f"{run_dir}/library exists; reusing it (--force retrains, --resume continues)")
             continue
         todo.append(values)
-    compose_dir = out / "compose" if cfg.compose and full_task_of(cfg.env) is not None else None
-    ccfg = None
-    if compose_dir is not None:
-        if (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume):
-            _say(f"{compose_dir} exists; reusing it (--force retrains, --resume continues)")
-        else:
-            ccfg = ComposeConfig(library=libs[0], out=compose_dir, steps=cfg.compose_steps,
-                                 option_steps=cfg.option_steps, seed=cfg.seed, flat_baseline=cfg.flat_baseline,
-                                 eval_episodes=cfg.eval_episodes, force=True,
-                                 resume=cfg.resume and any(compose_dir.glob("checkpoint_*.pt")))
-    # the flat baseline needs no options: with discovery side by side it starts now, at a lower priority, and
-    # trains on the core the quicker discovery run leaves idle
+    return libs, todo
+
+
+def _compose_plan(cfg: RunConfig, out: Path, library: Path) -> ComposeConfig | None:
+    """The composition over the main run's library, where the env has a full task and it is still to train."""
+    from hirl.envs import full_task_of
+
+    compose_dir = out / "compose"
+    if not cfg.compose or full_task_of(cfg.env) is None:
+        return None
+    if (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume):
+        _say(f"{compose_dir} exists; reusing it (--force retrains, --resume continues)")
+        return None
+    return ComposeConfig(library=library, out=compose_dir, steps=cfg.compose_steps, option_steps=cfg.option_steps,
+                         seed=cfg.seed, flat_baseline=cfg.flat_baseline, eval_episodes=cfg.eval_episodes, force=True,
+                         resume=cfg.resume and any(compose_dir.glob("checkpoint_*.pt")))
+
+
+def _discover_stage(cfg: RunConfig, out: Path, kw: dict[str, Any], todo: list[dict[str, Any]],
+                    ccfg: ComposeConfig | None) -> Any:
+    """Train the discover runs still to train (side by side, one core each); -> the flat baseline's process, which
+    needs no options: with discovery side by side it starts first, at a lower priority, and trains on the core
+    the quicker discovery run leaves idle (None where it does not)."""
     flat = None
     if ccfg is not None and cfg.flat_baseline and cfg.parallel and len(todo) > 1:
         from hirl.hierarchy import start_flat_baseline
 
-        compose_dir.mkdir(parents=True, exist_ok=True)  # type: ignore[union-attr]
+        ccfg.out.mkdir(parents=True, exist_ok=True)
         flat = start_flat_baseline(ccfg, cfg.env, kw)  # the options' env kwargs will be the discover runs' own
     try:
         if cfg.parallel and len(todo) > 1:
@@ -97,39 +127,45 @@ def run_main_job(cfg: RunConfig) -> Path:
     except BaseException:
         stop(flat)  # its checkpoint stays for --resume
         raise
-    report = ReportConfig(libraries=tuple(libs), out=out / "report", compose=compose_dir)
-    figures: list[Any] = []  # the process drawing the report's figures of the options, once started
-    if ccfg is not None:
-        import threading
+    return flat
 
-        from hirl.report import start_library_figures
 
-        lock = threading.Lock()
-        stopped = threading.Event()
+def _compose_stage(cfg: RunConfig, ccfg: ComposeConfig, flat: Any, libs: list[Path], report: ReportConfig
+                   ) -> list[Any]:
+    """Compose, and draw the report's figures of the options meanwhile, on the first core that frees (flat
+    PPO's or this one's); -> the process drawing them, once started."""
+    import threading
 
-        def draw() -> None:
-            with lock:
-                if not figures and not stopped.is_set():
-                    figures.append(start_library_figures(libs, report.out, episodes=report.episodes, seed=report.seed))
+    from hirl.report import start_library_figures
 
-        def draw_once_ended(proc: Any) -> None:
-            from multiprocessing.connection import wait
+    figures: list[Any] = []
+    lock = threading.Lock()
+    stopped = threading.Event()
 
-            wait([proc.sentinel])
-            draw()
+    def draw() -> None:
+        with lock:
+            if not figures and not stopped.is_set():
+                figures.append(start_library_figures(libs, report.out, episodes=report.episodes, seed=report.seed))
 
-        if flat is not None:  # while the composition trains, on the first core that frees: flat PPO's or this one's
-            threading.Thread(target=draw_once_ended, args=(flat,), daemon=True).start()
-        elif cfg.parallel:
-            draw()
-        try:
-            cmd_compose(ccfg, flat=flat, waiting=draw if flat is not None else None)
-        except BaseException:
-            with lock:
-                stopped.set()
-                stop(flat, *figures)
-            raise
-    return cmd_report(report, figures=figures[0] if figures else None)
+    def draw_once_ended(proc: Any) -> None:
+        from multiprocessing.connection import wait
+
+        wait([proc.sentinel])
+        draw()
+
+    if flat is not None:
+        threading.Thread(target=draw_once_ended, args=(flat,), daemon=True).start()
+    elif cfg.parallel:
+        draw()
+    try:
+        cmd_compose(ccfg, flat=flat, waiting=draw if flat is not None else None)
+    except BaseException:
+        with lock:
+            stopped.set()
+            stop(flat, *figures)
+        raise
+    return figures
+
 
 def _discover_from_values(values: dict[str, Any]) -> str:
     """One discover run from plain values, in this process."""
