@@ -62,3 +62,20 @@ def test_demos_discover_and_evaluate_on_the_drawer(tmp_path, capsys):
     assert "E-step:" in err and "coverage" in err
     metrics = json.loads((out / "library" / "library.json").read_text())["metrics"]
     assert metrics["num_skills"] == 2 and len(metrics["success_matrix"]) == 2
+
+
+def test_gymnasiums_and_sb3s_checkers_pass_and_a_seed_gives_one_episode():
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    gym_check_env(make_env("hirl/MetaWorldDrawer-v0").unwrapped, skip_render_check=True)
+    sb3_check_env(make_env("hirl/MetaWorldDrawer-v0").unwrapped, warn=False)
+
+    def run(seed):
+        env = make_env("hirl/MetaWorldDrawer-v0")
+        traj = [env.reset(seed=seed)[0]]
+        traj += [env.step(np.full(4, 0.3 * np.sin(t), np.float32))[0] for t in range(10)]
+        return np.stack(traj)
+
+    np.testing.assert_array_equal(run(3), run(3))
+    assert not np.allclose(run(3), run(4))
