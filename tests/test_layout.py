@@ -81,9 +81,9 @@ LAYERS = [
     ("hirl.options", "hirl.rollouts"),
     ("hirl.evaluate", "hirl.switching", "hirl.agent", "hirl.experts", "hirl.diagnose"),
     ("hirl.hierarchy",),
-    ("hirl.report",),
+    ("hirl.report", "hirl.report_video"),
     ("hirl.commands",),
-    ("hirl.pipeline", "hirl.sweep"),
+    ("hirl.pipeline", "hirl.sweep", "hirl.sweep_plan", "hirl.sweep_tables"),
     ("hirl.cli",),
 ]
 """The package's layers, bottom first: a module imports from its own layer or those below, never above."""
