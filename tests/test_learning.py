@@ -70,8 +70,10 @@ def staged_demos(demo_file_factory):
 
 
 def _run_staged(demos, tmp_path, prior):
+    # the E-step from K = 2 (not the default 2K, whose halves of one skill the merge joins back: 8x the E-step's
+    # time here, the same partition of these demos; the merge has its own tests)
     cfg = DiscoverConfig(demos=demos, out=tmp_path / prior, lambda_i=0.5, steps=30_000, seed=0, bc_steps=1000,
-                         prior=prior, progress=False, eval_episodes=0)
+                         prior=prior, progress=False, eval_episodes=0, estep_clusters=2)
     gan = IntentionGAN(config=cfg, demos=load_demos(demos)).learn()
     lib = gan.to_library()
     return lib, score(lib, episodes=20, demos=load_demos(demos))
