@@ -160,7 +160,7 @@ def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path
     the whole job on a tiny budget: both libraries, the report, and the composition with its baselines."""
     out = tmp_path / "main"
     args = [sys.executable, "-m", "hirl.cli", "run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes",
-            "6", "--steps", "12000", "--eval-episodes", "2", "--compose-steps", "400", "--out", str(out)]
+            "6", "--steps", "8000", "--eval-episodes", "2", "--compose-steps", "400", "--out", str(out)]
     rc, err = sigterm_once_learning(args, out / "discover_state" / "tb" / "discover_1")  # it starts learning last
     assert rc == 130, err
     assert "stopped during discovery" in err and "--resume" in err
