@@ -54,7 +54,7 @@ def test_the_full_task_is_open_then_close_from_the_drawer_shut():
 
 def test_demos_discover_and_evaluate_on_the_drawer(tmp_path, capsys):
     demos, out = tmp_path / "drawer.hdf5", tmp_path / "run"
-    assert main(["demos", "--env", "hirl/MetaWorldDrawer-v0", "--episodes", "4", "--out", str(demos),
+    assert main(["demos", "--env", "hirl/MetaWorldDrawer-v0", "--episodes", "8", "--out", str(demos),
                  "--no-progress"]) == 0
     assert main(["discover", "--demos", str(demos), "--intentions", "2", "--steps", "512", "--n-steps", "256",
                  "--eval-episodes", "2", "--out", str(out), "--no-progress"]) == 0
