@@ -312,7 +312,7 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: A
             agents[kind] = _train_kind(cfg, kind, lib, env_id, kw, callback=callback)
         if flat is not None:
             if cfg.eval_episodes and lib.prior is not None:  # on this core while the flat process works
-                summary["learned_switch"] = _learned_switch(lib, cfg, kw)
+                summary["learned_switch"] = _switch("learned", lib, cfg, kw)
             if waiting is not None:
                 waiting()
             flat.join()
@@ -333,24 +333,20 @@ def compose(cfg: ComposeConfig, *, callback: BaseCallback | None = None, flat: A
                          "wall_time": agent.training["wall_time"]}
     if cfg.eval_episodes:
         if "manual_switch" not in summary:
-            summary["manual_switch"] = _manual_switch(lib, cfg, kw)
+            summary["manual_switch"] = _switch("manual", lib, cfg, kw)
         if lib.prior is not None and "learned_switch" not in summary:
-            summary["learned_switch"] = _learned_switch(lib, cfg, kw)
+            summary["learned_switch"] = _switch("learned", lib, cfg, kw)
     atomic_write_bytes(out / "summary.json", json.dumps(summary, indent=1).encode())
     return agents
 
 
-def _manual_switch(lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) -> dict[str, Any]:
-    """The paper's manual switch scored on the composition's task and seeds (ends on success), or why not."""
-    from hirl.switching import manual_switch_or_why_not
+def _switch(kind: str, lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) -> dict[str, Any]:
+    """The paper's manual switch (or why not) or the learned one (g alone), on the composition's task and seeds."""
+    from hirl.switching import learned_switch, manual_switch_or_why_not
 
-    return manual_switch_or_why_not(lib, episodes=cfg.eval_episodes, seed=HELD_OUT_SEED, env_kwargs=kw,
-                                    progress=cfg.progress)
-
-
-def _learned_switch(lib: OptionLibrary, cfg: ComposeConfig, kw: dict[str, Any]) -> dict[str, Any]:
-    from hirl.switching import learned_switch
-
+    if kind == "manual":
+        return manual_switch_or_why_not(lib, episodes=cfg.eval_episodes, seed=HELD_OUT_SEED, env_kwargs=kw,
+                                        progress=cfg.progress)
     return learned_switch(lib, episodes=cfg.eval_episodes, env_kwargs=kw, progress=cfg.progress)
 
 
@@ -381,7 +377,7 @@ def _flat_in_own_process(cfg: ComposeConfig) -> None:
     lib, env_id, kw = load_library_for(cfg)
     _train_kind(cfg, "flat", lib, env_id, kw, position=1)
     if cfg.eval_episodes:
-        switch = _manual_switch(lib, cfg, kw)
+        switch = _switch("manual", lib, cfg, kw)
         atomic_write_bytes(cfg.out / _SWITCH_FILE, json.dumps(switch).encode())
 
 
