@@ -79,3 +79,22 @@ def test_gymnasiums_and_sb3s_checkers_pass_and_a_seed_gives_one_episode():
 
     np.testing.assert_array_equal(run(3), run(3))
     assert not np.allclose(run(3), run(4))
+
+
+def test_reach_has_one_skill_per_hidden_goal_and_each_expert_reaches_its_own():
+    from gymnasium.utils.env_checker import check_env as gym_check_env
+
+    env = make_env("hirl/MetaWorldReach-v0", num_goals=3)
+    u = env.unwrapped
+    assert len(u.goals) == 3 and min(np.linalg.norm(u.goals[i] - u.goals[j]) for i in range(3)
+                                     for j in range(i)) > 2 * 0.05  # the tests do not overlap
+    for k in range(3):
+        expert = u.make_expert(k, np.random.default_rng(k))
+        obs, _ = env.reset(seed=k)
+        assert np.all(obs[36:39] == 0) and np.all(obs[4:18] == 0)  # no goal, no puck: nothing says which is due
+        truncated = False
+        while not truncated:
+            obs, reward, terminated, truncated, info = env.step(expert(obs))
+            assert reward == 0.0 and not terminated
+        assert info["skill_success"].tolist() == [j == k for j in range(3)], (k, info)
+    gym_check_env(make_env("hirl/MetaWorldReach-v0").unwrapped, skip_render_check=True)

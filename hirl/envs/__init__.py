@@ -46,6 +46,8 @@ def register_envs() -> None:
     if "hirl/MetaWorldDrawer-v0" not in gym.registry:
         # Meta-World (the optional extra) is imported on make only; the horizon is the env's own kwarg
         gym.register(id="hirl/MetaWorldDrawer-v0", entry_point="hirl.envs.metaworld:MetaWorldDrawerEnv")
+    if "hirl/MetaWorldReach-v0" not in gym.registry:
+        gym.register(id="hirl/MetaWorldReach-v0", entry_point="hirl.envs.metaworld:MetaWorldReachEnv")
     for name, cls in (("MultiWalker", "MultiTaskWalkerEnv"), ("MultiHumanoid", "MultiTaskHumanoidEnv")):
         if f"hirl/{name}-v0" not in gym.registry:
             gym.register(id=f"hirl/{name}-v0", entry_point=f"hirl.envs.locomotion:{cls}", max_episode_steps=1000)

@@ -155,3 +155,85 @@ class MetaWorldDrawerEnv(gym.Env):
 
     def close(self) -> None:
         self._env.close()
+
+
+REACH_RADIUS = 0.05
+"""reach-v3's success radius: the gripper's centre within this of the goal."""
+
+
+class MetaWorldReachEnv(gym.Env):
+    """``hirl/MetaWorldReach-v0``: Meta-World's ``reach-v3`` with ``num_goals`` fixed goals, one skill each, the
+    Reacher's analogue. Every episode starts from Meta-World's own start of one scene (its first ``MT1`` task);
+    the goals are those of ``num_goals`` of its 50 tasks, picked farthest apart (from the first). The learner sees
+    Meta-World's 39 floats with the goal and the (unused) puck zeroed: nothing says which goal is due. Skill
+    ``k``'s expert is Meta-World's ``SawyerReachV3Policy`` given goal ``k``, with Gaussian noise from the rng;
+    its test is reach-v3's (the gripper's centre, the first 3 floats, within ``REACH_RADIUS`` of goal ``k``), and
+    its reward minus that distance. The env's reward is 0."""
+
+    metadata = {"render_modes": [], "render_fps": 80}  # noqa: RUF012
+
+    def __init__(self, num_goals: int = 3, *, horizon: int = 100):
+        mw = _metaworld()
+        if num_goals < 1:
+            raise ValueError(f"num_goals must be >= 1, got {num_goals}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._bench = mw.MT1("reach-v3", seed=0)
+            self._env = self._bench.train_classes["reach-v3"]()
+            goals = []
+            for task in self._bench.train_tasks:  # each task's goal, read from the observation
+                self._env.set_task(task)
+                goals.append(np.asarray(self._env.reset(seed=0)[0][36:39], np.float64))
+        from metaworld.policies import SawyerReachV3Policy
+
+        pool, picked = np.stack(goals), [0]
+        while len(picked) < num_goals:  # farthest-point: each next goal the one farthest from those picked
+            picked.append(int(np.argmax(np.min(np.linalg.norm(pool[:, None] - pool[picked][None], axis=-1), 1))))
+        self.goals = pool[picked]
+        self._policy = SawyerReachV3Policy()
+        self.horizon = int(horizon)
+        self.skill_names = tuple(f"goal{k}" for k in range(num_goals))
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(39,), dtype=np.float64)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+        self._t = 0
+
+    def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
+        goal = self.goals[check_skill(skill, self.skill_names)]
+
+        def expert(obs: np.ndarray) -> np.ndarray:
+            o = np.array(obs, np.float64)
+            o[36:39] = goal
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                a = np.asarray(self._policy.get_action(o), np.float64)
+            return np.clip(a + noise * rng.standard_normal(a.shape), -1.0, 1.0).astype(np.float32)
+
+        return expert
+
+    def _observe(self, obs: np.ndarray) -> np.ndarray:
+        out = _hide_goal(obs)
+        out[4:18] = 0.0  # the puck (position, orientation) and the second object's slots: reach-v3 does not use them
+        out[22:36] = 0.0  # the same, of the previous frame
+        return out
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._env.set_task(self._bench.train_tasks[0])
+            obs, _ = self._env.reset(seed=int(self.np_random.integers(2**31)))
+        self._t = 0
+        return self._observe(obs), {}
+
+    def step(self, action):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs, _, _, _, _ = self._env.step(np.clip(np.asarray(action, np.float64), -1.0, 1.0))
+        self._t += 1
+        dist = np.linalg.norm(self.goals - np.asarray(obs[0:3], np.float64), axis=1)
+        info = {"skill_success": dist <= REACH_RADIUS, "skill_rewards": -dist,
+                "effector": np.asarray(obs[0:2], np.float64)}
+        return self._observe(obs), 0.0, False, self._t >= self.horizon, info
+
+    def close(self) -> None:
+        self._env.close()
