@@ -22,7 +22,9 @@ handle is from its shut place (``open``: plus, ``close``: minus). The env's rewa
 
 from __future__ import annotations
 
+import contextlib
 import warnings
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -33,6 +35,27 @@ from hirl.errors import HirlError
 
 CLOSE_RADIUS = 0.055
 """drawer-close-v3's success radius around the handle's shut position (its TARGET_RADIUS 0.04 + 0.015)."""
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Meta-World's warnings off (its policies' "Constant(s) may be too high": they clip, as the env does)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _noisy(policy: Any, rng: np.random.Generator, noise: float, obs_for: Callable[[np.ndarray], np.ndarray]
+           ) -> Expert:
+    """A Meta-World scripted ``policy`` as an expert: it acts on ``obs_for(obs)``, with Gaussian noise from
+    ``rng``, clipped to the action box."""
+
+    def expert(obs: np.ndarray) -> np.ndarray:
+        with _quiet():
+            a = np.asarray(policy.get_action(obs_for(obs)), np.float64)
+        return np.clip(a + noise * rng.standard_normal(a.shape), -1.0, 1.0).astype(np.float32)
+
+    return expert
 
 
 def _metaworld() -> Any:
@@ -65,8 +88,7 @@ class MetaWorldDrawerEnv(gym.Env):
             raise ValueError(f"task must be None or 'open_close', got {task!r}")
         if start not in ("mixed", "open", "close"):
             raise ValueError(f"start must be 'mixed', 'open' or 'close', got {start!r}")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             self._bench = mw.MT1("drawer-open-v3", seed=0)
             self._env = self._bench.train_classes["drawer-open-v3"]()
         from metaworld.policies import SawyerDrawerCloseV3Policy, SawyerDrawerOpenV3Policy
@@ -89,14 +111,7 @@ class MetaWorldDrawerEnv(gym.Env):
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
         """Meta-World's scripted policy of ``skill``, with Gaussian action noise drawn from ``rng``."""
         policy = self._policies[check_skill(skill, self.skill_names)]
-
-        def expert(obs: np.ndarray) -> np.ndarray:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # "Constant(s) may be too high": it clips, as the env does
-                a = np.asarray(policy.get_action(np.asarray(obs, np.float64)), np.float64)
-            return np.clip(a + noise * rng.standard_normal(a.shape), -1.0, 1.0).astype(np.float32)
-
-        return expert
+        return _noisy(policy, rng, noise, lambda obs: np.asarray(obs, np.float64))
 
     # -- gymnasium ------------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -109,21 +124,19 @@ class MetaWorldDrawerEnv(gym.Env):
             start = self.start if self.start != "mixed" else ("open", "close")[int(rng.integers(2))]
         if start not in self.skill_names:
             raise ValueError(f"options['start'] must be one of {self.skill_names}, got {start!r}")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             self._env.set_task(self._bench.train_tasks[int(rng.integers(len(self._bench.train_tasks)))])
             obs, _ = self._env.reset(seed=int(rng.integers(2**31)))
         self._shut = np.asarray(obs[4:7], np.float64).copy()
         if start == "close":  # the open expert's own end: the drawer open, the hand at its handle
             opener = self._policies[0]
-            for _ in range(self.open_steps):
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
+            with _quiet():
+                for _ in range(self.open_steps):
                     obs, _, _, _, info = self._env.step(opener.get_action(obs))
-                if info["success"]:
-                    break
-            else:
-                raise RuntimeError("drawer-open-v3's expert did not open the drawer for the close start")
+                    if info["success"]:
+                        break
+                else:
+                    raise RuntimeError("drawer-open-v3's expert did not open the drawer for the close start")
         self.current_start = self.skill_names.index(start)
         self._opened = False
         self._t = 0
@@ -135,8 +148,7 @@ class MetaWorldDrawerEnv(gym.Env):
 
     def step(self, action):
         a = np.clip(np.asarray(action, np.float64), -1.0, 1.0)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             obs, _, _, _, mw_info = self._env.step(a)
         self._t += 1
         success = self._success(obs, mw_info)
@@ -176,8 +188,7 @@ class MetaWorldReachEnv(gym.Env):
         mw = _metaworld()
         if num_goals < 1:
             raise ValueError(f"num_goals must be >= 1, got {num_goals}")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             self._bench = mw.MT1("reach-v3", seed=0)
             self._env = self._bench.train_classes["reach-v3"]()
             goals = []
@@ -200,15 +211,12 @@ class MetaWorldReachEnv(gym.Env):
     def make_expert(self, skill: int, rng: np.random.Generator, noise: float = 0.05) -> Expert:
         goal = self.goals[check_skill(skill, self.skill_names)]
 
-        def expert(obs: np.ndarray) -> np.ndarray:
+        def with_goal(obs: np.ndarray) -> np.ndarray:
             o = np.array(obs, np.float64)
             o[36:39] = goal
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                a = np.asarray(self._policy.get_action(o), np.float64)
-            return np.clip(a + noise * rng.standard_normal(a.shape), -1.0, 1.0).astype(np.float32)
+            return o
 
-        return expert
+        return _noisy(self._policy, rng, noise, with_goal)
 
     def _observe(self, obs: np.ndarray) -> np.ndarray:
         out = _hide_goal(obs)
@@ -218,16 +226,14 @@ class MetaWorldReachEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             self._env.set_task(self._bench.train_tasks[0])
             obs, _ = self._env.reset(seed=int(self.np_random.integers(2**31)))
         self._t = 0
         return self._observe(obs), {}
 
     def step(self, action):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
+        with _quiet():
             obs, _, _, _, _ = self._env.step(np.clip(np.asarray(action, np.float64), -1.0, 1.0))
         self._t += 1
         dist = np.linalg.norm(self.goals - np.asarray(obs[0:3], np.float64), axis=1)
