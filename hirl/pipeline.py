@@ -32,9 +32,9 @@ def run_main_job(cfg: RunConfig) -> Path:
     kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
     demos, reference = _demos_stage(cfg, out, kw)
     libs, todo = _discover_plan(cfg, out, kw, demos, reference)
-    ccfg = _compose_plan(cfg, out, libs[0])
+    composed = cfg.compose and full_task_of(cfg.env) is not None  # the env has a full task to compose on
+    ccfg = _compose_plan(cfg, out, libs[0]) if composed else None
     flat = _discover_stage(cfg, out, kw, todo, ccfg)
-    composed = cfg.compose and full_task_of(cfg.env) is not None
     report = ReportConfig(libraries=tuple(libs), out=out / "report", compose=out / "compose" if composed else None)
     figures = _compose_stage(cfg, ccfg, flat, libs, report) if ccfg is not None else []
     return cmd_report(report, figures=figures[0] if figures else None)
@@ -93,12 +93,8 @@ def _discover_plan(cfg: RunConfig, out: Path, kw: dict[str, Any], demos: Path, r
 
 
 def _compose_plan(cfg: RunConfig, out: Path, library: Path) -> ComposeConfig | None:
-    """The composition over the main run's library, where the env has a full task and it is still to train."""
-    from hirl.envs import full_task_of
-
+    """The composition over the main run's library, where it is still to train."""
     compose_dir = out / "compose"
-    if not cfg.compose or full_task_of(cfg.env) is None:
-        return None
     if (compose_dir / "summary.json").exists() and not (cfg.force or cfg.resume):
         _say(f"{compose_dir} exists; reusing it (--force retrains, --resume continues)")
         return None
