@@ -1,10 +1,11 @@
 """Rough demos (hirl.rough, `hirl demos --rough`): the expert pauses, takes detours and acts noisily, the same
-way from the same seed; the file says how rough; a run whose E-step merges rough demos into fewer intentions
-than asked says so at its end."""
+way from the same seed; the file says how rough; the E-step keeps the intentions asked for on rough demos, and a
+run that ends with fewer says so at its end."""
 
 from __future__ import annotations
 
 import json
+import re
 
 import h5py
 import numpy as np
@@ -37,21 +38,31 @@ def test_a_rough_expert_pauses_detours_and_is_noisy_the_same_way_from_the_same_s
         Roughness(pause_steps=(5, 2))
 
 
-def test_rough_demos_that_the_estep_merges_into_one_intention_are_named_at_the_end(tmp_path, capsys):
-    """A two-skill scene where the state decides the skill, 25 rough demos per skill: the E-step takes them for
-    one behaviour. The run says so, with the merge, and what to try."""
+def test_rough_demos_keep_the_intentions_asked_for_and_a_run_that_ends_with_fewer_says_so(tmp_path, capsys):
+    """A two-skill scene where the state decides the skill, 25 rough demos per skill. Asked for 2, the E-step
+    keeps 2 and splits them by skill (the merge by an absolute threshold took the four groups for one
+    behaviour: one intention, NMI 0). Asked for 3, it ends with 2, and the run says so, with the merge and
+    what to try."""
     demos = tmp_path / "rough.hdf5"
     assert main(["demos", "--env", "hirl/PointMass-v0", "--env-kwargs", '{"start": "staged"}', "--episodes", "50",
                  "--roughness", '{"noise": 0.6, "pause": 0.1}', "--out", str(demos), "--no-progress"]) == 0
     with h5py.File(demos) as f:
         assert json.loads(f.attrs["roughness"])["noise"] == 0.6
     capsys.readouterr()
-    assert main(["discover", "--demos", str(demos), "--intentions", "2", "--steps", "512", "--n-steps", "256",
-                 "--eval-episodes", "4", "--out", str(tmp_path / "run"), "--no-progress"]) == 0
-    err = capsys.readouterr().err
-    assert "merged 0+1+2+3: the policy has 1 intention (--intentions 2)" in err
-    assert ("warning: the split looks incomplete: the policy has 1 intention for --intentions 2: the E-step merged "
-            "its groups 0+1+2+3") in err and "lower --merge-threshold" in err
+
+    def discover(k: int) -> str:
+        assert main(["discover", "--demos", str(demos), "--intentions", str(k), "--steps", "512", "--n-steps", "256",
+                     "--eval-episodes", "4", "--out", str(tmp_path / f"run{k}"), "--no-progress"]) == 0
+        return capsys.readouterr().err
+
+    two = discover(2)
+    assert "the policy has 2 intentions (--intentions 2)" in two
+    nmi = float(re.search(r"NMI vs their hidden labels ([0-9.]+) \(scoring only\)", two).group(1))
+    assert nmi >= 0.8, two  # measured 0.88
+    three = discover(3)
+    assert "the policy has 2 intentions (--intentions 3)" in three
+    assert ("warning: the split looks incomplete: the policy has 2 intentions for --intentions 3: the E-step merged "
+            "its groups ") in three and "lower --merge-threshold" in three
 
 
 def test_the_rough_preset_is_what_the_help_says():

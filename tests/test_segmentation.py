@@ -209,11 +209,41 @@ def test_a_costly_join_needs_its_groups_apart_from_the_rest():
     neighbours = sym({(0, 1): 0.02, (2, 3): 0.01, (0, 2): 0.91, (0, 3): 0.88, (1, 2): 0.9, (1, 3): 0.85,
                       (2, 4): 1.01}, 5)
     assert complete_linkage(neighbours, range(5), 1.0) == [[0, 1, 2, 3], [4]]  # one threshold joins the targets
-    assert complete_linkage(neighbours, range(5), 1.0, sure=0.5, apart=0.7) == [[0, 1], [2, 3], [4]]
+    assert complete_linkage(neighbours, range(5), 0.5, apart=0.7) == [[0, 1], [2, 3], [4]]
     halves = sym({(0, 2): 0.90, (1, 3): 0.17}, 4)
-    assert complete_linkage(halves, range(4), 1.0, sure=0.5, apart=0.7) == [[0, 2], [1, 3]]
-    assert complete_linkage(halves, range(4), 1.0, sure=0.5, apart=0.2) == [[0], [1, 3], [2]]
-    assert complete_linkage({(0, 1): 0.9}, [0, 1], 1.0, sure=0.5, apart=0.1) == [[0, 1]]  # no third group
+    assert complete_linkage(halves, range(4), 0.5, apart=0.7, floor=2) == [[0, 2], [1, 3]]
+    assert complete_linkage(halves, range(4), 0.5, apart=0.2, floor=2) == [[0], [1, 3], [2]]
+    assert complete_linkage({(0, 1): 0.9}, [0, 1], 0.5, apart=0.1) == [[0, 1]]  # no third, 1 asked for
+    assert complete_linkage({(0, 1): 0.9}, [0, 1], 0.5, apart=0.1, floor=2) == [[0], [1]]  # 2 asked for
+
+
+# the merge's costs as the E-step measured them on the robustness table's Reacher demos (seed 0, from 2N
+# intentions; benchmarks/estep_purity.py), and which target holds each group's episodes
+_HALF_R2 = {(0, 1): 4.52, (0, 2): 2.79, (0, 3): 0.35, (1, 2): 1.83, (1, 3): 3.07, (2, 3): 4.75}  # targets 0 1 1 0
+_ROUGH_R2 = {(0, 1): 0.85, (0, 2): 0.09, (0, 3): 0.93, (1, 2): 0.44, (1, 3): 0.34, (2, 3): 0.43}  # 0 1 0 1
+_STYLES_R3 = {(0, 1): 4.54, (0, 2): 1.8, (0, 3): 0.15, (0, 4): 3.28, (0, 5): 3.44, (1, 2): 4.53, (1, 3): 3.74,
+              (1, 4): 2.69, (1, 5): 0.12, (2, 3): 2.04, (2, 4): 4.3, (2, 5): 2.91, (3, 4): 2.88, (3, 5): 2.93,
+              (4, 5): 2.14}  # targets 2 0 1 2 1 0, target 1's two ways round the arm in groups 2 and 4
+
+
+def test_the_merge_goes_down_to_the_intentions_asked_for_by_how_the_costs_compare_not_their_scale():
+    """Down to --intentions groups a join passes by the neighbour rule alone: half of Reacher-2's demos leave
+    one target's two groups 1.83 apart (over the threshold of 1, fewer episodes per policy) with the other
+    target 2.79 or more away, and they join (by the threshold alone, three groups stayed: NMI 0.80).
+    Below --intentions the threshold holds too, and the last two groups join only under the sure share: rough
+    Reacher-2's targets cost 0.43-0.93 apart, all under the threshold, and stay two (they became one). Where
+    the demos hold more behaviours than asked for (Reacher-3's target reached two ways round, 4.3 apart),
+    the join of two targets at 1.8 is refused, as before."""
+    from hirl.options.segmentation import MERGE_APART, MERGE_SURE, complete_linkage
+
+    def merge(costs: dict[tuple[int, int], float], floor: int) -> list[list[int]]:
+        return complete_linkage(costs, range(max(j for _, j in costs) + 1), MERGE_SURE, apart=MERGE_APART,
+                                floor=floor)
+
+    assert merge(_HALF_R2, 2) == [[0, 3], [1, 2]]
+    assert merge(_ROUGH_R2, 2) == [[0, 2], [1, 3]]
+    assert merge(_STYLES_R3, 3) == [[0, 3], [1, 5], [2], [4]]
+    assert merge(_HALF_R2, 10) == [[0, 3], [1], [2]]  # the threshold at every join: three groups
 
 
 def test_models_fitted_together_get_the_steps_each_would_get_alone(alike):

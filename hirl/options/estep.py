@@ -67,13 +67,17 @@ def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tenso
     return (-0.5 * z.pow(2) - log_std).sum(-1)
 
 def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], threshold: float, *,
-                     sure: float | None = None, apart: float = 1.0) -> list[list[int]]:
+                     apart: float | None = None, floor: int = 1) -> list[list[int]]:
     """Agglomerative clustering of ``items`` by complete linkage: start from one group per item and join the
-    two groups whose farthest pair (``costs[(i, j)]``, ``i < j``) is the closest, while that is under
-    ``threshold``. With ``sure``, a join that costs ``sure`` or more also needs the two groups apart from the
-    rest: its cost at most ``apart`` times the cheapest pair between either group and any third one (where
-    there is a third); the closest join that passes is made. Returns the groups, each sorted, ordered by their
-    first item."""
+    two groups whose farthest pair (``costs[(i, j)]``, ``i < j``) is the closest that passes, until none does.
+
+    Without ``apart``, a join passes while its cost is under ``threshold``. With ``apart`` (the E-step's
+    merge), the two groups must also be apart from the rest, unless the join costs under ``threshold``: its
+    cost at most ``apart`` times the cheapest pair between either group and any third one. That holds down to
+    ``floor`` groups (the intentions asked for), and there the costs decide only by how they compare with
+    each other, whatever their scale. A join that would leave fewer than ``floor`` groups needs both: its cost
+    under ``threshold`` and a third group it is apart from (so the last two groups never join, once at the
+    floor). Returns the groups, each sorted, ordered by their first item."""
     groups = [[int(i)] for i in sorted(items)]
 
     def pair(i: int, j: int) -> float:
@@ -83,16 +87,19 @@ def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], 
         return max(pair(i, j) for i in a for j in b)
 
     def passes(cost: float, x: int, y: int) -> bool:
-        if sure is None or cost < sure:
-            return True
+        above = len(groups) > floor
+        if apart is None or (above and cost < threshold):
+            return cost < threshold
+        if not above and cost >= threshold:
+            return False
         both = groups[x] + groups[y]
         rest = [pair(i, j) for z, g in enumerate(groups) if z not in (x, y) for i in g for j in both]
-        return not rest or cost <= apart * min(rest)
+        return above if not rest else cost <= apart * min(rest)
 
     while len(groups) > 1:
         joins = sorted((link(groups[x], groups[y]), x, y) for x in range(len(groups))
                        for y in range(x + 1, len(groups)))
-        join = next(((x, y) for cost, x, y in joins if cost < threshold and passes(cost, x, y)), None)
+        join = next(((x, y) for cost, x, y in joins if passes(cost, x, y)), None)
         if join is None:
             break
         x, y = join
@@ -101,7 +108,8 @@ def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], 
 
 
 MERGE_SURE = 0.5
-"""The share of ``merge_threshold`` under which two intentions join whatever their neighbours (module docstring)."""
+"""The share of ``merge_threshold`` under which two intentions join whatever their neighbours, down to the
+intentions asked for (module docstring)."""
 
 MERGE_APART = 0.7
 """Over ``MERGE_SURE``, two groups join only where their cost is at most this share of the cheapest cost between
@@ -110,18 +118,23 @@ either of them and any other group (module docstring)."""
 MERGE_MIN_HALF = 2
 """Episodes each half of an intention needs for the merge to score it (module docstring)."""
 
+PICK_OUTLIERS = 0.05
+"""The share of the uniform in the likelihood :meth:`EStep.score` picks the start by (its docstring)."""
+
 STARTS = ("whole", "thirds", "travel")
 """The E-step's k-means starts, each a summary of an episode's standardised (s, a) pairs: ``whole`` their mean,
 ``thirds`` the means of its three thirds side by side, ``travel`` the mean of its last third minus the mean
 of its first (where it goes from where it began)."""
 
 class EStep:
-    """Hard EM over the demos' episodes, one intention per episode (see the module docstring)."""
+    """Hard EM over the demos' episodes, one intention per episode (see the module docstring).
+    ``merge_floor``: the groups the merge goes down to by comparing its costs alone (:func:`complete_linkage`;
+    default ``k // 2``, as a run that starts the E-step from 2 K for ``--intentions`` K)."""
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
                  restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float = MERGE_APART,
-                 starts: Sequence[str] = STARTS):
+                 merge_floor: int | None = None, starts: Sequence[str] = STARTS):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         if not starts or set(starts) - set(STARTS):
@@ -132,10 +145,13 @@ class EStep:
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.merge_threshold = float(merge_threshold)
         self.merge_apart = float(merge_apart)
+        self.merge_floor = max(1, self.k // 2) if merge_floor is None else int(merge_floor)
         self.bounds = episode_bounds(np.asarray(episode))
         mean, std = obs.mean(0), obs.std(0) + 1e-3
         self.x = torch.as_tensor((obs - mean) / std, dtype=torch.float32)
         self.a = torch.as_tensor(actions, dtype=torch.float32)
+        span = np.ptp(np.asarray(actions, np.float64), axis=0)
+        self.log_uniform = float(-np.log(np.maximum(span, 1e-6)).sum())  # a uniform over the demos' actions
         z = np.concatenate([obs, actions], 1).astype(np.float64)
         self.z = (z - z.mean(0)) / (z.std(0) + 1e-6)
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
@@ -263,10 +279,14 @@ class EStep:
         In-sample, a policy fits two skills' episodes nearly as well as one skill's (it learns each episode's
         way from its first states), so a labelling that mixes two skills in one intention loses less than the
         fits' own noise; on episodes it was not fitted on, the mixed policy cannot tell which skill an
-        episode's first states lead to."""
+        episode's first states lead to. Each pair's likelihood is the policy's Gaussian mixed with a uniform
+        over the demos' range of actions (``PICK_OUTLIERS`` of it): a pause, a random action or a detour
+        in rough demos costs a bounded amount, so the pick goes by the pairs that show the skill."""
         held = self.held_half(labels)
         models = self.fit_kept_halves(labels, held, range(self.k))
         ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
+        ll = np.logaddexp(ll - 0.5 * self.a.shape[1] * np.log(2 * np.pi) + np.log1p(-PICK_OUTLIERS),
+                          self.log_uniform + np.log(PICK_OUTLIERS))
         return float(ll[held].mean() if held.any() else ll.mean())  # one episode per intention: in-sample
 
     def run(self) -> Segmentation:
@@ -336,8 +356,8 @@ class EStep:
                     labels[labels == j] = best
                     extra[best].append(j)
             pair_ll = {j: ms.log_prob(r, self.x, self.a).numpy() for j, r in row.items()}
-        groups = complete_linkage(self.merge_costs(labels, held, pair_ll), scored, self.merge_threshold,
-                                  sure=MERGE_SURE * self.merge_threshold, apart=self.merge_apart)
+        groups = complete_linkage(self.merge_costs(labels, held, pair_ll), scored,
+                                  MERGE_SURE * self.merge_threshold, apart=self.merge_apart, floor=self.merge_floor)
         out = []
         for g in groups:
             members = sorted(g + [x for j in g for x in extra[j]])

@@ -28,7 +28,11 @@ demo file still says which pairs follow each other within one demo, and that is 
   pair across the two groups is close (complete linkage). A join that costs half the threshold or more also
   needs the two groups apart from the rest: its cost at most 0.7 times the cheapest pair between either group
   and any third one (one skill's halves and two neighbouring skills can cost alike; what tells them apart
-  is how far the rest is). An intention with under 4 episodes is not scored
+  is how far the rest is). Down to ``merge_floor`` groups (a run's ``--intentions``) that comparison alone
+  decides, whatever the costs' scale: fewer demos per intention raise every cost, noisier demos lower them,
+  and an absolute threshold kept one skill's halves apart in the first case and joined two skills in the
+  second. Below ``merge_floor`` a join also needs its cost under the threshold, and the last two groups
+  join only under half of it. An intention with under 4 episodes is not scored
   (a policy fitted on one episode explains even the same skill's next one poorly): it joins the group whose
   policies explain its episodes best. A merged group is never refitted and scored as
   one policy: a policy fitted on two skills' episodes explains a third one's more cheaply than either
@@ -54,12 +58,20 @@ from __future__ import annotations
 import numpy as np
 
 from hirl.options.chain_estep import ChainEStep, LinearOptions
-from hirl.options.estep import MERGE_APART, MERGE_MIN_HALF, MERGE_SURE, STARTS, EStep, complete_linkage
+from hirl.options.estep import (
+    MERGE_APART,
+    MERGE_MIN_HALF,
+    MERGE_SURE,
+    PICK_OUTLIERS,
+    STARTS,
+    EStep,
+    complete_linkage,
+)
 from hirl.options.segments import Segmentation, episode_bounds, groups_of_text, groups_text, viterbi
 
-__all__ = ["MERGE_APART", "MERGE_MIN_HALF", "MERGE_SURE", "STARTS", "ChainEStep", "EStep", "LinearOptions",
-           "Segmentation", "complete_linkage", "episode_bounds", "groups_of_text", "groups_text", "infer_intentions",
-           "viterbi"]
+__all__ = ["MERGE_APART", "MERGE_MIN_HALF", "MERGE_SURE", "PICK_OUTLIERS", "STARTS", "ChainEStep", "EStep",
+           "LinearOptions", "Segmentation", "complete_linkage", "episode_bounds", "groups_of_text", "groups_text",
+           "infer_intentions", "viterbi"]
 
 
 def infer_intentions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
@@ -68,6 +80,7 @@ def infer_intentions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, 
     segments with switches inside each demo (:class:`ChainEStep`). No hidden label is read."""
     if switches:
         kwargs.pop("merge_threshold", None)
+        kwargs.pop("merge_floor", None)
         return ChainEStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]
     kwargs.pop("switch_cost", None)
     return EStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]

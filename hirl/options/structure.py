@@ -23,6 +23,7 @@ from hirl.options.segmentation import (
     MERGE_APART,
     MERGE_MIN_HALF,
     MERGE_SURE,
+    PICK_OUTLIERS,
     STARTS,
     Segmentation,
     groups_of_text,
@@ -33,12 +34,14 @@ ESTEP_FILE = "estep.npz"
 
 
 MERGE_RULE = (f"complete linkage over intentions of {2 * MERGE_MIN_HALF} or more episodes; over {MERGE_SURE} "
-              f"of the threshold, joins at most {MERGE_APART} of the cheapest pair to any other group")
+              f"of the threshold, joins at most {MERGE_APART} of the cheapest pair to any other group; the threshold "
+              "only below --intentions groups, and the last two only under the sure share")
 """Part of the E-step cache's key, with the k-means starts (``STARTS``) and ``START_PICK``: labels merged
 by an earlier rule (each merged group refitted and scored as one policy), from other starts or picked among them
 another way are not read back by a new run. A resume takes its labels from its checkpoint, whatever the rule
 (:func:`checkpoint_segmentation`)."""
-START_PICK = "held-out log-likelihood per pair, each distinct partition refined once"
+START_PICK = ("held-out log-likelihood per pair, Gaussian with a uniform share of "
+              f"{PICK_OUTLIERS}, each distinct partition refined once")
 """How the E-step picks among its starts (:meth:`hirl.options.estep.EStep.score`)."""
 
 
@@ -61,7 +64,8 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
     from hirl.checkpoint import atomic_write_bytes
     from hirl.options.segmentation import infer_intentions
 
-    key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "seed": settings.seed,
+    key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "floor": settings.intentions,
+                      "seed": settings.seed,
                       "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE,
                       "starts": list(STARTS), "pick": START_PICK})
     path = out / ESTEP_FILE if out is not None else None
@@ -71,7 +75,7 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
                 return Segmentation(labels=f["labels"].astype(np.int64), **json.loads(str(f["meta"])))
     with torch.random.fork_rng():
         seg = infer_intentions(demos.obs, demos.actions, demos.episode, settings.estep_k, seed=settings.seed,
-                               merge_threshold=settings.merge_threshold)
+                               merge_threshold=settings.merge_threshold, merge_floor=settings.intentions)
     seg = dataclasses.replace(seg, labels=np.searchsorted(np.unique(seg.labels), seg.labels).astype(np.int64))
     if path is not None:
         buf = io.BytesIO()
