@@ -38,6 +38,7 @@ def _trained(path: Path) -> dict:
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.heavy
 def test_a_run_continued_from_its_exported_checkpoint_on_a_fresh_clone_is_the_run_left_alone(tmp_path,
                                                                                                monkeypatch):
     from discover_configs import default_config

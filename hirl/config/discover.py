@@ -133,9 +133,11 @@ class DiscoverSettings:
     switch_cost: float = 20.0
     """--segment switches: nats a switch of intention costs inside one demo in the Viterbi E-step."""
     merge_threshold: float = 1.0
-    """--segment episodes: after the E-step, merge two intentions whose policies are interchangeable on each
-    other's held-out demo episodes (log-likelihood lost either way below this, in nats per pair and action
-    dimension), so that with more intentions than skills the demos use the effective number; 0: no merging."""
+    """--segment episodes: after the E-step, merge intentions whose policies are interchangeable on each
+    other's held-out demo episodes (the log-likelihood lost, in nats per pair and action dimension). Down to
+    --intentions groups, two join where their cost is under half of this or at most 0.7 of the cheapest cost
+    between either and any other group; below --intentions, only where both hold (with more intentions than
+    skills the demos then use the effective number; the last two groups never join); 0: no merging."""
     estep_clusters: int | None = None
     """--segment episodes: the intentions the E-step starts from (default: 2 K). Those interchangeable on each
     other's demos are merged (--merge-threshold), and the policy gets one intention per group left: as many as
