@@ -264,7 +264,15 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial], names: list[s
         ray.init(address=cfg.address, num_cpus=cores if local else None, include_dashboard=False,
                  log_to_driver=False, logging_level=logging.ERROR, runtime_env={"env_vars": env_vars})
     except (ConnectionError, ValueError, RuntimeError) as exc:
+        if local:
+            raise HirlError(f"Ray's local node did not start ({exc}); rerun the same command (with --resume "
+                            "where the sweep had begun)") from None
         raise HirlError(f"--address {cfg.address}: cannot connect to a Ray cluster there ({exc})") from None
+    except Exception as exc:  # Ray raises a bare Exception when its local node times out (an overloaded machine)
+        if not local:
+            raise
+        raise HirlError(f"Ray's local node did not start ({exc}): the machine may be overloaded; rerun the same "
+                        "command (with --resume where the sweep had begun) when it is less busy") from None
     import signal
 
     # SIGTERM stops the sweep as Ctrl-C does (Tune saves its state); Ray's own handler would end the process

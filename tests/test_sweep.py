@@ -252,3 +252,22 @@ def test_an_address_with_no_ray_there_is_one_line_within_the_bound(tmp_path, pm_
     err = capsys.readouterr().err
     assert rc == 2 and time.time() - t < 20, err
     assert "--address 127.0.0.1:1: no Ray cluster answered within 5 s" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_local_ray_that_does_not_start_is_one_line_saying_to_rerun(tmp_path, pm_demos, capsys, monkeypatch):
+    """Ray's local node can time out on a busy machine (a bare Exception from ray.init): one line, exit 2,
+    saying to rerun (with --resume where the sweep had begun)."""
+    import ray
+
+    from hirl.cli import main
+
+    def timed_out(*a, **kw):
+        raise Exception("The current node timed out during startup.")
+
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, "[grid]\nseed = [0]\n"))
+    monkeypatch.setattr(ray, "init", timed_out)
+    rc = main(["sweep", str(f), "--out", str(tmp_path / "sw"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("hirl: error: Ray's local node did not start (The current node timed out during startup.)")
+    assert "--resume" in err
