@@ -10,10 +10,10 @@ from hirl.evaluate import score
 from hirl.options.trainer import IntentionGAN
 
 
-def _demos(tmp_path, n):
-    path = tmp_path / f"reacher{n}.hdf5"
+def _demos(tmp_path, n, rough=None):
+    path = tmp_path / f"reacher{n}{'_rough' if rough else ''}.hdf5"
     kw = {"num_targets": n}
-    write_demos(path, collect_demos("hirl/MultiReacher-v0", env_kwargs=kw, episodes=100 * n, seed=0,
+    write_demos(path, collect_demos("hirl/MultiReacher-v0", env_kwargs=kw, episodes=100 * n, seed=0, rough=rough,
                                     progress=False), env_id="hirl/MultiReacher-v0", env_kwargs=kw)
     return path
 
@@ -59,3 +59,22 @@ def test_the_estep_picks_a_pure_start_on_reacher(tmp_path, targets, seed):
     seg = infer_intentions(d.obs, d.actions, d.episode, 2 * targets, seed=seed, merge_threshold=1.0)
     purity = sum(np.bincount(d.labels[seg.labels == j]).max() for j in np.unique(seg.labels)) / len(seg.labels)
     assert purity >= 0.99, (purity, seg.merged)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_the_estep_picks_its_start_by_the_pairs_that_show_the_skill_on_rough_demos(tmp_path):
+    """Reacher-4 with rough demos (`hirl demos --rough`, 100 per target, seed 0), the E-step at its default:
+    the plain Gaussian held-out score picked the travel start (purity 0.885 after hard EM), the score with a
+    5 % uniform share picks the whole-episode one (0.938), and the merge keeps 4 groups."""
+    import numpy as np
+
+    from hirl.options.segmentation import infer_intentions
+    from hirl.rough import ROUGH
+
+    d = load_demos(_demos(tmp_path, 4, rough=ROUGH))
+    seg = infer_intentions(d.obs, d.actions, d.episode, 8, seed=0, merge_threshold=1.0, merge_floor=4)
+    starts = np.r_[0, np.flatnonzero(np.diff(d.episode)) + 1]  # one label per episode
+    g, y = seg.labels[starts], d.labels[starts]
+    purity = sum(np.bincount(y[g == j]).max() for j in np.unique(g)) / len(starts)
+    assert len(np.unique(g)) == 4 and purity >= 0.93, (purity, seg.merged)
