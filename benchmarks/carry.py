@@ -13,8 +13,8 @@ the run's result in the docs.
 
 ``resume`` makes the demos where they are missing (the recorded command, checked against the recorded
 sha256), puts the checkpoint into the run's folder (its own ``--out`` unless ``--out`` is given) and runs
-``hirl discover --config ... --out ... --resume``: the run continues as if it had never stopped (a resume
-replays the episodes under way; tests/test_carry.py checks it bit for bit).
+``hirl discover --config ... --out ... --resume`` (with this Python's hirl): the run continues as if it had
+never stopped (a resume replays the episodes under way; tests/test_carry.py checks it bit for bit).
 """
 
 from __future__ import annotations
@@ -87,7 +87,8 @@ def resume(name: str, out: Path | None = None, root: Path = ROOT, extra: list[st
     run = out or Path(config["out"])
     run.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(src / "checkpoint.pt", run / "checkpoint.pt")
-    cmd = ["hirl", "discover", "--config", str(src / "config.json"), "--out", str(run), "--resume", *(extra or [])]
+    cmd = [sys.executable, "-m", "hirl.cli", "discover", "--config", str(src / "config.json"), "--out", str(run),
+           "--resume", *(extra or [])]  # this interpreter's hirl, activated or not
     print(" ".join(map(shlex.quote, cmd)), file=sys.stderr)
     return subprocess.run(cmd).returncode
 

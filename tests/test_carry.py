@@ -54,15 +54,15 @@ def test_a_run_continued_from_its_exported_checkpoint_on_a_fresh_clone_is_the_ru
     demos = load_demos(demos_path)
 
     def config(out: str):
-        return default_config(Path(out), demos_path, steps=1024, seed=3)
+        return default_config(Path(out), demos_path, steps=512, n_steps=64, seed=3)  # rollouts of 128 env steps
 
     whole = IntentionGAN(config=config("runs/whole"), demos=demos).learn()
     part = IntentionGAN(config=config("runs/part"), demos=demos)
-    part.learn(callback=_stop_at(part, 500))
-    assert part.stopped and 500 <= part.stopped_at < 1024
+    part.learn(callback=_stop_at(part, 200))
+    assert part.stopped and 200 <= part.stopped_at < 512
     dest = carry.export(Path("runs/part"), "pm_run", make, root=tmp_path / "checkpoints")
     meta = json.loads((dest / "run.json").read_text())
-    assert meta["steps_done"] == part.stopped_at and meta["steps"] == 1024
+    assert meta["steps_done"] == part.stopped_at and meta["steps"] == 512
     shutil.rmtree("runs")  # the fresh clone: no run folder, no demos
     assert carry.resume("pm_run", root=tmp_path / "checkpoints", extra=["--no-progress"]) == 0
     assert Path("runs/pm/demos.hdf5").exists()  # made again, by the recorded command
