@@ -117,19 +117,16 @@ either of them and any other group (module docstring)."""
 
 MERGE_MIN_HALF = 2
 """Episodes each half of an intention needs for the merge to score it (module docstring)."""
-
 PICK_OUTLIERS = 0.05
 """The share of the uniform in the likelihood :meth:`EStep.score` picks the start by (its docstring)."""
-
 STARTS = ("whole", "thirds", "travel")
 """The E-step's k-means starts, each a summary of an episode's standardised (s, a) pairs: ``whole`` their mean,
 ``thirds`` the means of its three thirds side by side, ``travel`` the mean of its last third minus the mean
 of its first (where it goes from where it began)."""
 
 class EStep:
-    """Hard EM over the demos' episodes, one intention per episode (see the module docstring).
-    ``merge_floor``: the groups the merge goes down to by comparing its costs alone (:func:`complete_linkage`;
-    default ``k // 2``, as a run that starts the E-step from 2 K for ``--intentions`` K)."""
+    """Hard EM over the demos' episodes, one intention per episode (module docstring); ``merge_floor``: the
+    intentions asked for (:func:`complete_linkage`; default ``k // 2``, a run's 2 K start)."""
 
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
@@ -275,13 +272,10 @@ class EStep:
 
     def score(self, labels: np.ndarray) -> float:
         """Mean log-likelihood per held-out pair: each intention's policy fitted afresh on one half of its
-        episodes (:meth:`held_half`) and scored on the other half, with the same budget for every labelling.
-        In-sample, a policy fits two skills' episodes nearly as well as one skill's (it learns each episode's
-        way from its first states), so a labelling that mixes two skills in one intention loses less than the
-        fits' own noise; on episodes it was not fitted on, the mixed policy cannot tell which skill an
-        episode's first states lead to. Each pair's likelihood is the policy's Gaussian mixed with a uniform
-        over the demos' range of actions (``PICK_OUTLIERS`` of it): a pause, a random action or a detour
-        in rough demos costs a bounded amount, so the pick goes by the pairs that show the skill."""
+        episodes (:meth:`held_half`), the same budget for every labelling, scored on the other half (in-sample,
+        a policy fits two skills' episodes nearly as well as one skill's: it learns each episode's way from
+        its first states). Each pair's likelihood is the Gaussian mixed with a uniform over the demos' actions
+        (``PICK_OUTLIERS`` of it), so a rough demo's pause or random action costs a bounded amount."""
         held = self.held_half(labels)
         models = self.fit_kept_halves(labels, held, range(self.k))
         ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
