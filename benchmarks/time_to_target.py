@@ -90,9 +90,10 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
 
     from hirl.config import DiscoverConfig, config_from_dict
     from hirl.demos import load_demos
-    from hirl.envs import make_env
+    from hirl.envs import full_task_of, make_env
     from hirl.evaluate import read_reference_returns, score
     from hirl.options.trainer import IntentionGAN
+    from hirl.switching import learned_switch
 
     torch.set_num_threads(1)
     spec = ENVS[job["env"]]
@@ -103,6 +104,7 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
     probe = make_env(spec["env"], **spec["env_kwargs"])
     demos = load_demos(cfg.demos, env=probe)
     probe.close()
+    chained = full_task_of(spec["env"]) is not None
     ref = read_reference_returns(Path(job["reference"]), spec["env"], spec["env_kwargs"],
                                  eval_episodes=job["episodes"])
     t0 = time.process_time()
@@ -117,13 +119,18 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
         clock += time.process_time() - t0
         if evals:
             at *= 2
-        m = score(gan.to_library(), episodes=job["episodes"], demos=demos, reference=ref)
+        lib = gan.to_library()
+        m = score(lib, episodes=job["episodes"], demos=demos, reference=ref)
         evals.append({"env_steps": int(gan.learner.num_timesteps), "cpu_s": round(clock, 1),
                       "per_skill_success": m["per_skill_success"], "off_diagonal": off_diagonal(m),
                       "segmentation_nmi": m.get("segmentation_nmi")})
+        if chained and lib.prior is not None:  # the options chained by g alone on the full task
+            evals[-1]["learned_switch"] = learned_switch(lib, episodes=job["episodes"])["learned_switch_success"]
         print(f"  {job['env']} {job['candidate']} seed {job['seed']}: {evals[-1]['env_steps']} env steps, "
               f"{clock:.0f} s, per skill {[round(s, 2) for s in m['per_skill_success']]}, "
-              f"off-diagonal {evals[-1]['off_diagonal']:.2f}", flush=True)
+              f"off-diagonal {evals[-1]['off_diagonal']:.2f}"
+              + (f", learned switch {evals[-1]['learned_switch']:.2f}" if "learned_switch" in evals[-1] else ""),
+              flush=True)
         if gan.learner.num_timesteps >= cfg.steps:
             break
     return {**{k: job[k] for k in ("env", "candidate", "seed")}, "evals": evals}
@@ -164,8 +171,8 @@ def main() -> None:
     print(f"\ntarget: every skill >= {args.target}; CPU seconds of each run's own process (E-step and training, "
           f"not its scoring), {args.workers} runs side by side")
     print("| env | candidate | budget | runs at target | env steps to target (median) | CPU s to target (median) "
-          "| final per skill (worst, over seeds) | final off-diagonal (worst) |")
-    print("|---|---|---|---|---|---|---|---|")
+          "| final per skill (worst, over seeds) | final off-diagonal (worst) | final learned switch (per seed) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name in args.envs:
         for cand in args.candidates:
             rs = [r for r in results if r["env"] == name and r["candidate"] == cand]
@@ -175,7 +182,10 @@ def main() -> None:
             cpu = f"{statistics.median(h['cpu_s'] for h in hits):.0f}" if hits else "-"
             worst = min(min(r["evals"][-1]["per_skill_success"]) for r in rs)
             off = max(r["evals"][-1]["off_diagonal"] for r in rs)
-            print(f"| {name} | {cand} | {budget} | {len(hits)}/{len(rs)} | {steps} | {cpu} | {worst:.2f} | {off:.2f} |")
+            switch = ", ".join(f"{r['evals'][-1]['learned_switch']:.2f}" for r in rs
+                               if "learned_switch" in r["evals"][-1]) or "-"
+            print(f"| {name} | {cand} | {budget} | {len(hits)}/{len(rs)} | {steps} | {cpu} | {worst:.2f} | {off:.2f} "
+                  f"| {switch} |")
 
 
 if __name__ == "__main__":

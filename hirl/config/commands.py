@@ -209,8 +209,8 @@ class RunConfig:
     prior: Prior = "state"
     """How the main run draws its intentions (see `hirl discover --help`): state (g(i|s) fitted to the E-step's
     labels of the demo episodes) or uniform (the paper's)."""
-    steps: int = 20_480
-    """Env steps per discover run (10 rollouts of the default 1,024 x 2 envs)."""
+    steps: int = 100_000
+    """Env steps per discover run."""
     bc_steps: int = 3_000
     """Unsupervised BC warm-start steps of each discover run (0 = off)."""
     end_on_success: tuple[int, ...] = (0,)
@@ -232,7 +232,7 @@ class RunConfig:
     """Evaluation episodes per intention and start (and of the composed agent, its baselines and switches)."""
     compose: bool = True
     """Compose the main run's options on the env's full task (envs with a FULL_TASK, e.g. the gripper-pusher)."""
-    compose_steps: int = 20_000
+    compose_steps: int = 40_000
     """Env steps of the high-level PPO (and of the flat PPO baseline)."""
     option_steps: int = 10
     """Env steps per high-level decision."""
