@@ -1,21 +1,24 @@
-"""Time to a result: for each candidate setting, the env steps and the wall clock until discovery first meets
+"""Time to a result: for each candidate setting, the env steps and the CPU time until discovery first meets
 its target, on Reacher-2 and the gripper-pusher, several seeds each, side by side in one run.
 
-    python benchmarks/time_to_target.py                                  # both envs, seeds 0 1 2, every candidate
-    python benchmarks/time_to_target.py --envs gripper --candidates default steps40k --seeds 0 1 2
+    python benchmarks/time_to_target.py                       # both envs, seeds 0 1 2, default steps20k steps40k
+    python benchmarks/time_to_target.py --envs reacher2 --candidates steps300k bc3k_steps300k --target 0.95
 
 Each (env, candidate, seed) trains in its own process, two at a time (one core and one torch thread each), so
-every candidate meets the same machine. A run is scored after its set-up (the E-step, g(i|s),
-the BC warm start: env step 0), then at ``--first`` env steps and each doubling of it, and where its budget
-ends (its own scoring, on ``--episodes`` deterministic episodes per intention and start, is not counted in
-its clock). The target is the issue's: every skill's matched success >= 0.9 (``--target``); the gripper-pusher also
-reports the off-diagonal (the worst rate at which an option does a skill it is not matched to).
-The clock is the run's own: the trainer's construction (the E-step, g(i|s)) and its learn() calls.
+every candidate meets the same machine. A run is scored after its set-up (env step 0: the E-step, g(i|s), the
+BC warm start), then at ``--first`` env steps and each doubling of it, and where its budget ends, on
+``--episodes`` deterministic episodes per intention and start. Its clock is its own process's CPU time: the
+trainer's construction and its learn() calls, not its scoring.
 
-Budgets matter beyond where the run stops: the instance noise anneals over a share of ``steps``
+The target: every skill's matched success >= ``--target``. Each evaluation also gives the off-diagonal (the
+worst rate at which a matched option does a skill it is not matched to) and, on an env whose skills chain
+into a full task (the gripper-pusher), the learned switch: the options chained by argmax g(i|s) alone, no
+high-level training, on the full task (what composition starts from).
+
+Budgets matter beyond where a run stops: the instance noise anneals over a share of ``steps``
 (``noise_anneal``), so "steps40k" is a run whose whole schedule is 40k, not the 100k run looked at early.
-Prints one row per candidate: the runs that met the target, the median env steps and wall clock to it, and
-the final score; ``--json FILE`` keeps every evaluation.
+Prints one row per candidate: the runs at the target, the median env steps and CPU s to it, the final worst
+skill, off-diagonal and learned switch; ``--json FILE`` keeps every evaluation.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ ENVS: dict[str, dict[str, Any]] = {
     "gripper": {"env": "hirl/GripperPusher-v0", "env_kwargs": {"carry_height": [0.01, 0.11], "carry_steps": 30},
                 "demos": ["--episodes", "200", "--end-on-success", "0", "--after-success", "10"],
                 "discover": {"intentions": 2, "lambda_i": 0.5, "bc_steps": 3000, "steps": 100_000}},
-    # the README's Reacher-2 (benchmarks/sweeps/reacher2.toml's default trial)
+    # the documented Reacher-2 (benchmarks/sweeps/reacher2.toml's default trial, on its demos)
     "reacher2": {"env": "hirl/MultiReacher-v0", "env_kwargs": {"num_targets": 2},
                  "demos": ["--episodes", "200"],
                  "discover": {"intentions": 2, "steps": 1_000_000}},
