@@ -33,11 +33,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hirl.config import MAIN_JOB_KWARGS, RunConfig
+
+_MAIN = RunConfig()
 ENVS: dict[str, dict[str, Any]] = {
-    # the main job's discovery (hirl run), on its demos
-    "gripper": {"env": "hirl/GripperPusher-v0", "env_kwargs": {"carry_height": [0.01, 0.11], "carry_steps": 30},
-                "demos": ["--episodes", "200", "--end-on-success", "0", "--after-success", "10"],
-                "discover": {"intentions": 2, "lambda_i": 0.5, "bc_steps": 3000, "steps": 100_000}},
+    # the main job's discovery (hirl run's defaults), on its demos
+    "gripper": {"env": _MAIN.env, "env_kwargs": MAIN_JOB_KWARGS[_MAIN.env],
+                "demos": ["--episodes", str(_MAIN.episodes), "--end-on-success", *map(str, _MAIN.end_on_success),
+                          "--after-success", str(_MAIN.after_success)],
+                "discover": {"intentions": _MAIN.intentions, "lambda_i": _MAIN.lambda_i, "bc_steps": _MAIN.bc_steps,
+                             "steps": _MAIN.steps}},
     # the documented Reacher-2 (benchmarks/sweeps/reacher2.toml's default trial, on its demos)
     "reacher2": {"env": "hirl/MultiReacher-v0", "env_kwargs": {"num_targets": 2},
                  "demos": ["--episodes", "200"],

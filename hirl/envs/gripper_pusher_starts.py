@@ -57,6 +57,13 @@ class SettledStarts(_Base):
     _held: Any
     _in_reset: bool
 
+    if TYPE_CHECKING:  # the host env's ground truth (hirl.envs.gripper_pusher.GripperPusher)
+        @property
+        def block_position(self) -> np.ndarray: ...
+
+        @property
+        def table_height(self) -> float: ...
+
     def _draw_goal(self, block_xy: np.ndarray) -> np.ndarray:
         """A goal in the goal region at least ``goal_min_distance`` from where the block was placed."""
         for _ in range(1000):
@@ -113,10 +120,10 @@ class SettledStarts(_Base):
             # carry the held block to where a grasp leaves it: over the table's block region, lifted by
             # carry_height -- the push skill then starts from the states the grasp skill ends in
             xy = self.table_offset[:2] + self.rng.uniform(-1, 1, 2) * self.block_range
-            z = float(self.table_offset[2]) + self.block_half + self.rng.uniform(*self.carry_height)
+            z = self.table_height + self.block_half + self.rng.uniform(*self.carry_height)
             target = np.array([xy[0], xy[1], z])
             for _ in range(self.carry_steps):
-                delta = (target - self.sim.data.body_xpos[self.block_body_id]) / 0.05
+                delta = (target - self.block_position) / 0.05
                 n = float(np.linalg.norm(delta))
                 self.step(np.concatenate([delta / max(1.0, n), [grip_action]]))
         else:
