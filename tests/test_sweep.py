@@ -121,55 +121,54 @@ def _rows(out):
 @pytest.mark.xdist_group("ray")
 @pytest.mark.heavy
 def test_a_sweep_scores_as_its_trials_run_one_by_one_and_a_killed_one_resumes(tmp_path, pm_demos):
-    """On a local Ray: a trial's scores are those of the same run made alone; a trial whose demos are of another
-    env fails and is reported while the others finish (exit code 1). A resume that adds a trial runs that one
-    alone and keeps the others as they were; killed with SIGKILL after its first checkpoint, it is refused
-    without --resume or with a changed setting, and resumes to the end."""
+    """On a local Ray (two sweeps, the second a resume): a sweep killed with SIGKILL during a trial's run is
+    refused without --resume or with a changed setting, and resumes to the end; the trial done before the kill
+    is kept as it was, the one under way goes on from its checkpoint. A trial's scores are those of the same run
+    made alone; a trial whose demos are of another env fails and is reported while the others finish (exit 1)."""
     f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, """
 [[trials]]
 seed = 0
 [[trials]]
 seed = 2
 env = "hirl/MultiReacher-v0"
+[[trials]]
+seed = 1
 """).replace("steps = 2048", "steps = 4096"))
     out = tmp_path / "sw"
+    # one trial at a time, in the file's order: seed=0 is done and seed=1 under way when the sweep is killed
+    proc = subprocess.Popen([sys.executable, "-m", "hirl.cli", "sweep", str(f), "--out", str(out), "--concurrent",
+                             "1", "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    done_0 = out / "trials" / "seed=0" / "metrics.json"
+    ckpt = out / "trials" / "seed=1" / "discover" / "checkpoint.pt"
+    deadline = time.time() + 300
+    while not (done_0.exists() and ckpt.exists()):
+        assert proc.poll() is None and time.time() < deadline, "the sweep ended before seed=1's first checkpoint"
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (out / "trials" / "seed=1" / "metrics.json").exists()  # killed during its run
+    done = done_0.stat().st_mtime_ns
     r = _hirl("sweep", f, "--out", out, "--no-progress")
-    assert r.returncode == 1, r.stderr
+    assert r.returncode == 2 and "--resume" in r.stderr  # not over a sweep by accident
+    changed = _sweep_file(tmp_path / "s3.toml", f.read_text().replace("4096", "3072"))
+    r = _hirl("sweep", changed, "--out", out, "--resume", "--no-progress")
+    assert r.returncode == 2 and "discover.steps" in r.stderr, r.stderr
+    r = _hirl("sweep", f, "--out", out, "--resume", "--no-progress")
+    assert r.returncode == 1, r.stderr  # the other env's trial fails, the others finish
     assert "trial seed=2,env=hirl_MultiReacher-v0 failed" in r.stderr
     rows = _rows(out)
-    assert [rows[n]["status"] for n in rows] == ["ok", rows["seed=2,env=hirl_MultiReacher-v0"]["status"]]
+    assert list(rows) == ["seed=0", "seed=2,env=hirl_MultiReacher-v0", "seed=1"]
+    assert [rows[n]["status"] for n in ("seed=0", "seed=1")] == ["ok", "ok"]
     assert "observation_space" in rows["seed=2,env=hirl_MultiReacher-v0"]["status"]  # the trial's own error
     assert rows["seed=0"]["code"] == code_version() != ""  # which hirl ran it
-    got = json.loads((out / "trials" / "seed=0" / "metrics.json").read_text())["discover"]
+    assert all(float(rows[n]["train_env_steps"]) == 4096 for n in ("seed=0", "seed=1"))
+    assert done_0.stat().st_mtime_ns == done  # kept, not run again
+    got = json.loads(done_0.read_text())["discover"]
     want = OptionLibrary.load(cmd_discover(load_plan_config(pm_demos, tmp_path / "one", 0, steps=4096))).metrics
     for key in set(want) - {"train_wall_time_s"}:
         assert got[key] == want[key], key
     assert float(rows["seed=0"]["coverage"]) == want["coverage"]
-    done = (out / "trials" / "seed=0" / "metrics.json").stat().st_mtime_ns
-    # a resume that adds a trial, killed after that trial's first checkpoint
-    more = _sweep_file(tmp_path / "s2.toml", f.read_text() + "[[trials]]\nseed = 1\n")
-    proc = subprocess.Popen([sys.executable, "-m", "hirl.cli", "sweep", str(more), "--out", str(out), "--resume",
-                             "--no-progress"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt = out / "trials" / "seed=1" / "discover" / "checkpoint.pt"
-    deadline = time.time() + 300
-    while not ckpt.exists():
-        assert proc.poll() is None and time.time() < deadline, "the sweep ended before its first checkpoint"
-        time.sleep(0.2)
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
-    assert "seed=1" not in _rows(out)
-    r = _hirl("sweep", more, "--out", out, "--no-progress")
-    assert r.returncode == 2 and "--resume" in r.stderr  # not over a sweep by accident
-    changed = _sweep_file(tmp_path / "s3.toml", more.read_text().replace("4096", "3072"))
-    r = _hirl("sweep", changed, "--out", out, "--resume", "--no-progress")
-    assert r.returncode == 2 and "discover.steps" in r.stderr, r.stderr
-    r = _hirl("sweep", more, "--out", out, "--resume", "--no-progress")
-    assert r.returncode == 1, r.stderr  # the other env's trial still fails
-    rows = _rows(out)
-    assert [rows[n]["status"] for n in ("seed=0", "seed=1")] == ["ok", "ok"]
-    assert all(float(rows[n]["train_env_steps"]) == 4096 for n in ("seed=0", "seed=1"))
-    assert [r["status"] for r in collect(out, load_plan(more), {})][::2] == ["ok", "ok"]
-    assert (out / "trials" / "seed=0" / "metrics.json").stat().st_mtime_ns == done
+    assert [r["status"] for r in collect(out, load_plan(f), {})][::2] == ["ok", "ok"]
     with open(out / "summary.csv") as fh:
         groups = {g["env"]: g for g in csv.DictReader(fh)}  # over the seeds: the point mass's two, the failed one
     assert (groups[""]["trials"], groups[""]["failed"]) == ("2", "0")
@@ -179,6 +178,38 @@ env = "hirl/MultiReacher-v0"
     assert (out / "sweep.png").stat().st_size > 0
     md = (out / "results.md").read_text()
     assert "| 2/2 |" in md and "| 0/1 |" in md
+
+
+def test_a_resume_that_adds_trials_runs_those_not_done_as_a_new_experiment(tmp_path, pm_demos, monkeypatch):
+    """A resume whose sweep file adds a trial hands Tune, as a new experiment, every trial not done (the added
+    one, one killed or failed), never one done; a plain resume restores the old experiment (Tune itself runs
+    in the test above)."""
+    import hirl.sweep as sweep
+    from hirl.config import SweepConfig
+
+    handed = []
+
+    def fake_tune(cfg, out, trials, names, *, restore):
+        handed.append((list(names), restore))
+        for t in trials:
+            if t.name in names and t.name != "seed=1":  # seed=1 "killed" again: unfinished
+                sweep.run_trial(t, out / "trials" / t.name)
+        return {n: "ok" for n in names}
+
+    monkeypatch.setattr(sweep, "_run_on_tune", fake_tune)
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, "[grid]\nseed = [0, 1]\n").replace("2048", "512"))
+    out = tmp_path / "sw"
+    with pytest.raises(HirlError, match="stopped with 1 of 2 trials unfinished"):
+        sweep.cmd_sweep(SweepConfig(sweep=f, out=out))
+    done = sweep.done_marker(out / "trials" / "seed=0").stat().st_mtime_ns
+    with pytest.raises(HirlError, match="unfinished"):
+        sweep.cmd_sweep(SweepConfig(sweep=f, out=out, resume=True))
+    more = _sweep_file(tmp_path / "s2.toml", f.read_text().replace("[0, 1]", "[0, 1, 2]"))
+    with pytest.raises(HirlError, match="unfinished"):
+        sweep.cmd_sweep(SweepConfig(sweep=more, out=out, resume=True))
+    assert handed == [(["seed=0", "seed=1"], False), (["seed=0", "seed=1"], True), (["seed=1", "seed=2"], False)]
+    assert sweep.done_marker(out / "trials" / "seed=0").stat().st_mtime_ns == done
+    assert sweep.done_marker(out / "trials" / "seed=2").exists()
 
 
 def load_plan_config(demos, out, seed, **kw):
