@@ -37,7 +37,7 @@ def pm_library(pm_demos, pm_estep, tmp_path_factory):
     demos = pm_demos
     out = tmp_path_factory.mktemp("pmlib")
     pm_estep(out / "run")
-    cfg = DiscoverConfig(demos=demos, out=out / "run", steps=30_000, n_steps=512, gamma=0.99, lambda_i=0.2,
+    cfg = DiscoverConfig(demos=demos, out=out / "run", steps=16_384, n_steps=512, gamma=0.99, lambda_i=0.2,
                          seed=0, progress=False, eval_episodes=0)
     lib = IntentionGAN(config=cfg, demos=load_demos(demos)).learn().to_library()
     lib.save(out / "library")
