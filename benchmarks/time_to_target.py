@@ -1,7 +1,7 @@
 """Time to a result: for each candidate setting, the env steps and the CPU time until discovery first meets
-its target, on Reacher-2 and the gripper-pusher, several seeds each, side by side in one run.
+its target, on the gripper-pusher, Reacher-2 and held-out cells, several seeds each, side by side in one run.
 
-    python benchmarks/time_to_target.py                       # both envs, seeds 0 1 2, default steps20k steps40k
+    python benchmarks/time_to_target.py        # gripper, reacher2; seeds 0 1 2; default steps20k steps40k
     python benchmarks/time_to_target.py --envs reacher2 --candidates steps300k bc3k_steps300k --target 0.95
 
 Each (env, candidate, seed) trains in its own process, two at a time (one core and one torch thread each), so
@@ -47,6 +47,17 @@ ENVS: dict[str, dict[str, Any]] = {
     "reacher2": {"env": "hirl/MultiReacher-v0", "env_kwargs": {"num_targets": 2},
                  "demos": ["--episodes", "200"],
                  "discover": {"intentions": 2, "steps": 1_000_000}},
+    # held-out cells (none picked a setting compared here): the point mass's documented demos and budget, the
+    # robustness table's all-demos Reacher-3 to -6 (benchmarks/sweeps/robustness.toml) and Meta-World's drawer
+    # (benchmarks/sweeps/metaworld_drawer.toml)
+    "pointmass": {"env": "hirl/PointMass-v0", "env_kwargs": {}, "demos": ["--episodes", "100"],
+                  "discover": {"intentions": 2, "steps": 150_000}},
+    **{f"reacher{n}": {"env": "hirl/MultiReacher-v0", "env_kwargs": {"num_targets": n},
+                       "demos": ["--episodes", str(100 * n)], "discover": {"intentions": n, "steps": 500_000 * n}}
+       for n in (3, 4, 5, 6)},
+    "drawer": {"env": "hirl/MetaWorldDrawer-v0", "env_kwargs": {},
+               "demos": ["--episodes", "100", "--end-on-success", "0", "--after-success", "10"],
+               "discover": {"intentions": 2, "steps": 150_000}},
 }
 """Each env's demos (``hirl demos`` arguments, seed 0) and its discover settings as documented."""
 
@@ -58,6 +69,8 @@ CANDIDATES: dict[str, dict[str, Any]] = {
     "steps300k": {"steps": 300_000},
     "bc3k": {"bc_steps": 3000},
     "bc3k_steps300k": {"bc_steps": 3000, "steps": 300_000},
+    "steps100k": {"steps": 100_000},
+    "bc3k_steps100k": {"bc_steps": 3000, "steps": 100_000},
     "bc10k": {"bc_steps": 10_000},
     "nsteps512": {"n_steps": 512},
     "epochs5": {"n_epochs": 5, "batch_size": 512},
@@ -150,12 +163,12 @@ def first_at_target(evals: list[dict[str, Any]], target: float) -> dict[str, Any
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--envs", nargs="+", default=list(ENVS), choices=list(ENVS))
+    ap.add_argument("--envs", nargs="+", default=["gripper", "reacher2"], choices=list(ENVS))
     ap.add_argument("--candidates", nargs="+", default=["default", "steps20k", "steps40k"], choices=list(CANDIDATES))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--first", type=int, default=10_240, help="env steps at the first evaluation after set-up; "
                     "then each doubling of it and the budget's end")
-    ap.add_argument("--reacher-first", type=int, default=102_400, help="the same, on Reacher-2")
+    ap.add_argument("--reacher-first", type=int, default=102_400, help="the same, on the Reachers")
     ap.add_argument("--episodes", type=int, default=20, help="episodes per intention and start at each evaluation")
     ap.add_argument("--target", type=float, default=0.9, help="every skill's matched success at least this")
     ap.add_argument("--workers", type=int, default=2)
@@ -171,7 +184,7 @@ def main() -> None:
             for seed in args.seeds:
                 jobs.append({"env": name, "candidate": cand, "seed": seed, "demos": str(demos), "reference": str(ref),
                              "out": str(args.work / f"{name}_{cand}_s{seed}"), "episodes": args.episodes,
-                             "first": args.reacher_first if name == "reacher2" else args.first})
+                             "first": args.reacher_first if name.startswith("reacher") else args.first})
     with mp.get_context("spawn").Pool(args.workers, maxtasksperchild=1) as pool:
         results = pool.map(one_run, jobs, chunksize=1)
     if args.json:

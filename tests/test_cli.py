@@ -161,7 +161,8 @@ def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path
     out = tmp_path / "main"
     args = [sys.executable, "-m", "hirl.cli", "run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes",
             "6", "--steps", "8000", "--eval-episodes", "2", "--compose-steps", "400", "--out", str(out)]
-    rc, err = sigterm_once_learning(args, out / "discover_state" / "tb" / "discover_1")  # it starts learning last
+    # the state run starts learning last; 8000 env steps take it ~4 s here, so the signal comes soon after
+    rc, err = sigterm_once_learning(args, out / "discover_state" / "tb" / "discover_1", settle=0.5)
     assert rc == 130, err
     assert "stopped during discovery" in err and "--resume" in err
     # the state run was learning: it stopped at a rollout boundary; the paper's (quicker) may have finished
