@@ -1,6 +1,6 @@
 """The package's layers: imports run one way, down LAYERS. The envs need nothing above them, and no two modules import
-each other, directly or round a longer circle (imports inside functions count too; those under
-``if TYPE_CHECKING:``, for annotations only, do not)."""
+each other, directly or round a longer circle (imports inside functions and those under ``if TYPE_CHECKING:``
+count too: a module typed against another is read with it)."""
 
 from __future__ import annotations
 
@@ -20,9 +20,6 @@ def _modules() -> dict[str, set[str]]:
         name = ".".join(("hirl", *f.relative_to(ROOT).with_suffix("").parts)).removesuffix(".__init__")
         deps: set[str] = set()
         tree = ast.parse(f.read_text())
-        for node in ast.walk(tree):  # drop the annotation-only imports
-            if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING":
-                node.body = []
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("hirl"):
                 deps.add(node.module)

@@ -32,7 +32,7 @@ def test_every_generator_trains_and_saves_a_library(tmp_path, pm_demos, generato
 
 def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos, monkeypatch):
     """After a rollout, the buffer's rewards equal the learned reward of its (obs, clipped action)."""
-    import hirl.options.callback as callback_mod
+    import hirl.options.trainer as trainer_mod
 
     cfg = loop_config(tmp_path, pm_demos, steps=256 * 2, n_steps=256, lambda_i=0.7)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
@@ -44,14 +44,14 @@ def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos, monkeypat
         seen["obs"], seen["act"], seen["r"] = obs.clone(), act.clone(), out.clone()
         return out
 
-    real = callback_mod.relabel_rollout
+    real = trainer_mod.relabel_rollout
 
     def capture(buf, fn, values, dones, off_prior=None):
         before = buf.rewards.copy()
         real(buf, spy, values, dones)
         seen["delta"] = buf.rewards - before
 
-    monkeypatch.setattr(callback_mod, "relabel_rollout", capture)  # where the callback calls it
+    monkeypatch.setattr(trainer_mod, "relabel_rollout", capture)  # where the trainer calls it for the callback
     gan.learn()
     np.testing.assert_allclose(seen["delta"].reshape(-1), seen["r"].numpy(), rtol=1e-5, atol=1e-6)
     n = gan.obs_dim

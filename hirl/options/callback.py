@@ -6,26 +6,72 @@ shown and atomic checkpoints written."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from hirl.config import DiscoverConfig
 from hirl.errors import NonFiniteError
 from hirl.options.imitation import PureImitationError
-from hirl.options.reward import relabel_rollout
+from hirl.options.reward import RelabelingReplayBuffer
 from hirl.progress import StepBar
 
-if TYPE_CHECKING:
-    from hirl.options.trainer import IntentionGAN
+
+class GANSteps(Protocol):
+    """What the callback asks of the run it hooks into SB3 (:class:`~hirl.options.trainer.IntentionGAN`): the
+    adversarial update, the rewards, the logs, the checkpoint and the stop. It reads nothing else of it."""
+
+    @property
+    def config(self) -> DiscoverConfig:
+        """The run's settings and options (frozen)."""
+
+    @property
+    def uses_prior(self) -> bool:
+        """Whether the rollouts draw their intentions from g(i|s) (an explore share of them does not)."""
+
+    def update_networks(self, policy_obs: np.ndarray, actions: np.ndarray, step: int) -> dict[str, float]:
+        """Train D and p(i|s,a) on a batch of the policy's pairs; their stats."""
+
+    def relabel(self, buffer: RolloutBuffer, last_values: torch.Tensor, dones: np.ndarray,
+                off_prior: np.ndarray | None) -> None:
+        """Write the learned reward into a full rollout buffer (returns and advantages recomputed)."""
+
+    def reward_stats(self) -> dict[str, float]:
+        """The learned reward's terms, at its last computation."""
+
+    def recent_pairs(self, buffer: RelabelingReplayBuffer) -> tuple[np.ndarray, np.ndarray]:
+        """Off-policy: the policy's recent pairs D and the posterior train on (actions as SB3 stores them)."""
+
+    def bc_stats(self) -> dict[str, float]:
+        """The BC term's loss since the last call, and its weight (empty when it is off)."""
+
+    def policy_code(self, policy_obs: np.ndarray) -> np.ndarray:
+        """The intention code part of a policy input."""
+
+    def record(self, step: int, stats: dict[str, float]) -> None:
+        """Keep an update's stats in the run's history."""
+
+    def record_episode(self, step: int, code: np.ndarray, returns: np.ndarray, success: np.ndarray) -> None:
+        """Scoring only: keep a finished episode's intention code and true returns and success (for figures)."""
+
+    def recent_success(self) -> float | None:
+        """Scoring only: the share of the last 20 finished episodes that passed any skill's test (None: none)."""
+
+    def stop_due(self, step: int) -> bool:
+        """Whether a stop was requested before the budget's end; the run notes ``step`` as where it stopped."""
+
+    def save_checkpoint(self) -> Any:
+        """Write the run's checkpoint (atomically)."""
 
 
 class GANCallback(BaseCallback):
     """Hooks D/posterior training, reward relabelling, monitoring, progress and checkpoints into SB3."""
 
-    def __init__(self, gan: IntentionGAN, *, progress: bool, state: dict[str, Any] | None = None):
+    def __init__(self, gan: GANSteps, *, progress: bool, state: dict[str, Any] | None = None):
         """``state``: a checkpoint's (:meth:`~hirl.options.run_checkpoint.RunCheckpoint.save_checkpoint`), whose
         episodes under way the envs have replayed: when D last trained."""
         super().__init__()
@@ -67,7 +113,7 @@ class GANCallback(BaseCallback):
                 "hirl.options.imitation.imitation_env")
         if dones.any():
             self._score_episodes(np.flatnonzero(dones))
-        if self._on_policy and gan.prior is not None and gan.settings.explore > 0:
+        if self._on_policy and gan.uses_prior and gan.config.explore > 0:
             buf = self.model.rollout_buffer  # type: ignore[attr-defined]
             if self.off_prior is None or self.off_prior.shape != buf.rewards.shape:
                 self.off_prior = np.zeros(buf.rewards.shape, np.float32)
@@ -83,10 +129,9 @@ class GANCallback(BaseCallback):
             step = self.model.num_timesteps
             rb = self.model.replay_buffer  # type: ignore[attr-defined]
             assert self.last_disc is not None  # set at the training start
-            if step >= gan.settings.learning_starts and step - self.last_disc >= gan.settings.disc_every:
+            if step >= gan.config.learning_starts and step - self.last_disc >= gan.config.disc_every:
                 self.last_disc = step
-                hp = gan.settings
-                obs, act = rb.recent(max(hp.disc_batch, hp.disc_every * hp.n_envs), gan.rng)
+                obs, act = gan.recent_pairs(rb)
                 # the buffer holds SB3's scaled actions; D and the posterior see env actions
                 stats = gan.update_networks(obs, self.model.policy.unscale_action(act), step)
                 stats.update(gan.bc_stats())
@@ -102,21 +147,17 @@ class GANCallback(BaseCallback):
         scores = self.training_env.env_method("finished_episode", indices=[int(e) for e in ended])
         obs_before = self.model._last_obs
         assert isinstance(obs_before, np.ndarray)
-        h = gan.history
         for e, score in zip(ended, scores, strict=True):
             if score is None or score.returns is None or score.success is None:
                 continue  # an env without ground truth: nothing to score
-            h.episode_steps.append(int(self.model.num_timesteps))
-            h.episode_code.append(np.asarray(obs_before[e, gan.obs_dim:], float).round(4).tolist())
-            h.episode_returns.append(score.returns.round(4).tolist())
-            h.episode_success.append([bool(x) for x in score.success])
+            gan.record_episode(int(self.model.num_timesteps), gan.policy_code(obs_before[e]), score.returns,
+                               score.success)
 
     def _on_rollout_start(self) -> None:
         gan = self.gan
         self._check_generator()
-        if gan.stop_requested and self.model.num_timesteps < gan.config.steps:
+        if gan.stop_due(int(self.model.num_timesteps)):
             self.halted = True  # _on_step ends the loop before this rollout's first transition is kept
-            gan.stopped_at = int(self.model.num_timesteps)
         if self.halted or self.model.num_timesteps - self.last_ckpt >= gan.config.checkpoint_every:
             self.last_ckpt = self.model.num_timesteps
             gan.save_checkpoint()
@@ -135,13 +176,13 @@ class GANCallback(BaseCallback):
         stats = gan.update_networks(obs, act, self.model.num_timesteps)
         try:
             off = self.off_prior
-            mask = off if gan.prior is not None and off is not None and off.any() else None
-            relabel_rollout(buf, gan.reward_fn, self.locals["values"], self.locals["dones"], mask)
+            mask = off if gan.uses_prior and off is not None and off.any() else None
+            gan.relabel(buf, self.locals["values"], self.locals["dones"], mask)
             if self.off_prior is not None:
                 self.off_prior[:] = 0.0
         except NonFiniteError as exc:
             raise NonFiniteError(f"{exc} for the rollout that ended at env step {self.model.num_timesteps}") from None
-        stats.update(gan.reward_fn.last_stats)
+        stats.update(gan.reward_stats())
         stats.update(gan.bc_stats())
         self._log(stats)
 
@@ -149,19 +190,18 @@ class GANCallback(BaseCallback):
         for name, p in self.model.policy.named_parameters():
             if not torch.isfinite(p).all():
                 raise NonFiniteError(
-                    f"generator ({self.gan.settings.generator}) parameter {name!r} is non-finite after its update "
+                    f"generator ({self.gan.config.generator}) parameter {name!r} is non-finite after its update "
                     f"before env step {self.model.num_timesteps}: the RL loss diverged (lower --learning-rate)")
 
     def _log(self, stats: dict[str, float]) -> None:
         gan = self.gan
         self._check_generator()
-        stats = {**stats, **gan.reward_fn.last_stats}
+        stats = {**stats, **gan.reward_stats()}
         for k, v in stats.items():
             self.logger.record(k, v)
-        h = gan.history
-        if h.episode_returns:
-            recent = h.episode_success[-20:]
-            self.logger.record("score/any_skill_success", float(np.mean([any(s) for s in recent])))
+        recent = gan.recent_success()
+        if recent is not None:
+            self.logger.record("score/any_skill_success", recent)
         gan.record(self.model.num_timesteps, stats)
         post = {"D_acc": f"{stats.get('disc/accuracy', float('nan')):.2f}",
                 "post_loss": f"{stats.get('posterior/loss', float('nan')):.2f}"}

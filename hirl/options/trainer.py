@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import SAC
+from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -40,7 +41,7 @@ from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory, build_learner, intention_space_of, make_intention_env
 from hirl.options.networks import Discriminator, IntentionPosterior
-from hirl.options.reward import LearnedReward, RelabelingReplayBuffer
+from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
 from hirl.options.run_checkpoint import CHECKPOINT_KIND, RunCheckpoint
 from hirl.options.structure import DemoStructure, checkpoint_segmentation, label_episodes
 
@@ -217,6 +218,42 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         self.updates += 1
         self.last_stats = out
         return out
+
+    # -- what the callback asks (hirl.options.callback.GANSteps) -------------------------------------------------
+    @property
+    def uses_prior(self) -> bool:
+        return self.prior is not None
+
+    def relabel(self, buffer: RolloutBuffer, last_values: torch.Tensor, dones: np.ndarray,
+                off_prior: np.ndarray | None) -> None:
+        relabel_rollout(buffer, self.reward_fn, last_values, dones, off_prior)
+
+    def reward_stats(self) -> dict[str, float]:
+        return self.reward_fn.last_stats
+
+    def recent_pairs(self, buffer: RelabelingReplayBuffer) -> tuple[np.ndarray, np.ndarray]:
+        hp = self.settings
+        return buffer.recent(max(hp.disc_batch, hp.disc_every * hp.n_envs), self.rng)
+
+    def policy_code(self, policy_obs: np.ndarray) -> np.ndarray:
+        return np.asarray(policy_obs[self.obs_dim:])
+
+    def record_episode(self, step: int, code: np.ndarray, returns: np.ndarray, success: np.ndarray) -> None:
+        h = self.history
+        h.episode_steps.append(int(step))
+        h.episode_code.append(np.asarray(code, float).round(4).tolist())
+        h.episode_returns.append(np.asarray(returns).round(4).tolist())
+        h.episode_success.append([bool(x) for x in success])
+
+    def recent_success(self) -> float | None:
+        recent = self.history.episode_success[-20:]
+        return float(np.mean([any(s) for s in recent])) if recent else None
+
+    def stop_due(self, step: int) -> bool:
+        if self.stop_requested and step < self.config.steps:
+            self.stopped_at = int(step)
+            return True
+        return False
 
     def record(self, step: int, stats: dict[str, float]) -> None:
         h = self.history
