@@ -46,7 +46,7 @@ def main() -> None:
         print(f"{args.checkpoint}: {gan.learner.num_timesteps} env steps, {len(demos.labels)} pairs, "
               f"this run's BC codes: {cfg.bc_codes or 'default'}")
         for mode in ("posterior", "policy"):
-            got = gan.demo_assignments(mode)
+            got = gan.bc.demo_assignments(mode)
             print(f"\n{mode}: NMI with the skills {nmi(demos.labels, got):.2f}")
             for skill in np.unique(demos.labels):
                 share = np.bincount(got[demos.labels == skill], minlength=k) / (demos.labels == skill).sum()

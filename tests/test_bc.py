@@ -37,7 +37,7 @@ def test_gmm_warm_start_clones_each_segment_into_its_intention(tmp_path, pm_demo
     pred = gan.posterior.predict(gan.expert_obs, gan.expert_act).numpy()
     assert (pred == labels).mean() > 0.9
     lp = mixture_log_probs(policy_log_prob(gan.learner.policy), gan.expert_obs,
-                           gan.learner_actions(gan.expert_act), torch.eye(2)).detach().numpy()
+                           gan.bc.learner_actions(gan.expert_act), torch.eye(2)).detach().numpy()
     own = lp[np.arange(len(labels)), labels].mean()
     other = lp[np.arange(len(labels)), 1 - labels].mean()
     assert own > other + 1.0, (own, other)
@@ -53,17 +53,17 @@ def test_demo_assignments_name_the_intention_bc_trains(tmp_path, pm_demos):
     demos = load_demos(pm_demos)
     labels = gmm_segments(demos.obs, demos.actions, 2, seed=0)
     fresh = IntentionGAN(config=loop_config(tmp_path / "a", pm_demos, steps=256, lambda_i=0.5), demos=demos)
-    untrained = (fresh.demo_assignments("policy") == labels).mean()
+    untrained = (fresh.bc.demo_assignments("policy") == labels).mean()
     gan = IntentionGAN(config=loop_config(tmp_path / "b", pm_demos, bc_steps=600, steps=256, segment="gmm",
                                    lambda_i=0.5), demos=demos)
     gan.warm_start()
-    got = gan.demo_assignments("policy")
+    got = gan.bc.demo_assignments("policy")
     assert got.shape == labels.shape and (got == labels).mean() > 0.9 > max(untrained, 1 - untrained)
-    np.testing.assert_array_equal(gan.demo_assignments("posterior"),
+    np.testing.assert_array_equal(gan.bc.demo_assignments("posterior"),
                                   gan.posterior.predict(gan.expert_obs, gan.expert_act).numpy())
-    np.testing.assert_array_equal(gan.demo_assignments(), gan.demo_assignments("posterior"))  # the default
+    np.testing.assert_array_equal(gan.bc.demo_assignments(), gan.bc.demo_assignments("posterior"))  # the default
     with pytest.raises(HirlError, match="unknown codes"):
-        gan.demo_assignments("labels")
+        gan.bc.demo_assignments("labels")
 
 
 @pytest.mark.parametrize("generator", ["ppo", "sac"])
@@ -76,11 +76,11 @@ def test_bc_term_is_part_of_every_actor_step(tmp_path, pm_demos, generator):
         gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
         torch.manual_seed(0)
         with torch.no_grad():
-            before = float(gan.bc_nll())
+            before = float(gan.bc.nll())
         gan.learn()
         torch.manual_seed(0)
         with torch.no_grad():
-            return before, float(gan.bc_nll())
+            return before, float(gan.bc.nll())
 
     b0, off = nll_after(0.0)
     b1, on = nll_after(1.0)
@@ -113,7 +113,7 @@ def test_folded_bc_gives_the_gradient_of_the_ppo_loss_plus_the_bc_term(tmp_path,
     folded = grads()
     gan.rng.bit_generator.state = state  # the same expert minibatch
     plain_loss = loss_of(*ActorCriticPolicy.evaluate_actions(policy, obs, act))
-    (plain_loss + 0.5 * gan.bc_nll()).backward()
+    (plain_loss + 0.5 * gan.bc.nll()).backward()
     manual = grads()
     loss_of(*ActorCriticPolicy.evaluate_actions(policy, obs, act)).backward()
     plain = grads()
@@ -128,12 +128,12 @@ def test_bc_codes_follow_the_posterior_after_each_update(tmp_path, pm_demos):
 
     def check() -> torch.Tensor:
         state = gan.rng.bit_generator.state
-        obs, _, m = gan.bc_batch()
+        obs, _, m = gan.bc.batch()
         gan.rng.bit_generator.state = state
         ei = torch.as_tensor(gan.rng.integers(0, len(gan.expert_obs), size=gan.config.bc_batch))
         want = torch.nn.functional.one_hot(gan.posterior.predict(gan.expert_obs[ei], gan.expert_act[ei]), 2)
         assert m == 1 and torch.equal(obs[:, gan.obs_dim:], want.float())
-        return gan.posterior_codes().clone()
+        return gan.bc.posterior_codes().clone()
 
     before = check()
     rng = np.random.default_rng(0)
@@ -150,27 +150,29 @@ def test_bc_codes_policy_trains_the_intention_that_explains_each_pair_best(tmp_p
     """Hard-EM BC codes (continuous intentions: the default)."""
     gan = IntentionGAN(config=loop_config(tmp_path, pm_demos, steps=512, bc_codes=codes, continuous=continuous),
                        demos=load_demos(pm_demos))
-    assert len(gan.bc_grid) == (5 if continuous else 2)
+    assert len(gan.bc.grid) == (5 if continuous else 2)
     state = gan.rng.bit_generator.state
-    loss = gan.bc_nll()
+    loss = gan.bc.nll()
     gan.rng.bit_generator.state = state
     ei = torch.as_tensor(gan.rng.integers(0, len(gan.expert_obs), size=gan.config.bc_batch))
-    s, a = gan.expert_obs[ei], gan.learner_actions(gan.expert_act[ei])
+    s, a = gan.expert_obs[ei], gan.bc.learner_actions(gan.expert_act[ei])
     with torch.no_grad():
-        per = torch.stack([gan.pair_nll(torch.cat([s, code.expand(len(s), -1)], 1), a) for code in gan.bc_grid], 1)
+        per = torch.stack([gan.bc.pair_nll(torch.cat([s, code.expand(len(s), -1)], 1), a) for code in gan.bc.grid], 1)
     assert torch.allclose(loss.detach(), per.min(1).values.mean())
     assert loss.requires_grad
 
 
 def test_bc_every_k_calls_the_term_on_every_kth_step_only(tmp_path, pm_demos, monkeypatch):
     calls = {"n": 0}
-    orig = IntentionGAN.bc_batch
+    from hirl.options.bc import BCTerm
+
+    orig = BCTerm.batch
 
     def counted(self):
         calls["n"] += 1
         return orig(self)
 
-    monkeypatch.setattr(IntentionGAN, "bc_batch", counted)
+    monkeypatch.setattr(BCTerm, "batch", counted)
     counts = []
     for k in (1, 4):
         calls["n"] = 0

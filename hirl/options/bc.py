@@ -1,7 +1,7 @@
-"""The behaviour-cloning term of the generator's loss (``--bc-coef``), a part of :class:`IntentionGAN`.
+"""The behaviour-cloning term of the generator's loss (``--bc-coef``), an object the trainer holds.
 
 Each expert pair trains the intention its label (``--segment``), the posterior or the policy assigns it
-(see :meth:`BCTerm.bc_batch`); the term joins every gradient step of the actor: folded into PPO's own
+(see :meth:`BCTerm.batch`); the term joins every gradient step of the actor: folded into PPO's own
 minibatch pass by the policy class (:class:`~hirl.options.policies.FoldedBCPolicy`), or a pre-step hook on
 SAC's actor optimizer.
 """
@@ -16,7 +16,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from hirl.config import DiscoverConfig, DiscoverSettings
+from hirl.config import DiscoverConfig
 from hirl.errors import HirlError, NonFiniteError
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
@@ -24,26 +24,39 @@ from hirl.options.policies import FoldedBCPolicy
 
 
 class BCTerm:
-    """The BC methods of :class:`~hirl.options.trainer.IntentionGAN` (a mixin: the attributes below are the
-    run's, set by its constructor)."""
+    """The BC term of one run: the expert pairs (obs, and actions in the learner's units), the code each pair
+    trains, the loss, and its hook into the learner (:meth:`install`). It reads the run's posterior (for the
+    codes it assigns) and draws its minibatches from the run's ``rng``; the run tells it when the posterior
+    changed (:meth:`posterior_changed`) and when the demos' labels are set (:meth:`set_labels`)."""
 
-    config: DiscoverConfig
-    settings: DiscoverSettings
-    learner: BaseAlgorithm
-    space: IntentionSpace
-    posterior: IntentionPosterior
-    expert_obs: torch.Tensor
-    expert_act: torch.Tensor
-    expert_act_learner: torch.Tensor
-    """The expert actions in the units the learner's distribution is over (see :meth:`learner_actions`)."""
-    rng: np.random.Generator
-    segment_labels: np.ndarray | None
-    bc_grid: torch.Tensor
-    _bc_mode: str
-    _bc_pending: list[torch.Tensor]
-    _codes_cache: tuple[int, torch.Tensor] | None
-    _segment_onehot: torch.Tensor | None
-    _posterior_version: int
+    def __init__(self, config: DiscoverConfig, learner: BaseAlgorithm, space: IntentionSpace,
+                 posterior: IntentionPosterior, expert_obs: torch.Tensor, expert_act: torch.Tensor,
+                 rng: np.random.Generator):
+        self.config, self.settings = config, config.settings
+        self.learner, self.space, self.posterior, self.rng = learner, space, posterior, rng
+        self.expert_obs, self.expert_act = expert_obs, expert_act
+        self.expert_act_learner = self.learner_actions(expert_act)
+        """The expert actions in the units the learner's distribution is over (fixed: computed once)."""
+        self.grid = torch.as_tensor(np.stack(space.evaluation_points(per_dim=5)), dtype=torch.float32)
+        """lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)."""
+        self.mode = config.bc_codes or ("segment" if config.segment_mode in ("episodes", "switches") else
+                                        "posterior" if space.categorical else "policy")
+        """Which code each expert pair trains: ``segment`` (its label), ``posterior`` or ``policy``."""
+        self.labels: np.ndarray | None = None
+        self._pending: list[torch.Tensor] = []  # BC losses since the last stats() (checked there)
+        self._codes_cache: tuple[int, torch.Tensor] | None = None
+        self._segment_onehot: torch.Tensor | None = None
+        self._posterior_version = 0  # bumped whenever the posterior's weights change
+        self._calls = 0  # the actor's gradient steps so far (the term joins one in bc_every)
+
+    def set_labels(self, labels: np.ndarray | None) -> None:
+        """The demo pairs' intentions from ``--segment`` (None: no labelling)."""
+        self.labels = labels
+        self._segment_onehot = None
+
+    def posterior_changed(self) -> None:
+        """The posterior's weights changed: the codes it assigns are computed again when next asked."""
+        self._posterior_version += 1
 
     def learner_actions(self, act: torch.Tensor) -> torch.Tensor:
         """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1] by SB3's own
@@ -52,13 +65,13 @@ class BCTerm:
             return act
         return torch.as_tensor(self.learner.policy.scale_action(act.numpy()), dtype=act.dtype)
 
-    def bc_weight(self, step: int) -> float:
+    def weight(self, step: int) -> float:
         c = self.config
         frac = min(1.0, step / max(1, c.steps))
         end = c.bc_coef if c.bc_coef_end is None else c.bc_coef_end
         return c.bc_coef + frac * (end - c.bc_coef)
 
-    def bc_batch(self) -> tuple[torch.Tensor, torch.Tensor, int]:
+    def batch(self) -> tuple[torch.Tensor, torch.Tensor, int]:
         """An expert minibatch for the behaviour-cloning term: policy inputs (state + code), actions in the
         learner's units, and m, the codes per pair (rows come in groups of m per pair).
 
@@ -72,16 +85,16 @@ class BCTerm:
         c = self.config
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
         s, a = self.expert_obs[ei], self.expert_act_learner[ei]
-        if c.lambda_i > 0 and self._bc_mode == "segment":
-            return torch.cat([s, self._segment_codes()[ei]], 1), a, 1
-        if c.lambda_i > 0 and self._bc_mode == "posterior":
+        if c.lambda_i > 0 and self.mode == "segment":
+            return torch.cat([s, self.segment_codes()[ei]], 1), a, 1
+        if c.lambda_i > 0 and self.mode == "posterior":
             return torch.cat([s, self.posterior_codes()[ei]], 1), a, 1
-        m = len(self.bc_grid)
-        return (torch.cat([s.repeat_interleave(m, 0), self.bc_grid.repeat(len(s), 1)], 1),
+        m = len(self.grid)
+        return (torch.cat([s.repeat_interleave(m, 0), self.grid.repeat(len(s), 1)], 1),
                 a.repeat_interleave(m, 0), m)
 
-    def bc_reduce(self, nll_rows: torch.Tensor, m: int) -> torch.Tensor:
-        """The BC loss from the per-row NLLs of :meth:`bc_batch` (hard EM: the best code per pair)."""
+    def reduce(self, nll_rows: torch.Tensor, m: int) -> torch.Tensor:
+        """The BC loss from the per-row NLLs of :meth:`batch` (hard EM: the best code per pair)."""
         if m == 1:
             return nll_rows.mean()
         nll = nll_rows.reshape(-1, m)
@@ -89,23 +102,23 @@ class BCTerm:
             return nll.gather(1, nll.detach().argmin(1, keepdim=True)).mean()
         return nll.mean()
 
-    def bc_nll(self) -> torch.Tensor:
-        """Behaviour-cloning loss on an expert minibatch (with gradients; see :meth:`bc_batch`).
+    def nll(self) -> torch.Tensor:
+        """Behaviour-cloning loss on an expert minibatch (with gradients; see :meth:`batch`).
         PPO: a Gaussian NLL of the mean with the policy's std held fixed (BC must not shrink exploration);
         SAC: the squashed Gaussian's log-likelihood."""
-        obs, act, m = self.bc_batch()
-        return self.bc_reduce(self.pair_nll(obs, act), m)
+        obs, act, m = self.batch()
+        return self.reduce(self.pair_nll(obs, act), m)
 
     def demo_assignments(self, codes: str | None = None) -> np.ndarray:
         """The intention each expert pair's BC term trains now (categorical spaces), under ``codes``
-        (default: this run's ``bc_codes``): ``"posterior"`` argmax p(i|s,a); ``"policy"`` the intention whose
-        policy gives the pair's action the lowest NLL (the hard-EM choice of :meth:`bc_reduce`). A diagnostic:
+        (default: :attr:`mode`): ``"posterior"`` argmax p(i|s,a); ``"policy"`` the intention whose
+        policy gives the pair's action the lowest NLL (the hard-EM choice of :meth:`reduce`). A diagnostic:
         compare it with the demos' hidden labels to see whether BC pulls the intentions apart."""
         if not self.space.categorical:
             raise HirlError("demo_assignments: only for categorical intentions")
-        mode = codes or self._bc_mode
+        mode = codes or self.mode
         if mode == "segment":
-            return self._segment_codes().argmax(1).numpy()
+            return self.segment_codes().argmax(1).numpy()
         if mode == "posterior":  # the codes the BC term uses, cached per posterior update
             return self.posterior_codes().argmax(1).numpy()
         if mode != "policy":
@@ -116,18 +129,18 @@ class BCTerm:
         with torch.no_grad():
             for lo in range(0, len(act), 8192):
                 s, a = self.expert_obs[lo:lo + 8192], act[lo:lo + 8192]
-                nll = torch.stack([self.pair_nll(torch.cat([s, self.bc_grid[c].expand(len(s), -1)], 1), a)
+                nll = torch.stack([self.pair_nll(torch.cat([s, self.grid[c].expand(len(s), -1)], 1), a)
                                    for c in range(k)], 1)
                 best[lo:lo + len(s)] = nll.argmin(1).numpy()
         return best
 
-    def _segment_codes(self) -> torch.Tensor:
+    def segment_codes(self) -> torch.Tensor:
         """The codes of the demo pairs' labels from ``--segment`` (one-hot, or a continuous intention's anchor
         per group: :meth:`~hirl.options.intention.IntentionSpace.label_codes`; computed once)."""
         if self._segment_onehot is None:
-            if self.segment_labels is None:
+            if self.labels is None:
                 raise HirlError("bc_codes 'segment' needs labels of the demos (--segment episodes, switches or gmm)")
-            self._segment_onehot = torch.as_tensor(self.space.label_codes(self.segment_labels))
+            self._segment_onehot = torch.as_tensor(self.space.label_codes(self.labels))
         return self._segment_onehot
 
     def posterior_codes(self) -> torch.Tensor:
@@ -155,35 +168,28 @@ class BCTerm:
         z = (act - dist.mean) / dist.stddev.detach()
         return 0.5 * z.pow(2).sum(-1)
 
-    def _install_bc(self) -> None:
+    def install(self) -> None:
         """Add the BC term to every gradient step of the generator's actor (one loss: RL + bc_coef * BC).
 
-        PPO: folded into PPO's own minibatch pass by the policy class (:class:`FoldedBCPolicy`, given a
-        :class:`~hirl.options.policies.BCBatches` that draws the expert rows and the weight). SAC: a pre-step hook
-        on the actor's optimizer adds bc_weight * grad(BC) after SB3's backward and clips the sum to SB3's norm.
+        PPO: folded into PPO's own minibatch pass by the policy class (:class:`FoldedBCPolicy`), which holds this
+        term as its :class:`~hirl.options.policies.BCBatches` (:meth:`draw`, :meth:`loss`). SAC: a pre-step hook
+        on the actor's optimizer adds weight * grad(BC) after SB3's backward and clips the sum to SB3's norm.
         (Not separate BC steps between updates: the rollouts would then come from a policy the RL update keeps
         pulling away from, and the final policy, without the last BC nudge, would not be the one trained.)
         """
         learner = self.learner  # (DiscoverConfig refuses the BC term with trpo)
-        every = self.settings.bc_every
-        calls = [0]
-
-        def weight_now() -> float:
-            calls[0] += 1
-            return 0.0 if calls[0] % every else every * self.bc_weight(self.learner.num_timesteps)
-
         if isinstance(learner, SAC):
             opt, params = learner.actor.optimizer, list(learner.actor.parameters())
             max_norm = getattr(learner, "max_grad_norm", None)
 
             def hook(optimizer: torch.optim.Optimizer, args: Any, kwargs: Any) -> None:
-                weight = weight_now()
+                weight = self._weight_now()
                 if weight <= 0:
                     return
                 with torch.enable_grad():
-                    nll = self.bc_nll()
+                    nll = self.nll()
                     (weight * nll).backward()
-                self._bc_pending.append(nll.detach())
+                self._pending.append(nll.detach())
                 if max_norm is not None:
                     torch.nn.utils.clip_grad_norm_(params, max_norm)
 
@@ -191,31 +197,37 @@ class BCTerm:
             return
         policy = learner.policy
         assert isinstance(policy, FoldedBCPolicy)
-        gan = self
+        policy.bc_term = self
 
-        class Term:  # the BCBatches the policy asks at each of PPO's minibatches
-            def draw(self) -> tuple[torch.Tensor, torch.Tensor, int, float] | None:
-                weight = weight_now()
-                if weight <= 0:
-                    return None
-                e_obs, e_act, m = gan.bc_batch()
-                return e_obs, e_act, m, weight
+    def _weight_now(self) -> float:
+        """The weight of the term at this gradient step: on one step in ``bc_every``, scaled by ``bc_every``."""
+        self._calls += 1
+        every = self.settings.bc_every
+        return 0.0 if self._calls % every else every * self.weight(self.learner.num_timesteps)
 
-            def loss(self, per_row: torch.Tensor, rows_per_pair: int) -> torch.Tensor:
-                nll = gan.bc_reduce(per_row, rows_per_pair)
-                gan._bc_pending.append(nll.detach())
-                return nll
+    def draw(self) -> tuple[torch.Tensor, torch.Tensor, int, float] | None:
+        """PPO's minibatch asks: the expert rows, their actions, the codes per pair and the weight (None: not
+        this step)."""
+        weight = self._weight_now()
+        if weight <= 0:
+            return None
+        e_obs, e_act, m = self.batch()
+        return e_obs, e_act, m, weight
 
-        policy.bc_term = Term()
+    def loss(self, per_row: torch.Tensor, rows_per_pair: int) -> torch.Tensor:
+        """The BC loss of the rows :meth:`draw` gave, from their per-row NLLs under the policy."""
+        nll = self.reduce(per_row, rows_per_pair)
+        self._pending.append(nll.detach())
+        return nll
 
-    def bc_stats(self) -> dict[str, float]:
+    def stats(self) -> dict[str, float]:
         """Mean BC loss since the last call, and the current weight (empty when BC is off); the losses are
         checked for NaN/inf here, once per update, not at every gradient step."""
-        if not self._bc_pending:
+        if not self._pending:
             return {}
-        pending = torch.stack(self._bc_pending)
-        self._bc_pending.clear()
+        pending = torch.stack(self._pending)
+        self._pending.clear()
         if not torch.isfinite(pending).all():
             raise NonFiniteError(f"behaviour-cloning loss is {float(pending[~torch.isfinite(pending)][0])} "
                                  f"in the update before env step {self.learner.num_timesteps}")
-        return {"bc/nll": float(pending.mean()), "bc/weight": self.bc_weight(self.learner.num_timesteps)}
+        return {"bc/nll": float(pending.mean()), "bc/weight": self.weight(self.learner.num_timesteps)}

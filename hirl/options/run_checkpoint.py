@@ -26,6 +26,7 @@ from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
 from hirl.errors import CheckpointError, ConfigError
 from hirl.learner_state import learner_state, restore_learner_state
+from hirl.options.bc import BCTerm
 from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory
 from hirl.options.networks import Discriminator, IntentionPosterior
@@ -62,8 +63,7 @@ class RunCheckpoint:
     _learn_t0: float | None
     _callback: Any
     _structured: bool
-    _segment_onehot: torch.Tensor | None
-    _posterior_version: int
+    bc: BCTerm
     _read_checkpoint: dict[str, Any] | None
     _callback_state: dict[str, Any] | None
 
@@ -134,7 +134,7 @@ class RunCheckpoint:
         try:
             self.discriminator.load_state_dict(ck["discriminator"])
             self.posterior.load_state_dict(ck["posterior"])
-            self._posterior_version += 1
+            self.bc.posterior_changed()
         except (RuntimeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
         self.disc_opt.load_state_dict(ck["disc_opt"])
@@ -152,7 +152,6 @@ class RunCheckpoint:
                                       f"{len(self.demos)}: resume with the same --demos")
             self.segment_labels = labels
             self.segment_stats = json.loads(ck["segment_stats"])
-            self._segment_onehot = None
         if "prior" in ck:
             from hirl.options.prior import IntentionPrior
 

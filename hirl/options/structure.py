@@ -17,6 +17,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
+from hirl.options.bc import BCTerm
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
 from hirl.options.segmentation import (
@@ -106,10 +107,8 @@ class DemoStructure:
     prior: Any
     bc_curve: list[float]
     _structured: bool
-    _posterior_version: int
     estep: Segmentation | None
-
-    expert_act_learner: torch.Tensor
+    bc: BCTerm
 
     def infer_structure(self) -> dict[str, float]:
         """Label the demo pairs (``--segment``: the E-step on the demo episodes, or a Gaussian mixture), fit the
@@ -165,7 +164,7 @@ class DemoStructure:
         policy = self.learner.policy
         params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
         opt = torch.optim.Adam(params, lr=1e-3)
-        acts = self.expert_act_learner.numpy()
+        acts = self.bc.expert_act_learner.numpy()
         labels = self.segment_labels
         if labels is not None:
             self.segment_stats.update(self.pretrain_posterior(labels))
@@ -184,5 +183,5 @@ class DemoStructure:
             self.post_opt.zero_grad()
             loss.backward()
             self.post_opt.step()
-        self._posterior_version += 1
+        self.bc.posterior_changed()
         return stats

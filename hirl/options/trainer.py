@@ -49,7 +49,7 @@ __all__ = ["CHECKPOINT_KIND", "IntentionGAN", "TrainingHistory", "build_learner"
            "make_intention_env"]
 
 
-class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
+class IntentionGAN(DemoStructure, RunCheckpoint):
     """Discover K intentions (options) from unlabelled demonstrations.
 
     >>> gan = IntentionGAN(config=cfg, demos=load_demos(path))       # doctest: +SKIP
@@ -127,8 +127,9 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             self.learner.replay_buffer.reward_fn = sac_reward
         self.expert_obs = torch.as_tensor(demos.obs)
         self.expert_act = torch.as_tensor(demos.actions)
-        self.expert_act_learner = self.learner_actions(self.expert_act)  # (fixed: computed once)
         self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0xD15C]))
+        self.bc = BCTerm(config, self.learner, self.space, self.posterior, self.expert_obs, self.expert_act, self.rng)
+        """The behaviour-cloning term of the generator's loss (installed in the learner where ``--bc-coef`` > 0)."""
         self.history = TrainingHistory()
         self.last_stats: dict[str, float] = {}
         self.updates = 0
@@ -144,20 +145,10 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
         """The env step of that checkpoint, once a stop happened."""
         self.bc_curve: list[float] = []
         self.segment_stats: dict[str, float] = {}
-        self.segment_labels: np.ndarray | None = None
-        """The demo pairs' intentions from ``--segment`` (None: no labelling)."""
         self.prior: Any = None
         """The state-dependent prior g(i|s) (an :class:`~hirl.options.prior.IntentionPrior`; None: uniform)."""
-        self._bc_pending: list[torch.Tensor] = []  # BC losses since the last bc_stats (checked there)
-        self._codes_cache: tuple[int, torch.Tensor] | None = None
-        self._segment_onehot: torch.Tensor | None = None
-        self._posterior_version = 0  # bumped whenever the posterior's weights change
-        # lambda_I = 0: every intention code clones every pair (categories, or 5 values per continuous dim)
-        self.bc_grid = torch.as_tensor(np.stack(self.space.evaluation_points(per_dim=5)), dtype=torch.float32)
-        self._bc_mode = config.bc_codes or ("segment" if config.segment_mode in ("episodes", "switches") else
-                                            "posterior" if self.space.categorical else "policy")
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
-            self._install_bc()
+            self.bc.install()
 
     # -- seeding ---------------------------------------------------------------------------------------------
     @staticmethod
@@ -198,7 +189,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             loss.backward()
             self.disc_opt.step()
             add(st)
-        anchor = self._segment_codes() if self.prior is not None else None
+        anchor = self.bc.segment_codes() if self.prior is not None else None
         for _ in range(c.posterior_updates):
             gi = self.rng.integers(0, n, size=min(c.disc_batch, n))
             loss, st = self.posterior.loss(s_all[gi], a_all[gi], code_all[gi])
@@ -212,7 +203,7 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
             loss.backward()
             self.post_opt.step()
             add(st)
-        self._posterior_version += 1
+        self.bc.posterior_changed()
         out = {k: float(np.mean(v)) for k, v in stats.items()}
         out["disc/noise_std"] = noise
         self.updates += 1
@@ -248,6 +239,18 @@ class IntentionGAN(BCTerm, DemoStructure, RunCheckpoint):
     def recent_success(self) -> float | None:
         recent = self.history.episode_success[-20:]
         return float(np.mean([any(s) for s in recent])) if recent else None
+
+    def bc_stats(self) -> dict[str, float]:
+        return self.bc.stats()
+
+    @property
+    def segment_labels(self) -> np.ndarray | None:
+        """The demo pairs' intentions from ``--segment`` (None: no labelling)."""
+        return self.bc.labels
+
+    @segment_labels.setter
+    def segment_labels(self, labels: np.ndarray | None) -> None:
+        self.bc.set_labels(labels)
 
     def stop_due(self, step: int) -> bool:
         if self.stop_requested and step < self.config.steps:
