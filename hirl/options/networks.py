@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -146,6 +147,19 @@ class IntentionPosterior(nn.Module):
             with torch.no_grad():
                 stats["posterior/accuracy"] = float((self(obs, act).argmax(-1) == code.argmax(-1)).float().mean())
         return loss, stats
+
+    def fit_labels(self, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor, code: torch.Tensor, *,
+                   steps: int, batch: int, rng: np.random.Generator) -> dict[str, float]:
+        """Fit to a labelling of the pairs (``code``: each pair's intention code): ``steps`` steps of ``opt`` on
+        minibatches of ``batch`` drawn from ``rng``; the last step's stats."""
+        stats: dict[str, float] = {}
+        for _ in range(steps):
+            idx = torch.as_tensor(rng.integers(0, len(code), size=min(batch, len(code))))
+            loss, stats = self.loss(obs[idx], act[idx], code[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return stats
 
     @torch.no_grad()
     def predict(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:

@@ -31,6 +31,7 @@ from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.resume import check_resume_config
+from hirl.options.structure import DemoStructure
 
 CHECKPOINT_KIND = "hirl-discover-checkpoint"
 
@@ -57,12 +58,9 @@ class RunCheckpoint:
     rng: np.random.Generator
     obs_dim: int
     out: Path
-    segment_labels: np.ndarray | None
-    segment_stats: dict[str, float]
-    prior: Any
+    structure: DemoStructure
     _learn_t0: float | None
     _callback: Any
-    _structured: bool
     bc: BCTerm
     _read_checkpoint: dict[str, Any] | None
     _callback_state: dict[str, Any] | None
@@ -71,7 +69,7 @@ class RunCheckpoint:
     def checkpoint_path(self) -> Path:
         return self.out / "checkpoint.pt"
 
-    _push_prior: Callable[[], None]  # (DemoStructure's)
+    push_prior: Callable[[], None]  # (IntentionGAN's: g handed to the rollout envs)
 
     def save_checkpoint(self, path: Path | None = None) -> Path:
         path = path or self.checkpoint_path
@@ -98,11 +96,12 @@ class RunCheckpoint:
         cb = self._callback
         if cb is not None:  # when D last trained (off-policy)
             payload["callback"] = {"last_disc": int(cb.last_disc if cb.last_disc is not None else -1)}
-        if self.segment_labels is not None:
-            payload["segment_labels"] = torch.as_tensor(self.segment_labels)
-            payload["segment_stats"] = json.dumps(self.segment_stats)
-        if self.prior is not None:
-            payload["prior"] = self.prior.state_dict()
+        st = self.structure
+        if st.labels is not None:
+            payload["segment_labels"] = torch.as_tensor(st.labels)
+            payload["segment_stats"] = json.dumps(st.stats)
+        if st.prior is not None:
+            payload["prior"] = st.prior.state_dict()
         save_checkpoint(path, payload, kind=CHECKPOINT_KIND)
         return path
 
@@ -144,20 +143,16 @@ class RunCheckpoint:
         self.wall_time = float(ck["wall_time"])
         rng = ck["rng"]
         self.rng.bit_generator.state = json.loads(rng["gan"])
-        self._structured = True
+        labels = None
         if "segment_labels" in ck:
             labels = ck["segment_labels"].numpy()
             if len(labels) != len(self.demos):
                 raise CheckpointError(f"{path}: its demo labels cover {len(labels)} pairs, the demos "
                                       f"{len(self.demos)}: resume with the same --demos")
-            self.segment_labels = labels
-            self.segment_stats = json.loads(ck["segment_stats"])
+        self.structure.restore(labels, json.loads(ck.get("segment_stats") or "{}"), ck.get("prior"))
+        self.bc.set_labels(self.structure.labels)
         if "prior" in ck:
-            from hirl.options.prior import IntentionPrior
-
-            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, self.settings.posterior_hidden)
-            self.prior.load_state_dict(ck["prior"])
-            self._push_prior()
+            self.push_prior()
         # the counters, SAC's replay buffer, the episodes under way replayed (g is in the envs by now); where an
         # env cannot replay its episode, fresh episodes, deterministically seeded from the checkpoint's step
         replayed = restore_learner_state(self.learner, ck, path, venv=self.venv,

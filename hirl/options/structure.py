@@ -1,5 +1,5 @@
-"""What a run learns of the demos before the GAN starts, a part of :class:`IntentionGAN`: their labels
-(the E-step of ``--segment``), the state-dependent prior g(i|s) fitted to them, and the BC warm start."""
+"""What a run learns of the demos before the GAN starts, a part :class:`IntentionGAN` holds: their labels
+(the E-step of ``--segment``) and the state-dependent prior g(i|s) fitted to them (:class:`DemoStructure`)."""
 
 from __future__ import annotations
 
@@ -11,15 +11,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from stable_baselines3 import SAC
-from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.vec_env import VecEnv
 
 from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
-from hirl.options.bc import BCTerm
 from hirl.options.intention import IntentionSpace
-from hirl.options.networks import IntentionPosterior
 from hirl.options.segmentation import (
     MERGE_APART,
     MERGE_MIN_HALF,
@@ -87,48 +82,40 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
 
 
 class DemoStructure:
-    """The demo-side steps of :class:`~hirl.options.trainer.IntentionGAN` (a mixin: the attributes below are
-    the run's, set by its constructor)."""
+    """The demos' structure a run trains with: the demo pairs' intentions (``--segment``; None: no labelling),
+    g(i|s) fitted to them (``--prior state``; None: uniform) and what labelling and fitting measured. Made
+    once per run (:meth:`infer`, or :meth:`restore` from a checkpoint); it reads only the demos' pairs and
+    episodes, never their hidden labels."""
 
-    config: DiscoverConfig
-    settings: DiscoverSettings
-    demos: DemoSet
-    learner: BaseAlgorithm
-    venv: VecEnv
-    space: IntentionSpace
-    posterior: IntentionPosterior
-    post_opt: torch.optim.Optimizer
-    expert_obs: torch.Tensor
-    expert_act: torch.Tensor
-    rng: np.random.Generator
-    obs_dim: int
-    segment_labels: np.ndarray | None
-    segment_stats: dict[str, float]
-    prior: Any
-    bc_curve: list[float]
-    _structured: bool
-    estep: Segmentation | None
-    bc: BCTerm
+    def __init__(self, config: DiscoverConfig, demos: DemoSet, space: IntentionSpace, obs_dim: int,
+                 estep: Segmentation | None):
+        """``estep``: the E-step's labelling of ``--segment episodes`` (made before the trainer's networks, as it
+        sets their number of intentions)."""
+        self.config, self.demos, self.space, self.obs_dim, self.estep = config, demos, space, obs_dim, estep
+        self.labels: np.ndarray | None = None
+        self.stats: dict[str, float] = {}
+        self.prior: Any = None
+        """An :class:`~hirl.options.prior.IntentionPrior`, or None."""
+        self.done = False
 
-    def infer_structure(self) -> dict[str, float]:
-        """Label the demo pairs (``--segment``: the E-step on the demo episodes, or a Gaussian mixture), fit the
-        state-dependent prior g(i|s) to the labels (``--prior state``) and hand it to the rollout envs. Called
-        once, before the warm start; a checkpoint keeps the result. Returns what it measured (the trainer's demos
-        carry no hidden labels: scoring the labelling against them is the caller's, e.g. ``hirl discover``)."""
+    def infer(self) -> dict[str, float]:
+        """Label the demo pairs (the E-step on the demo episodes, the switching E-step, or a Gaussian mixture)
+        and fit g(i|s) to the labels. Returns what it measured (scoring the labelling against the hidden labels
+        is the caller's, e.g. ``hirl discover``)."""
         c = self.config
         mode = c.segment_mode
         stats: dict[str, float] = {}
         if mode in ("episodes", "switches"):
             from hirl.options.segmentation import groups_text, infer_intentions
 
-            if mode == "episodes":  # the constructor's (it sets K)
+            if mode == "episodes":
                 assert self.estep is not None
                 seg = self.estep
             else:
                 seg = infer_intentions(self.demos.obs, self.demos.actions, self.demos.episode,
                                        self.space.num_intentions, seed=c.seed, switches=True,
                                        switch_cost=c.switch_cost)
-            self.segment_labels = seg.labels
+            self.labels = seg.labels
             stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
                           "estep/clusters": float(c.estep_k),
                           "estep/intentions_used": float(len(np.unique(seg.labels)))})
@@ -137,51 +124,24 @@ class DemoStructure:
         elif mode == "gmm":
             from hirl.options.warmstart import gmm_segments
 
-            self.segment_labels = gmm_segments(self.demos.obs, self.demos.actions, self.space.num_intentions, c.seed)
-        if c.state_prior and self.segment_labels is not None:
-            from hirl.options.prior import IntentionPrior
-
-            self.prior = IntentionPrior(self.obs_dim, self.space.num_intentions, c.posterior_hidden)
-            stats.update(self.prior.fit(self.demos.obs, self.segment_labels, self.demos.episode, seed=c.seed))
-            self._push_prior()
-        self.segment_stats = stats
-        self._structured = True
+            self.labels = gmm_segments(self.demos.obs, self.demos.actions, self.space.num_intentions, c.seed)
+        if c.state_prior and self.labels is not None:
+            self.prior = self._new_prior()
+            stats.update(self.prior.fit(self.demos.obs, self.labels, self.demos.episode, seed=c.seed))
+        self.stats = stats
+        self.done = True
         return stats
 
-    def _push_prior(self) -> None:
-        fn = self.prior.numpy_fn() if self.prior is not None else None
-        self.venv.env_method("set_prior", fn, self.settings.termination, self.settings.explore)
-
-    def warm_start(self) -> list[float]:
-        """The unsupervised BC warm start (``config.bc_steps``): each pair cloned into its label's intention
-        where the demos are labelled (and the posterior pre-trained on the labels); else a mixture over the
-        intentions when lambda_I > 0, plain BC of every intention when lambda_I = 0."""
-        from hirl.options.warmstart import warm_start
-
-        c = self.config
-        if not self._structured:
-            self.infer_structure()
-        policy = self.learner.policy
-        params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
-        opt = torch.optim.Adam(params, lr=1e-3)
-        acts = self.bc.expert_act_learner.numpy()
-        labels = self.segment_labels
+    def restore(self, labels: np.ndarray | None, stats: dict[str, float], prior_state: dict[str, Any] | None) -> None:
+        """The structure a checkpoint holds (``prior_state``: g's weights)."""
         if labels is not None:
-            self.segment_stats.update(self.pretrain_posterior(labels))
-        self.bc_curve = warm_start(policy, opt, self.demos.obs, acts, self.space, labels=labels,
-                                   mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size, rng=self.rng)
-        return self.bc_curve
+            self.labels, self.stats = labels, stats
+        if prior_state is not None:
+            self.prior = self._new_prior()
+            self.prior.load_state_dict(prior_state)
+        self.done = True
 
-    def pretrain_posterior(self, labels: np.ndarray) -> dict[str, float]:
-        """Fit p(i|s,a) to a labelling of the expert pairs (``bc_steps`` Adam steps)."""
-        c = self.config
-        code = torch.as_tensor(self.space.label_codes(labels))
-        stats: dict[str, float] = {}
-        for _ in range(c.bc_steps):
-            idx = torch.as_tensor(self.rng.integers(0, len(labels), size=min(c.batch_size, len(labels))))
-            loss, stats = self.posterior.loss(self.expert_obs[idx], self.expert_act[idx], code[idx])
-            self.post_opt.zero_grad()
-            loss.backward()
-            self.post_opt.step()
-        self.bc.posterior_changed()
-        return stats
+    def _new_prior(self) -> Any:
+        from hirl.options.prior import IntentionPrior
+
+        return IntentionPrior(self.obs_dim, self.space.num_intentions, self.config.posterior_hidden)

@@ -9,10 +9,12 @@ Pieces (each small and replaceable):
 - :class:`~hirl.options.networks.IntentionPosterior` p(i|s,a), trained on the policy's own pairs;
 - :class:`~hirl.options.reward.LearnedReward` = D-reward + lambda_I log p(i|s,a).
 
-:class:`~hirl.options.callback.GANCallback` hooks them into the learner's loop. The class is assembled
-from parts in their own modules: the demos' structure (:mod:`hirl.options.structure`: the E-step, g(i|s),
-the warm start), the BC term (:mod:`hirl.options.bc`), the checkpoint (:mod:`hirl.options.run_checkpoint`)
-and the learner (:mod:`hirl.options.learners`); the adversarial updates and the loop are here.
+:class:`~hirl.options.callback.GANCallback` hooks them into the learner's loop, asking the run only what
+:class:`~hirl.options.callback.GANSteps` lists. The run holds its parts, each in its own module: the demos'
+structure (``structure``, a :class:`~hirl.options.structure.DemoStructure`: the E-step's labels and g(i|s)),
+the BC term (``bc``, a :class:`~hirl.options.bc.BCTerm`, which PPO's policy holds too) and the learner
+(:mod:`hirl.options.learners`); the checkpoint's writing and reading is :mod:`hirl.options.run_checkpoint`.
+The adversarial updates, the warm start and the loop are here.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ __all__ = ["CHECKPOINT_KIND", "IntentionGAN", "TrainingHistory", "build_learner"
            "make_intention_env"]
 
 
-class IntentionGAN(DemoStructure, RunCheckpoint):
+class IntentionGAN(RunCheckpoint):
     """Discover K intentions (options) from unlabelled demonstrations.
 
     >>> gan = IntentionGAN(config=cfg, demos=load_demos(path))       # doctest: +SKIP
@@ -69,8 +71,7 @@ class IntentionGAN(DemoStructure, RunCheckpoint):
         self.out = Path(config.out)
         torch.set_num_threads(config.torch_threads)
         self._seed_everything(hp.seed)
-        self.estep = None
-        """--segment episodes: the E-step's labelling, made here as it sets the number of intentions."""
+        estep = None  # --segment episodes: the E-step's labelling, made here as it sets the number of intentions
         self.space = intention_space_of(hp)
         self._read_checkpoint: dict[str, Any] | None = None  # read for --resume's checks, loaded by learn()
         if config.resume and self.checkpoint_path.exists():  # a refused resume costs no E-step and writes nothing
@@ -78,10 +79,9 @@ class IntentionGAN(DemoStructure, RunCheckpoint):
             self.check_checkpoint(self._read_checkpoint, self.checkpoint_path)
         if hp.segment_mode == "episodes":
             ck = self._read_checkpoint  # a resume keeps the labels it trained with
-            self.estep = (checkpoint_segmentation(ck) if ck is not None else None) or label_episodes(
-                hp, demos, self.out)
+            estep = (checkpoint_segmentation(ck) if ck is not None else None) or label_episodes(hp, demos, self.out)
             if self.space.categorical:  # a continuous intention anchors each group on a code of its own
-                self.space = IntentionSpace(num_intentions=int(self.estep.labels.max()) + 1)
+                self.space = IntentionSpace(num_intentions=int(estep.labels.max()) + 1)
 
         probe = make_env(self.env_id, **self.env_kwargs)
         demos.check_env(probe)
@@ -91,6 +91,8 @@ class IntentionGAN(DemoStructure, RunCheckpoint):
         probe.close()
         self.obs_dim = int(obs_space.shape[0])
         self.act_dim = int(act_space.shape[0])
+        self.structure = DemoStructure(config, demos, self.space, self.obs_dim, estep)
+        """The demos' labels and g(i|s) (:meth:`infer_structure`, once per run; a checkpoint holds them)."""
 
         cache = (hp.start_cache, hp.seed)
         fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space, start_cache=cache)
@@ -137,16 +139,13 @@ class IntentionGAN(DemoStructure, RunCheckpoint):
         self._learn_t0: float | None = None
         self._callback: GANCallback | None = None
         self._callback_state: dict[str, Any] | None = None  # a checkpoint's, for the next callback made
-        self._structured = False  # infer_structure done (once per run; a checkpoint holds its result)
         self.stop_requested = False
         """Set by SIGINT / SIGTERM during :meth:`learn` (or by the caller): stop at the next rollout boundary
         with the checkpoint written there (see :attr:`stopped`)."""
         self.stopped_at: int | None = None
         """The env step of that checkpoint, once a stop happened."""
         self.bc_curve: list[float] = []
-        self.segment_stats: dict[str, float] = {}
-        self.prior: Any = None
-        """The state-dependent prior g(i|s) (an :class:`~hirl.options.prior.IntentionPrior`; None: uniform)."""
+        """The BC warm start's losses (empty until :meth:`warm_start`)."""
         if config.bc_coef > 0 or (config.bc_coef_end or 0) > 0:
             self.bc.install()
 
@@ -243,14 +242,62 @@ class IntentionGAN(DemoStructure, RunCheckpoint):
     def bc_stats(self) -> dict[str, float]:
         return self.bc.stats()
 
+    # -- the demos' structure and the warm start -------------------------------------------------------------
     @property
     def segment_labels(self) -> np.ndarray | None:
         """The demo pairs' intentions from ``--segment`` (None: no labelling)."""
-        return self.bc.labels
+        return self.structure.labels
 
-    @segment_labels.setter
-    def segment_labels(self, labels: np.ndarray | None) -> None:
-        self.bc.set_labels(labels)
+    @property
+    def segment_stats(self) -> dict[str, float]:
+        return self.structure.stats
+
+    @property
+    def prior(self) -> Any:
+        """The state-dependent prior g(i|s) (an :class:`~hirl.options.prior.IntentionPrior`; None: uniform)."""
+        return self.structure.prior
+
+    @property
+    def estep(self) -> Any:
+        """--segment episodes: the E-step's labelling (a :class:`~hirl.options.segments.Segmentation`)."""
+        return self.structure.estep
+
+    def infer_structure(self) -> dict[str, float]:
+        """Label the demo pairs and fit g(i|s) (:meth:`DemoStructure.infer`), and hand both to the parts that use
+        them: the BC term its labels, the rollout envs g. Called once, before the warm start."""
+        stats = self.structure.infer()
+        self.bc.set_labels(self.structure.labels)
+        if self.prior is not None:
+            self.push_prior()
+        return stats
+
+    def push_prior(self) -> None:
+        """Hand g(i|s) to the rollout envs (each draws its episodes' intentions from it)."""
+        fn = self.prior.numpy_fn() if self.prior is not None else None
+        self.venv.env_method("set_prior", fn, self.settings.termination, self.settings.explore)
+
+    def warm_start(self) -> list[float]:
+        """The unsupervised BC warm start (``config.bc_steps``): each pair cloned into its label's intention
+        where the demos are labelled (and the posterior pre-trained on the labels); else a mixture over the
+        intentions when lambda_I > 0, plain BC of every intention when lambda_I = 0."""
+        from hirl.options.warmstart import warm_start
+
+        c = self.config
+        if not self.structure.done:
+            self.infer_structure()
+        policy = self.learner.policy
+        params = self.learner.actor.parameters() if isinstance(self.learner, SAC) else policy.parameters()
+        opt = torch.optim.Adam(params, lr=1e-3)
+        labels = self.segment_labels
+        if labels is not None:
+            self.structure.stats.update(self.posterior.fit_labels(
+                self.post_opt, self.expert_obs, self.expert_act, torch.as_tensor(self.space.label_codes(labels)),
+                steps=c.bc_steps, batch=c.batch_size, rng=self.rng))
+            self.bc.posterior_changed()
+        self.bc_curve = warm_start(policy, opt, self.demos.obs, self.bc.expert_act_learner.numpy(), self.space,
+                                   labels=labels, mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size,
+                                   rng=self.rng)
+        return self.bc_curve
 
     def stop_due(self, step: int) -> bool:
         if self.stop_requested and step < self.config.steps:
@@ -291,7 +338,7 @@ class IntentionGAN(DemoStructure, RunCheckpoint):
             self.load_checkpoint(self.checkpoint_path)
         done = self.learner.num_timesteps
         if not resume and done == 0:
-            if not self._structured:
+            if not self.structure.done:
                 self.infer_structure()
             if c.bc_steps > 0 and not self.bc_curve:  # not warm-started yet (its curve is empty until then)
                 self.warm_start()
