@@ -45,6 +45,7 @@ from hirl.options.learners import TrainingHistory, build_learner, intention_spac
 from hirl.options.networks import Discriminator, IntentionPosterior
 from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
 from hirl.options.run_checkpoint import CHECKPOINT_KIND, RunCheckpoint
+from hirl.options.segments import Segmentation
 from hirl.options.structure import DemoStructure, checkpoint_segmentation, label_episodes
 
 __all__ = ["CHECKPOINT_KIND", "IntentionGAN", "TrainingHistory", "build_learner", "intention_space_of",
@@ -258,8 +259,8 @@ class IntentionGAN(RunCheckpoint):
         return self.structure.prior
 
     @property
-    def estep(self) -> Any:
-        """--segment episodes: the E-step's labelling (a :class:`~hirl.options.segments.Segmentation`)."""
+    def estep(self) -> Segmentation | None:
+        """--segment episodes: the E-step's labelling (None: another ``--segment``)."""
         return self.structure.estep
 
     def infer_structure(self) -> dict[str, float]:
