@@ -69,6 +69,7 @@ def test_an_env_with_random_state_it_does_not_report_restarts_its_episodes_with_
     sees it (the observations differ from those saved), says so, and starts fresh episodes."""
     import gymnasium as gym
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from hirl.envs import make_env
@@ -85,7 +86,9 @@ def test_an_env_with_random_state_it_does_not_report_restarts_its_episodes_with_
     def run(wrap):
         venv = DummyVecEnv([lambda: EpisodeRecorder(wrap(make_env("hirl/PointMass-v0")))] * 2)
         venv.seed(0)
-        return PPO("MlpPolicy", venv, n_steps=32, batch_size=32, seed=0, device="cpu")
+        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, seed=0, device="cpu")
+        model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default makes a temp folder per learn()
+        return model
 
     for wrap, replays in ((lambda e: e, True), (HiddenNoise, False)):
         a = run(wrap)
