@@ -1,6 +1,7 @@
 """The E-step of demos that each hold one skill (``--segment episodes``): hard EM over the episodes with one
 small Gaussian BC policy per intention, three k-means starts picked on held-out episodes, and the merge of the
-intentions that are one skill (:mod:`hirl.options.segmentation` explains each part)."""
+intentions that are one skill, by the rule of :mod:`hirl.options.merge` (:mod:`hirl.options.segmentation`
+explains each part)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from hirl.options.merge import MERGE_APART, MERGE_MIN_HALF, MERGE_SURE, complete_linkage, merge_costs
 from hirl.options.segments import Segmentation, episode_bounds
 
 
@@ -66,63 +68,15 @@ def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tenso
     z = (a - mean) / log_std.exp()
     return (-0.5 * z.pow(2) - log_std).sum(-1)
 
-def complete_linkage(costs: dict[tuple[int, int], float], items: Sequence[int], threshold: float, *,
-                     apart: float | None = None, floor: int = 1) -> list[list[int]]:
-    """Agglomerative clustering of ``items`` by complete linkage: start from one group per item and join the
-    two groups whose farthest pair (``costs[(i, j)]``, ``i < j``) is the closest that passes, until none does.
 
-    Without ``apart``, a join passes while its cost is under ``threshold``. With ``apart`` (the E-step's
-    merge), the two groups must also be apart from the rest, unless the join costs under ``threshold``: its
-    cost at most ``apart`` times the cheapest pair between either group and any third one. That holds down to
-    ``floor`` groups (the intentions asked for), and there the costs decide only by how they compare with
-    each other, whatever their scale. A join that would leave fewer than ``floor`` groups needs both: its cost
-    under ``threshold`` and a third group it is apart from (so the last two groups never join, once at the
-    floor). Returns the groups, each sorted, ordered by their first item."""
-    groups = [[int(i)] for i in sorted(items)]
-
-    def pair(i: int, j: int) -> float:
-        return costs[(min(i, j), max(i, j))]
-
-    def link(a: list[int], b: list[int]) -> float:
-        return max(pair(i, j) for i in a for j in b)
-
-    def passes(cost: float, x: int, y: int) -> bool:
-        above = len(groups) > floor
-        if apart is None or (above and cost < threshold):
-            return cost < threshold
-        if not above and cost >= threshold:
-            return False
-        both = groups[x] + groups[y]
-        rest = [pair(i, j) for z, g in enumerate(groups) if z not in (x, y) for i in g for j in both]
-        return above if not rest else cost <= apart * min(rest)
-
-    while len(groups) > 1:
-        joins = sorted((link(groups[x], groups[y]), x, y) for x in range(len(groups))
-                       for y in range(x + 1, len(groups)))
-        join = next(((x, y) for cost, x, y in joins if passes(cost, x, y)), None)
-        if join is None:
-            break
-        x, y = join
-        groups[x] = sorted(groups[x] + groups.pop(y))
-    return sorted(groups)
-
-
-MERGE_SURE = 0.5
-"""The share of ``merge_threshold`` under which two intentions join whatever their neighbours, down to the
-intentions asked for (module docstring)."""
-
-MERGE_APART = 0.7
-"""Over ``MERGE_SURE``, two groups join only where their cost is at most this share of the cheapest cost between
-either of them and any other group (module docstring)."""
-
-MERGE_MIN_HALF = 2
-"""Episodes each half of an intention needs for the merge to score it (module docstring)."""
 PICK_OUTLIERS = 0.05
 """The share of the uniform in the likelihood :meth:`EStep.score` picks the start by (its docstring)."""
+
 STARTS = ("whole", "thirds", "travel")
 """The E-step's k-means starts, each a summary of an episode's standardised (s, a) pairs: ``whole`` their mean,
 ``thirds`` the means of its three thirds side by side, ``travel`` the mean of its last third minus the mean
 of its first (where it goes from where it began)."""
+
 
 class EStep:
     """Hard EM over the demos' episodes, one intention per episode (module docstring); ``merge_floor``: the
@@ -309,22 +263,6 @@ class EStep:
                             merged=merged)
 
     # -- merging ---------------------------------------------------------------------------------------------------
-    def merge_costs(self, labels: np.ndarray, held: np.ndarray, ll: dict[int, np.ndarray]) -> dict[tuple[int, int],
-                                                                                                     float]:
-        """{(i, j): the nats per pair and action dimension lost when i's policy explains j's held-out pairs
-        instead of j's own, or j's explains i's, whichever loses less (one policy that does the other's work
-        can replace it)}; ``ll[j]``: each demo pair's log-likelihood under intention j's policy."""
-        dims = self.a.shape[1]
-        own = {j: ll[j][held & (labels == j)].mean() for j in ll}
-        costs = {}
-        for i in ll:
-            for j in ll:
-                if i < j:
-                    lose_j = own[j] - ll[i][held & (labels == j)].mean()
-                    lose_i = own[i] - ll[j][held & (labels == i)].mean()
-                    costs[(i, j)] = float(min(lose_i, lose_j)) / dims
-        return costs
-
     def merge(self, labels: np.ndarray) -> tuple[np.ndarray, list[list[int]]]:
         """Merge the intentions that are interchangeable on each other's held-out episodes (module docstring);
         the labels and the groups merged."""
@@ -350,7 +288,7 @@ class EStep:
                     labels[labels == j] = best
                     extra[best].append(j)
             pair_ll = {j: ms.log_prob(r, self.x, self.a).numpy() for j, r in row.items()}
-        groups = complete_linkage(self.merge_costs(labels, held, pair_ll), scored,
+        groups = complete_linkage(merge_costs(labels, held, pair_ll, self.a.shape[1]), scored,
                                   MERGE_SURE * self.merge_threshold, apart=self.merge_apart, floor=self.merge_floor)
         out = []
         for g in groups:
@@ -394,6 +332,7 @@ class EStep:
             opt.zero_grad()
             loss.backward()
             opt.step()
+
 
 def _linears(model: _OptionBC) -> list[nn.Linear]:
     """The linear layers of a BC policy's mean network, in order (tanh between them)."""

@@ -58,15 +58,8 @@ from __future__ import annotations
 import numpy as np
 
 from hirl.options.chain_estep import ChainEStep, LinearOptions
-from hirl.options.estep import (
-    MERGE_APART,
-    MERGE_MIN_HALF,
-    MERGE_SURE,
-    PICK_OUTLIERS,
-    STARTS,
-    EStep,
-    complete_linkage,
-)
+from hirl.options.estep import PICK_OUTLIERS, STARTS, EStep
+from hirl.options.merge import MERGE_APART, MERGE_MIN_HALF, MERGE_SURE, complete_linkage
 from hirl.options.segments import Segmentation, episode_bounds, groups_of_text, groups_text, viterbi
 
 __all__ = ["MERGE_APART", "MERGE_MIN_HALF", "MERGE_SURE", "PICK_OUTLIERS", "STARTS", "ChainEStep", "EStep",
