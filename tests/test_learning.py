@@ -171,7 +171,7 @@ def test_a_continuous_intention_anchored_on_the_estep_groups_reaches_each_goal_a
     cfg = DiscoverConfig(demos=pm_demos, out=pm_estep(tmp_path / "c"), continuous=True, segment="episodes",
                          steps=20_000, n_steps=512, gamma=0.99, seed=0, progress=False, eval_episodes=0)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos)).learn()
-    assert gan.prior is None and sorted(set(gan.bc.segment_codes()[:, 0].tolist())) == [-0.5, 0.5]
+    assert gan.prior is None and sorted(set(gan.structure.codes()[:, 0].tolist())) == [-0.5, 0.5]
     r = rollout_options(gan.to_library(), episodes=20, per_dim=5)  # codes -1, -0.5, 0, 0.5, 1
     at = {round(float(c[0]), 2): s for c, s in zip(r.codes, r.success.mean(1), strict=True)}
     assert at[-0.5].max() >= 0.9 and at[0.5].max() >= 0.9, at

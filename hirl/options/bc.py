@@ -21,19 +21,20 @@ from hirl.errors import HirlError, NonFiniteError
 from hirl.options.intention import IntentionSpace
 from hirl.options.networks import IntentionPosterior
 from hirl.options.policies import FoldedBCPolicy
+from hirl.options.structure import DemoStructure
 
 
 class BCTerm:
     """The BC term of one run: the expert pairs (obs, and actions in the learner's units), the code each pair
     trains, the loss, and its hook into the learner (:meth:`install`). It reads the run's posterior (for the
-    codes it assigns) and draws its minibatches from the run's ``rng``; the run tells it when the posterior
-    changed (:meth:`posterior_changed`) and when the demos' labels are set (:meth:`set_labels`)."""
+    codes it assigns) and the demos' structure (their labels' codes), and draws its minibatches from the run's
+    ``rng``; the run tells it when the posterior changed (:meth:`posterior_changed`)."""
 
     def __init__(self, config: DiscoverConfig, learner: BaseAlgorithm, space: IntentionSpace,
-                 posterior: IntentionPosterior, expert_obs: torch.Tensor, expert_act: torch.Tensor,
-                 rng: np.random.Generator):
+                 posterior: IntentionPosterior, structure: DemoStructure, expert_obs: torch.Tensor,
+                 expert_act: torch.Tensor, rng: np.random.Generator):
         self.config, self.settings = config, config.settings
-        self.learner, self.space, self.posterior, self.rng = learner, space, posterior, rng
+        self.learner, self.space, self.posterior, self.structure, self.rng = learner, space, posterior, structure, rng
         self.expert_obs, self.expert_act = expert_obs, expert_act
         self.expert_act_learner = self.learner_actions(expert_act)
         """The expert actions in the units the learner's distribution is over (fixed: computed once)."""
@@ -42,17 +43,10 @@ class BCTerm:
         self.mode = config.bc_codes or ("segment" if config.segment_mode in ("episodes", "switches") else
                                         "posterior" if space.categorical else "policy")
         """Which code each expert pair trains: ``segment`` (its label), ``posterior`` or ``policy``."""
-        self.labels: np.ndarray | None = None
         self._pending: list[torch.Tensor] = []  # BC losses since the last stats() (checked there)
         self._codes_cache: tuple[int, torch.Tensor] | None = None
-        self._segment_onehot: torch.Tensor | None = None
         self._posterior_version = 0  # bumped whenever the posterior's weights change
         self._calls = 0  # the actor's gradient steps so far (the term joins one in bc_every)
-
-    def set_labels(self, labels: np.ndarray | None) -> None:
-        """The demo pairs' intentions from ``--segment`` (None: no labelling)."""
-        self.labels = labels
-        self._segment_onehot = None
 
     def posterior_changed(self) -> None:
         """The posterior's weights changed: the codes it assigns are computed again when next asked."""
@@ -86,7 +80,7 @@ class BCTerm:
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
         s, a = self.expert_obs[ei], self.expert_act_learner[ei]
         if c.lambda_i > 0 and self.mode == "segment":
-            return torch.cat([s, self.segment_codes()[ei]], 1), a, 1
+            return torch.cat([s, self.structure.codes()[ei]], 1), a, 1
         if c.lambda_i > 0 and self.mode == "posterior":
             return torch.cat([s, self.posterior_codes()[ei]], 1), a, 1
         m = len(self.grid)
@@ -118,7 +112,7 @@ class BCTerm:
             raise HirlError("demo_assignments: only for categorical intentions")
         mode = codes or self.mode
         if mode == "segment":
-            return self.segment_codes().argmax(1).numpy()
+            return self.structure.codes().argmax(1).numpy()
         if mode == "posterior":  # the codes the BC term uses, cached per posterior update
             return self.posterior_codes().argmax(1).numpy()
         if mode != "policy":
@@ -133,15 +127,6 @@ class BCTerm:
                                    for c in range(k)], 1)
                 best[lo:lo + len(s)] = nll.argmin(1).numpy()
         return best
-
-    def segment_codes(self) -> torch.Tensor:
-        """The codes of the demo pairs' labels from ``--segment`` (one-hot, or a continuous intention's anchor
-        per group: :meth:`~hirl.options.intention.IntentionSpace.label_codes`; computed once)."""
-        if self._segment_onehot is None:
-            if self.labels is None:
-                raise HirlError("bc_codes 'segment' needs labels of the demos (--segment episodes, switches or gmm)")
-            self._segment_onehot = torch.as_tensor(self.space.label_codes(self.labels))
-        return self._segment_onehot
 
     def posterior_codes(self) -> torch.Tensor:
         """The posterior's code for every expert pair (one-hot argmax, or the mean for continuous codes),

@@ -150,7 +150,6 @@ class RunCheckpoint:
                 raise CheckpointError(f"{path}: its demo labels cover {len(labels)} pairs, the demos "
                                       f"{len(self.demos)}: resume with the same --demos")
         self.structure.restore(labels, json.loads(ck.get("segment_stats") or "{}"), ck.get("prior"))
-        self.bc.set_labels(self.structure.labels)
         if "prior" in ck:
             self.push_prior()
         # the counters, SAC's replay buffer, the episodes under way replayed (g is in the envs by now); where an

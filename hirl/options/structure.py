@@ -14,6 +14,7 @@ import torch
 
 from hirl.config import DiscoverConfig, DiscoverSettings
 from hirl.demos import DemoSet
+from hirl.errors import HirlError
 from hirl.options.intention import IntentionSpace
 from hirl.options.segmentation import (
     MERGE_APART,
@@ -97,6 +98,16 @@ class DemoStructure:
         self.prior: Any = None
         """An :class:`~hirl.options.prior.IntentionPrior`, or None."""
         self.done = False
+        self._codes: tuple[np.ndarray, torch.Tensor] | None = None  # (the labels, their codes)
+
+    def codes(self) -> torch.Tensor:
+        """The codes of the demo pairs' labels (one-hot, or a continuous intention's anchor per group:
+        :meth:`~hirl.options.intention.IntentionSpace.label_codes`; computed once per labelling)."""
+        if self.labels is None:
+            raise HirlError("bc_codes 'segment' needs labels of the demos (--segment episodes, switches or gmm)")
+        if self._codes is None or self._codes[0] is not self.labels:
+            self._codes = (self.labels, torch.as_tensor(self.space.label_codes(self.labels)))
+        return self._codes[1]
 
     def infer(self) -> dict[str, float]:
         """Label the demo pairs (the E-step on the demo episodes, the switching E-step, or a Gaussian mixture)

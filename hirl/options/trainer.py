@@ -131,7 +131,8 @@ class IntentionGAN(RunCheckpoint):
         self.expert_obs = torch.as_tensor(demos.obs)
         self.expert_act = torch.as_tensor(demos.actions)
         self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0xD15C]))
-        self.bc = BCTerm(config, self.learner, self.space, self.posterior, self.expert_obs, self.expert_act, self.rng)
+        self.bc = BCTerm(config, self.learner, self.space, self.posterior, self.structure, self.expert_obs,
+                         self.expert_act, self.rng)
         """The behaviour-cloning term of the generator's loss (installed in the learner where ``--bc-coef`` > 0)."""
         self.history = TrainingHistory()
         self.last_stats: dict[str, float] = {}
@@ -189,7 +190,7 @@ class IntentionGAN(RunCheckpoint):
             loss.backward()
             self.disc_opt.step()
             add(st)
-        anchor = self.bc.segment_codes() if self.prior is not None else None
+        anchor = self.structure.codes() if self.prior is not None else None
         for _ in range(c.posterior_updates):
             gi = self.rng.integers(0, n, size=min(c.disc_batch, n))
             loss, st = self.posterior.loss(s_all[gi], a_all[gi], code_all[gi])
@@ -265,17 +266,15 @@ class IntentionGAN(RunCheckpoint):
 
     def infer_structure(self) -> dict[str, float]:
         """Label the demo pairs and fit g(i|s) (:meth:`DemoStructure.infer`), and hand both to the parts that use
-        them: the BC term its labels, the rollout envs g. Called once, before the warm start."""
+        them: the rollout envs g. Called once, before the warm start."""
         stats = self.structure.infer()
-        self.bc.set_labels(self.structure.labels)
         if self.prior is not None:
             self.push_prior()
         return stats
 
     def push_prior(self) -> None:
         """Hand g(i|s) to the rollout envs (each draws its episodes' intentions from it)."""
-        fn = self.prior.numpy_fn() if self.prior is not None else None
-        self.venv.env_method("set_prior", fn, self.settings.termination, self.settings.explore)
+        self.venv.env_method("set_prior", self.prior.numpy_fn(), self.settings.termination, self.settings.explore)
 
     def warm_start(self) -> list[float]:
         """The unsupervised BC warm start (``config.bc_steps``): each pair cloned into its label's intention
