@@ -343,6 +343,16 @@ def test_prior_is_sharp_where_the_state_decides_and_uniform_where_it_does_not(st
         np.testing.assert_allclose(g.numpy_fn()(d.obs[:50]), g.probs(d.obs[:50]), atol=1e-5)
 
 
+@pytest.mark.parametrize("size", [256, 7])
+def test_the_priors_minibatches_are_those_drawn_one_call_per_step(size):
+    """g's fit draws its minibatches at once where that is the random stream of one call per step."""
+    pool = np.arange(3, 300)
+    one, many = np.random.default_rng(5), np.random.default_rng(5)
+    at_once = IntentionPrior._draws(one, pool, 40, size)
+    np.testing.assert_array_equal(at_once, np.stack([many.choice(pool, size=size) for _ in range(40)]))
+    assert one.integers(1 << 30) == many.integers(1 << 30)  # and leaves the stream where the calls leave it
+
+
 def test_wrapper_draws_from_the_prior_and_ends_options_where_it_says():
     space = IntentionSpace(num_intentions=2)
     env = gym.make("hirl/PointMass-v0")

@@ -56,10 +56,13 @@ class IntentionPrior(nn.Module):
         tr, va = np.flatnonzero(~is_val), np.flatnonzero(is_val)
         if len(va) == 0:
             va = tr
-        opt = torch.optim.Adam(self.net.parameters(), lr=lr, weight_decay=weight_decay)
+        # foreach: Adam's update as a few batched operations over the parameters, the same numbers as its
+        # default loop over them in fewer calls
+        opt = torch.optim.Adam(self.net.parameters(), lr=lr, weight_decay=weight_decay, foreach=True)
         best = (math.inf, {k: v.clone() for k, v in self.state_dict().items()})
+        draws = torch.as_tensor(self._draws(rng, tr, steps, min(batch, len(tr))))
         for step in range(steps):
-            b = torch.as_tensor(rng.choice(tr, size=min(batch, len(tr))))
+            b = draws[step]
             loss = F.cross_entropy(self(x[b]), y[b])
             opt.zero_grad()
             loss.backward()
@@ -77,6 +80,12 @@ class IntentionPrior(nn.Module):
         entropy = float(-(p * np.log(np.clip(p, 1e-12, 1.0))).sum(-1).mean())
         return {"prior/heldout_loss": best[0], "prior/heldout_accuracy": acc, "prior/start_entropy": entropy,
                 "prior/log_k": math.log(self.num_intentions)}
+
+    @staticmethod
+    def _draws(rng: np.random.Generator, pool: np.ndarray, steps: int, size: int) -> np.ndarray:
+        """(steps, size) minibatches of ``pool``: those of ``steps`` calls of ``rng.choice(pool, size)``, drawn
+        at once (the same stream, tested)."""
+        return rng.choice(pool, size=(steps, size))
 
     def spec(self) -> dict[str, Any]:
         return {"obs_dim": self.obs_dim, "num_intentions": self.num_intentions, "hidden": list(self.hidden)}
