@@ -17,6 +17,7 @@ from test_run_checkpoint import _stop_at
 from hirl.checkpoint import load_checkpoint
 from hirl.demos import load_demos
 from hirl.options.run_checkpoint import CHECKPOINT_KIND
+from hirl.options.structure import ESTEP_FILE
 from hirl.options.trainer import IntentionGAN
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,6 +58,8 @@ def test_a_run_continued_from_its_exported_checkpoint_on_a_fresh_clone_is_the_ru
         return default_config(Path(out), demos_path, steps=512, n_steps=64, seed=3)  # rollouts of 128 env steps
 
     whole = IntentionGAN(config=config("runs/whole"), demos=demos).learn()
+    Path("runs/part").mkdir()
+    shutil.copy(Path("runs/whole") / ESTEP_FILE, "runs/part")  # the same E-step, read from its cache
     part = IntentionGAN(config=config("runs/part"), demos=demos)
     part.learn(callback=_stop_at(part, 200))
     assert part.stopped and 200 <= part.stopped_at < 512

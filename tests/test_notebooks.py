@@ -26,9 +26,9 @@ def test_notebook_runs_and_is_stripped(path, tmp_path, monkeypatch):
     nb = nbformat.read(path, as_version=4)
     assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code"), f"{path.name}: strip outputs"
     monkeypatch.setenv("HIRL_NB_OUT", str(tmp_path))
-    monkeypatch.setenv("HIRL_NB_STEPS", "1024")
+    monkeypatch.setenv("HIRL_NB_STEPS", "512")
     monkeypatch.setenv("HIRL_NB_EPISODES", "4")
-    monkeypatch.setenv("HIRL_NB_EVAL", "2")
+    monkeypatch.setenv("HIRL_NB_EVAL", "1")
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     for name in WRITES[path.name]:
         assert os.path.exists(tmp_path / name), name

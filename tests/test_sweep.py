@@ -120,6 +120,45 @@ def _rows(out):
 
 @pytest.mark.xdist_group("ray")
 @pytest.mark.heavy
+def test_a_sweep_on_a_local_ray_scores_its_trials_as_run_alone_and_reports_a_failed_one(tmp_path, pm_demos):
+    """One local Ray sweep to its end: a trial's scores are those of the same run made alone, a trial whose
+    demos are of another env fails and is reported while the other finishes (exit 1), and the sweep's folder is
+    not swept over again without --resume. (Killing a sweep and resuming it on Ray: the slow test below; what a
+    resume hands Tune: the in-process test after it.)"""
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, """
+[[trials]]
+seed = 0
+[[trials]]
+seed = 2
+env = "hirl/MultiReacher-v0"
+"""))
+    out = tmp_path / "sw"
+    r = _hirl("sweep", f, "--out", out, "--concurrent", "1", "--no-progress")
+    assert r.returncode == 1, r.stderr  # the other env's trial fails, the other finishes
+    assert "trial seed=2,env=hirl_MultiReacher-v0 failed" in r.stderr
+    rows = _rows(out)
+    assert list(rows) == ["seed=0", "seed=2,env=hirl_MultiReacher-v0"]
+    assert rows["seed=0"]["status"] == "ok" and rows["seed=0"]["code"] == code_version() != ""
+    assert "observation_space" in rows["seed=2,env=hirl_MultiReacher-v0"]["status"]  # the trial's own error
+    assert float(rows["seed=0"]["train_env_steps"]) == 2048
+    got = json.loads((out / "trials" / "seed=0" / "metrics.json").read_text())["discover"]
+    want = OptionLibrary.load(cmd_discover(load_plan_config(pm_demos, tmp_path / "one", 0))).metrics
+    for key in set(want) - {"train_wall_time_s"}:
+        assert got[key] == want[key], key
+    with open(out / "summary.csv") as fh:
+        groups = {g["env"]: g for g in csv.DictReader(fh)}
+    assert (groups[""]["trials"], groups[""]["failed"]) == ("1", "0")
+    assert float(groups[""]["coverage_mean"]) == want["coverage"]
+    assert (groups["hirl/MultiReacher-v0"]["trials"], groups["hirl/MultiReacher-v0"]["failed"]) == ("1", "1")
+    assert (out / "sweep.png").stat().st_size > 0
+    md = (out / "results.md").read_text()
+    assert "| 1/1 |" in md and "| 0/1 |" in md
+    r = _hirl("sweep", f, "--out", out, "--no-progress")
+    assert r.returncode == 2 and "--resume" in r.stderr  # not over a sweep by accident
+
+
+@pytest.mark.slow  # two local Ray sweeps, ~80 s; the default suite runs one (above) and checks resumes in-process
+@pytest.mark.xdist_group("ray")
 def test_a_sweep_scores_as_its_trials_run_one_by_one_and_a_killed_one_resumes(tmp_path, pm_demos):
     """On a local Ray (two sweeps, the second a resume): a sweep killed with SIGKILL during a trial's run is
     refused without --resume or with a changed setting, and resumes to the end; the trial done before the kill
@@ -183,7 +222,7 @@ seed = 1
 def test_a_resume_that_adds_trials_runs_those_not_done_as_a_new_experiment(tmp_path, pm_demos, monkeypatch):
     """A resume whose sweep file adds a trial hands Tune, as a new experiment, every trial not done (the added
     one, one killed or failed), never one done; a plain resume restores the old experiment (Tune itself runs
-    in the test above)."""
+    in the tests above)."""
     import hirl.sweep as sweep
     from hirl.config import SweepConfig
 
