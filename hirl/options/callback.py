@@ -72,7 +72,7 @@ class GANCallback(BaseCallback):
     """Hooks D/posterior training, reward relabelling, monitoring, progress and checkpoints into SB3."""
 
     def __init__(self, gan: GANSteps, *, progress: bool, state: dict[str, Any] | None = None):
-        """``state``: a checkpoint's (:meth:`~hirl.options.run_checkpoint.RunCheckpoint.save_checkpoint`), whose
+        """``state``: a checkpoint's (:class:`~hirl.options.run_checkpoint.RunState`'s ``callback``), whose
         episodes under way the envs have replayed: when D last trained."""
         super().__init__()
         self.gan = gan

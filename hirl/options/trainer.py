@@ -12,9 +12,10 @@ Pieces (each small and replaceable):
 :class:`~hirl.options.callback.GANCallback` hooks them into the learner's loop, asking the run only what
 :class:`~hirl.options.callback.GANSteps` lists. The run holds its parts, each in its own module: the demos'
 structure (``structure``, a :class:`~hirl.options.structure.DemoStructure`: the E-step's labels and g(i|s)),
-the BC term (``bc``, a :class:`~hirl.options.bc.BCTerm`, which PPO's policy holds too) and the learner
-(:mod:`hirl.options.learners`); the checkpoint's writing and reading is :mod:`hirl.options.run_checkpoint`.
-The adversarial updates, the warm start and the loop are here.
+the adversary (``adversary``, an :class:`~hirl.options.adversary.Adversary`: D, the posterior, their optimizers
+and the learned reward), the BC term (``bc``, a :class:`~hirl.options.bc.BCTerm`, which PPO's policy holds too)
+and the learner (:mod:`hirl.options.learners`); the checkpoint is a function of the state :meth:`run_state`
+hands over (:mod:`hirl.options.run_checkpoint`). The warm start and the loop are here.
 """
 
 from __future__ import annotations
@@ -36,15 +37,21 @@ from hirl.checkpoint import load_checkpoint, stop_on_signal
 from hirl.config import DiscoverConfig
 from hirl.demos import DemoSet
 from hirl.envs import make_env
-from hirl.errors import CheckpointError, NonFiniteError
+from hirl.errors import CheckpointError
+from hirl.options.adversary import Adversary
 from hirl.options.bc import BCTerm
 from hirl.options.callback import GANCallback
 from hirl.options.features import set_policy_normalizer
 from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory, build_learner, intention_space_of, make_intention_env
-from hirl.options.networks import Discriminator, IntentionPosterior
-from hirl.options.reward import LearnedReward, RelabelingReplayBuffer, relabel_rollout
-from hirl.options.run_checkpoint import CHECKPOINT_KIND, RunCheckpoint
+from hirl.options.reward import RelabelingReplayBuffer, relabel_rollout
+from hirl.options.run_checkpoint import (
+    CHECKPOINT_KIND,
+    RunState,
+    check_checkpoint,
+    restore_checkpoint,
+    write_checkpoint,
+)
 from hirl.options.segments import Segmentation
 from hirl.options.structure import DemoStructure, checkpoint_segmentation, label_episodes
 
@@ -52,7 +59,7 @@ __all__ = ["CHECKPOINT_KIND", "IntentionGAN", "TrainingHistory", "build_learner"
            "make_intention_env"]
 
 
-class IntentionGAN(RunCheckpoint):
+class IntentionGAN:
     """Discover K intentions (options) from unlabelled demonstrations.
 
     >>> gan = IntentionGAN(config=cfg, demos=load_demos(path))       # doctest: +SKIP
@@ -105,19 +112,12 @@ class IntentionGAN(RunCheckpoint):
         if hp.normalize_obs:
             set_policy_normalizer(self.learner.policy, demos.obs)
 
-        self.discriminator = Discriminator(self.obs_dim, self.act_dim, hp.disc_hidden)
-        self.posterior = IntentionPosterior(
-            self.obs_dim, self.act_dim, hidden=hp.posterior_hidden,
-            num_intentions=self.space.num_intentions if self.space.categorical else 0,
-            continuous_dim=self.space.continuous_dim)
-        exp = torch.as_tensor(np.concatenate([demos.obs, demos.actions], 1))
-        self.discriminator.norm.fit(exp)
-        self.posterior.norm.fit(exp)
-        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=hp.disc_lr)
-        self.post_opt = torch.optim.Adam(self.posterior.parameters(), lr=hp.posterior_lr)
-        self.reward_fn = LearnedReward(self.discriminator, self.posterior, obs_dim=self.obs_dim,
-                                       lambda_i=hp.lambda_i, form=hp.reward_form,
-                                       action_low=act_space.low, action_high=act_space.high)
+        self.expert_obs = torch.as_tensor(demos.obs)
+        self.expert_act = torch.as_tensor(demos.actions)
+        adv = self.adversary = Adversary(config, self.space, self.expert_obs, self.expert_act, act_space.low,
+                                         act_space.high)
+        # the adversary's parts by their names (the same objects)
+        self.discriminator, self.posterior, self.reward_fn = adv.discriminator, adv.posterior, adv.reward_fn
         if isinstance(self.learner, SAC):
             assert isinstance(self.learner.replay_buffer, RelabelingReplayBuffer)
             sac_policy = self.learner.policy
@@ -128,8 +128,6 @@ class IntentionGAN(RunCheckpoint):
                 return self.reward_fn(obs, act)
 
             self.learner.replay_buffer.reward_fn = sac_reward
-        self.expert_obs = torch.as_tensor(demos.obs)
-        self.expert_act = torch.as_tensor(demos.actions)
         self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0xD15C]))
         self.bc = BCTerm(config, self.learner, self.space, self.posterior, self.structure, self.expert_obs,
                          self.expert_act, self.rng)
@@ -159,54 +157,12 @@ class IntentionGAN(RunCheckpoint):
         torch.manual_seed(seed)
 
     # -- the adversarial updates -------------------------------------------------------------------------------
-    def noise_std(self, step: int) -> float:
-        """Instance noise: linear from noise_start to noise_end over the first noise_anneal of training."""
-        c = self.config
-        frac = min(1.0, step / max(1.0, c.noise_anneal * c.steps))
-        return c.noise_start + frac * (c.noise_end - c.noise_start)
-
     def update_networks(self, policy_obs: np.ndarray, actions: np.ndarray, step: int) -> dict[str, float]:
-        """Train D (expert vs policy pairs) and p(i|s,a) (policy pairs) on a batch of the policy's data."""
-        c = self.config
-        obs_t = torch.as_tensor(policy_obs, dtype=torch.float32)
-        s_all, code_all = self.reward_fn.split(obs_t)
-        a_all = self.reward_fn.clip(torch.as_tensor(actions, dtype=torch.float32))
-        n = len(obs_t)
-        noise = self.noise_std(step)
-        stats: dict[str, list[float]] = {}
-
-        def add(d: dict[str, float]) -> None:
-            for k, v in d.items():
-                stats.setdefault(k, []).append(v)
-
-        for _ in range(c.disc_updates):
-            gi = self.rng.integers(0, n, size=min(c.disc_batch, n))
-            ei = self.rng.integers(0, len(self.expert_obs), size=len(gi))
-            loss, st = self.discriminator.loss(self.expert_obs[ei], self.expert_act[ei], s_all[gi], a_all[gi],
-                                               noise_std=noise, grad_penalty=c.grad_penalty)
-            if not torch.isfinite(loss):
-                raise NonFiniteError(f"discriminator loss is {float(loss)} at env step {step}")
-            self.disc_opt.zero_grad()
-            loss.backward()
-            self.disc_opt.step()
-            add(st)
+        """Train D and p(i|s,a) on a batch of the policy's data (:meth:`Adversary.update`; with g(i|s), the
+        posterior also on the demo pairs' labels)."""
         anchor = self.structure.codes() if self.prior is not None else None
-        for _ in range(c.posterior_updates):
-            gi = self.rng.integers(0, n, size=min(c.disc_batch, n))
-            loss, st = self.posterior.loss(s_all[gi], a_all[gi], code_all[gi])
-            if anchor is not None:  # the demos' labels too: what each option's skill looks like where it is due
-                ej = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=len(gi)))
-                e_loss, _ = self.posterior.loss(self.expert_obs[ej], self.expert_act[ej], anchor[ej])
-                loss = loss + e_loss
-            if not torch.isfinite(loss):
-                raise NonFiniteError(f"posterior loss is {float(loss)} at env step {step}")
-            self.post_opt.zero_grad()
-            loss.backward()
-            self.post_opt.step()
-            add(st)
+        out = self.adversary.update(policy_obs, actions, step, self.rng, anchor)
         self.bc.posterior_changed()
-        out = {k: float(np.mean(v)) for k, v in stats.items()}
-        out["disc/noise_std"] = noise
         self.updates += 1
         self.last_stats = out
         return out
@@ -290,9 +246,10 @@ class IntentionGAN(RunCheckpoint):
         opt = torch.optim.Adam(params, lr=1e-3)
         labels = self.segment_labels
         if labels is not None:
+            codes = torch.as_tensor(self.space.label_codes(labels))
             self.structure.stats.update(self.posterior.fit_labels(
-                self.post_opt, self.expert_obs, self.expert_act, torch.as_tensor(self.space.label_codes(labels)),
-                steps=c.bc_steps, batch=c.batch_size, rng=self.rng))
+                self.adversary.post_opt, self.expert_obs, self.expert_act, codes, steps=c.bc_steps,
+                batch=c.batch_size, rng=self.rng))
             self.bc.posterior_changed()
         self.bc_curve = warm_start(policy, opt, self.demos.obs, self.bc.expert_act_learner.numpy(), self.space,
                                    labels=labels, mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size,
@@ -315,10 +272,38 @@ class IntentionGAN(RunCheckpoint):
         h.reward_disc.append(stats.get("reward/disc", float("nan")))
         h.reward_intention.append(stats.get("reward/intention", float("nan")))
 
-    # -- training loop -------------------------------------------------------------------------------------
+    # -- the checkpoint -------------------------------------------------------------------------------------
     @property
     def checkpoint_path(self) -> Path:
         return self.out / "checkpoint.pt"
+
+    def run_state(self) -> RunState:
+        """The state a checkpoint holds (:mod:`hirl.options.run_checkpoint`)."""
+        cb = self._callback
+        return RunState(
+            config=self.config, demos=self.demos, env_id=self.env_id, env_kwargs=self.env_kwargs,
+            learner=self.learner, venv=self.venv, adversary=self.adversary, structure=self.structure,
+            rng=self.rng, history=self.history, updates=self.updates,
+            wall_time=self.wall_time + (time.time() - self._learn_t0 if self._learn_t0 is not None else 0.0),
+            callback=None if cb is None else {"last_disc": int(cb.last_disc if cb.last_disc is not None else -1)})
+
+    def save_checkpoint(self, path: Path | None = None) -> Path:
+        return write_checkpoint(path or self.checkpoint_path, self.run_state())
+
+    def check_checkpoint(self, ck: dict[str, Any], path: Path) -> None:
+        check_checkpoint(ck, path, self.config, self.demos, self.env_id, self.env_kwargs)
+
+    def load_checkpoint(self, path: Path) -> None:
+        ck, self._read_checkpoint = self._read_checkpoint, None  # the constructor's read of it, once
+        if ck is None or path != self.checkpoint_path:
+            ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
+        self.check_checkpoint(ck, path)
+        got = restore_checkpoint(ck, path, self.run_state(), posterior_changed=self.bc.posterior_changed,
+                                 push_prior=self.push_prior)
+        self.history, self.updates, self.wall_time = got.history, got.updates, got.wall_time
+        self._callback, self._callback_state = None, got.callback
+
+    # -- training loop -------------------------------------------------------------------------------------
 
     def learn(self, *, resume: bool = False, progress: bool | None = None, steps: int | None = None,
               callback: BaseCallback | None = None, checkpoint: bool = True) -> IntentionGAN:
