@@ -1,12 +1,10 @@
 """The E-step of demos that each hold one skill (``--segment episodes``): hard EM over the episodes with one
-small Gaussian BC policy per intention, three k-means starts picked on held-out episodes, and the merge of the
-intentions that are one skill, by the rule of :mod:`hirl.options.merge` (:mod:`hirl.options.segmentation`
-explains each part)."""
+small Gaussian BC policy per intention, from k-means starts (:mod:`hirl.options.estep_starts`) picked by their
+held-out score (:mod:`hirl.options.estep_score`), and the merge of the intentions that are one skill, by the rule
+of :mod:`hirl.options.merge` (:mod:`hirl.options.segmentation` explains each part)."""
 
 from __future__ import annotations
 
-import itertools
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -15,6 +13,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from hirl.options.estep_score import PICK_OUTLIERS, held_half, heldout_score
+from hirl.options.estep_starts import STARTS, kmeans_start, partition, random_start, spread
 from hirl.options.merge import MERGE_APART, MERGE_MIN_HALF, MERGE_SURE, complete_linkage, merge_costs
 from hirl.options.segments import Segmentation, episode_bounds
 
@@ -69,13 +69,7 @@ def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tenso
     return (-0.5 * z.pow(2) - log_std).sum(-1)
 
 
-PICK_OUTLIERS = 0.05
-"""The share of the uniform in the likelihood :meth:`EStep.score` picks the start by (its docstring)."""
-
-STARTS = ("whole", "thirds", "travel")
-"""The E-step's k-means starts, each a summary of an episode's standardised (s, a) pairs: ``whole`` their mean,
-``thirds`` the means of its three thirds side by side, ``travel`` the mean of its last third minus the mean
-of its first (where it goes from where it began)."""
+__all__ = ["PICK_OUTLIERS", "STARTS", "EStep"]
 
 
 class EStep:
@@ -107,45 +101,16 @@ class EStep:
         self.z = (z - z.mean(0)) / (z.std(0) + 1e-6)
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
-    # -- initial labellings --------------------------------------------------------------------------------------
+    # -- initial labellings (hirl.options.estep_starts) --------------------------------------------------------
     def kmeans_labels(self, start: str = "whole") -> np.ndarray:
-        """k-means (10 starts) over a summary of each episode (``STARTS``; an episode shorter than three pairs
-        repeats its own pairs in its thirds, one of a single pair included)."""
-        from sklearn.cluster import KMeans
-        from sklearn.exceptions import ConvergenceWarning
-
-        if start not in STARTS:
-            raise ValueError(f"start must be one of {', '.join(STARTS)}, got {start!r}")
-
-        def summary(s: int, e: int) -> np.ndarray:
-            if start == "whole":
-                return self.z[s:e].mean(0)
-            cuts = np.linspace(s, e, 4).round().astype(int)
-            thirds = [self.z[min(a, e - 1): max(b, min(a, e - 1) + 1)].mean(0) for a, b in itertools.pairwise(cuts)]
-            return np.concatenate(thirds) if start == "thirds" else thirds[2] - thirds[0]
-
-        feats = np.stack([summary(s, e) for s, e in self.bounds])
-        n_clusters = min(self.k, len(self.bounds))
-        with warnings.catch_warnings():  # fewer distinct episodes than clusters: some clusters stay empty
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            unit_labels = KMeans(n_clusters, n_init=10, random_state=self.seed).fit_predict(feats)
-        return self._spread(unit_labels)
-
-    def partition(self, labels: np.ndarray) -> tuple[int, ...]:
-        """The split of the episodes that ``labels`` make, whatever the intentions' numbers: each episode's
-        intention renumbered in order of first use (two labellings give the same tuple iff they group the
-        episodes alike)."""
-        order: dict[int, int] = {}
-        return tuple(order.setdefault(int(labels[s]), len(order)) for s, _ in self.bounds)
+        """Every pair labelled with its episode's k-means cluster (:func:`~hirl.options.estep_starts.kmeans_start`)."""
+        return spread(kmeans_start(self.z, self.bounds, self.k, self.seed, start), self.bounds, len(self.x))
 
     def random_labels(self) -> np.ndarray:
-        return self._spread(self.rng.integers(0, self.k, size=len(self.bounds)))
+        return spread(random_start(self.rng, self.bounds, self.k), self.bounds, len(self.x))
 
-    def _spread(self, unit_labels: np.ndarray) -> np.ndarray:
-        labels = np.empty(len(self.x), np.int64)
-        for (s, e), lab in zip(self.bounds, unit_labels, strict=True):
-            labels[s:e] = int(lab)
-        return labels
+    def partition(self, labels: np.ndarray) -> tuple[int, ...]:
+        return partition(labels, self.bounds)
 
     # -- M-step and E-step ---------------------------------------------------------------------------------------
     def _new_models(self, k: int | None = None) -> _OptionBCs:
@@ -206,14 +171,7 @@ class EStep:
         return labels
 
     def held_half(self, labels: np.ndarray) -> np.ndarray:
-        """(N,) True on every other episode of each intention (its 2nd, 4th, ...): the episodes held out."""
-        held = np.zeros(len(labels), bool)
-        seen: dict[int, int] = {}
-        for s, e in self.bounds:
-            j = int(labels[s])
-            held[s:e] = seen.get(j, 0) % 2 == 1
-            seen[j] = seen.get(j, 0) + 1
-        return held
+        return held_half(labels, self.bounds)
 
     def fit_kept_halves(self, labels: np.ndarray, held: np.ndarray, ids: Sequence[int]) -> _OptionBCs:
         """Fresh policies, one per intention of ``ids``, each fitted (3 x ``fit_steps`` Adam steps, the same
@@ -225,17 +183,14 @@ class EStep:
         return models
 
     def score(self, labels: np.ndarray) -> float:
-        """Mean log-likelihood per held-out pair: each intention's policy fitted afresh on one half of its
-        episodes (:meth:`held_half`), the same budget for every labelling, scored on the other half (in-sample,
-        a policy fits two skills' episodes nearly as well as one skill's: it learns each episode's way from
-        its first states). Each pair's likelihood is the Gaussian mixed with a uniform over the demos' actions
-        (``PICK_OUTLIERS`` of it), so a rough demo's pause or random action costs a bounded amount."""
+        """The labelling's held-out score (:func:`~hirl.options.estep_score.heldout_score`): each intention's
+        policy fitted afresh on one half of its episodes, the same budget for every labelling, scored on the
+        other half (in-sample, a policy fits two skills' episodes nearly as well as one skill's: it learns each
+        episode's way from its first states)."""
         held = self.held_half(labels)
         models = self.fit_kept_halves(labels, held, range(self.k))
         ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
-        ll = np.logaddexp(ll - 0.5 * self.a.shape[1] * np.log(2 * np.pi) + np.log1p(-PICK_OUTLIERS),
-                          self.log_uniform + np.log(PICK_OUTLIERS))
-        return float(ll[held].mean() if held.any() else ll.mean())  # one episode per intention: in-sample
+        return heldout_score(ll, held, self.a.shape[1], self.log_uniform)
 
     def run(self) -> Segmentation:
         torch.manual_seed(self.seed)
