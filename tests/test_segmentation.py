@@ -428,3 +428,17 @@ def test_episodes_of_one_pair_are_summarised_by_their_own_pair(start):
         assert set(labels.tolist()) <= {0, 1}
     else:
         assert nmi(side, labels) == 1.0
+
+
+def test_the_starts_partition_and_held_halves_of_a_labelling():
+    """The E-step's pieces alone: a labelling spread over episodes, the partition it makes whatever the
+    intentions' numbers, and every other episode of each intention held out."""
+    from hirl.options.estep_score import held_half
+    from hirl.options.estep_starts import partition, spread
+
+    bounds = [(0, 2), (2, 5), (5, 6), (6, 9)]
+    labels = spread(np.array([3, 1, 3, 3]), bounds, 9)
+    assert labels.tolist() == [3, 3, 1, 1, 1, 3, 3, 3, 3]
+    assert partition(labels, bounds) == partition(spread(np.array([0, 2, 0, 0]), bounds, 9), bounds) == (0, 1, 0, 0)
+    assert partition(spread(np.array([0, 0, 1, 1]), bounds, 9), bounds) == (0, 0, 1, 1)
+    assert held_half(labels, bounds).tolist() == [False] * 5 + [True] + [False] * 3  # intention 3's 2nd episode
