@@ -28,7 +28,7 @@ class BCTerm:
     """The BC term of one run: the expert pairs (obs, and actions in the learner's units), the code each pair
     trains, the loss, and its hook into the learner (:meth:`install`). It reads the run's posterior (for the
     codes it assigns) and the demos' structure (their labels' codes), and draws its minibatches from the run's
-    ``rng``; the run tells it when the posterior changed (:meth:`posterior_changed`)."""
+    ``rng``."""
 
     def __init__(self, config: DiscoverConfig, learner: BaseAlgorithm, space: IntentionSpace,
                  posterior: IntentionPosterior, structure: DemoStructure, expert_obs: torch.Tensor,
@@ -44,13 +44,8 @@ class BCTerm:
                                         "posterior" if space.categorical else "policy")
         """Which code each expert pair trains: ``segment`` (its label), ``posterior`` or ``policy``."""
         self._pending: list[torch.Tensor] = []  # BC losses since the last stats() (checked there)
-        self._codes_cache: tuple[int, torch.Tensor] | None = None
-        self._posterior_version = 0  # bumped whenever the posterior's weights change
+        self._codes_cache: tuple[tuple[int, ...], torch.Tensor] | None = None
         self._calls = 0  # the actor's gradient steps so far (the term joins one in bc_every)
-
-    def posterior_changed(self) -> None:
-        """The posterior's weights changed: the codes it assigns are computed again when next asked."""
-        self._posterior_version += 1
 
     def learner_actions(self, act: torch.Tensor) -> torch.Tensor:
         """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1] by SB3's own
@@ -130,8 +125,9 @@ class BCTerm:
 
     def posterior_codes(self) -> torch.Tensor:
         """The posterior's code for every expert pair (one-hot argmax, or the mean for continuous codes),
-        computed once per posterior update (D and p(i|s,a) change only between the learner's updates)."""
-        key = self._posterior_version
+        computed again whenever its weights changed (an optimizer step, a load: each bumps the parameters' version
+        counters), so no caller has to say so."""
+        key = tuple(p._version for p in self.posterior.parameters())
         if self._codes_cache is None or self._codes_cache[0] != key:
             with torch.no_grad():
                 guess = self.posterior.predict(self.expert_obs, self.expert_act)

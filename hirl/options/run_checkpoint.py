@@ -118,16 +118,14 @@ def check_checkpoint(ck: dict[str, Any], path: Path, config: DiscoverConfig, dem
                           f"--steps {done} to score it as it is, or more to train on")
 
 
-def restore_checkpoint(ck: dict[str, Any], path: Path, state: RunState, *, posterior_changed: Callable[[], None],
-                       push_prior: Callable[[], None]) -> Restored:
-    """Load the checked checkpoint ``ck`` into the run's parts (``state``); ``posterior_changed`` is called once
-    the posterior's weights are in, ``push_prior`` once g is (to hand it to the rollout envs)."""
+def restore_checkpoint(ck: dict[str, Any], path: Path, state: RunState, *, push_prior: Callable[[], None]) -> Restored:
+    """Load the checked checkpoint ``ck`` into the run's parts (``state``); ``push_prior`` is called once g is in
+    (to hand it to the rollout envs)."""
     adv = state.adversary
     set_learner_parameters(state.learner, ck["learner"], path)
     try:
         adv.discriminator.load_state_dict(ck["discriminator"])
         adv.posterior.load_state_dict(ck["posterior"])
-        posterior_changed()
     except (RuntimeError, ValueError, KeyError) as exc:
         raise CheckpointError(f"{path}: weights do not fit this configuration: {exc}") from None
     adv.disc_opt.load_state_dict(ck["disc_opt"])

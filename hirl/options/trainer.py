@@ -162,7 +162,6 @@ class IntentionGAN:
         posterior also on the demo pairs' labels)."""
         anchor = self.structure.codes() if self.prior is not None else None
         out = self.adversary.update(policy_obs, actions, step, self.rng, anchor)
-        self.bc.posterior_changed()
         self.updates += 1
         self.last_stats = out
         return out
@@ -250,7 +249,6 @@ class IntentionGAN:
             self.structure.stats.update(self.posterior.fit_labels(
                 self.adversary.post_opt, self.expert_obs, self.expert_act, codes, steps=c.bc_steps,
                 batch=c.batch_size, rng=self.rng))
-            self.bc.posterior_changed()
         self.bc_curve = warm_start(policy, opt, self.demos.obs, self.bc.expert_act_learner.numpy(), self.space,
                                    labels=labels, mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size,
                                    rng=self.rng)
@@ -298,8 +296,7 @@ class IntentionGAN:
         if ck is None or path != self.checkpoint_path:
             ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
         self.check_checkpoint(ck, path)
-        got = restore_checkpoint(ck, path, self.run_state(), posterior_changed=self.bc.posterior_changed,
-                                 push_prior=self.push_prior)
+        got = restore_checkpoint(ck, path, self.run_state(), push_prior=self.push_prior)
         self.history, self.updates, self.wall_time = got.history, got.updates, got.wall_time
         self._callback, self._callback_state = None, got.callback
 
