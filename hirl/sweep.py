@@ -89,9 +89,16 @@ def code_version() -> str:
 
 
 # ---------------------------------------------------------------------------------------------- on Ray Tune
-def _trainable(config: dict[str, Any], trials: dict[str, Trial], out: str, package: str) -> None:
+TIMED_OUT = "timed_out.json"
+"""Written in a trial's folder when --trial-timeout stopped it (the seconds it was given)."""
+
+
+def _trainable(config: dict[str, Any], trials: dict[str, Trial], out: str, package: str, timeout: float = 0.0
+               ) -> None:
     """A Tune trial: run one of the sweep's trials in ``out/trials/NAME``, its output in a log file there
-    (``package``: where the sweep's own hirl is; a trial that imported another one stops before any work)."""
+    (``package``: where the sweep's own hirl is; a trial that imported another one stops before any work).
+    ``timeout`` > 0: past that many seconds the trial's process is killed, whatever it is doing (an env that
+    hangs never returns to Python's checks), after writing :data:`TIMED_OUT` for the sweep's table."""
     from ray import tune
 
     import hirl
@@ -103,6 +110,19 @@ def _trainable(config: dict[str, Any], trials: dict[str, Trial], out: str, packa
     trial = trials[config["trial"]]
     root = Path(out) / "trials" / trial.name
     root.mkdir(parents=True, exist_ok=True)
+    (root / TIMED_OUT).unlink(missing_ok=True)  # an earlier attempt's
+    watchdog = None
+    if timeout > 0:
+        import signal
+        import threading
+
+        def stop() -> None:
+            atomic_write_bytes(root / TIMED_OUT, json.dumps({"trial_timeout_s": timeout}).encode())
+            os.kill(os.getpid(), signal.SIGKILL)
+
+        watchdog = threading.Timer(timeout, stop)
+        watchdog.daemon = True
+        watchdog.start()
     with open(root / "log.txt", "a") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
         try:
             metrics = run_trial(trial, root)
@@ -111,6 +131,9 @@ def _trainable(config: dict[str, Any], trials: dict[str, Trial], out: str, packa
 
             traceback.print_exc()
             raise RuntimeError(f"{type(exc).__name__}: {exc}") from None
+        finally:
+            if watchdog is not None:
+                watchdog.cancel()
     tune.report({k.replace(".", "/"): v for k, v in flatten(metrics).items()})
 
 
@@ -283,7 +306,7 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial], names: list[s
 
         package = str(Path(hirl.__file__).resolve().parent)
         fn = tune.with_resources(tune.with_parameters(_trainable, trials={t.name: t for t in trials}, out=str(out),
-                                                      package=package), {"cpu": 1})
+                                                      package=package, timeout=cfg.trial_timeout), {"cpu": 1})
         path = out / "tune"
         run_config = tune.RunConfig(storage_path=str(out), name="tune", verbose=0,
                                     failure_config=tune.FailureConfig(max_failures=0))
@@ -302,10 +325,22 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial], names: list[s
         for i in range(len(grid)):
             r = grid[i]
             name = (r.config or {}).get("trial", "")
-            statuses[name] = "ok" if r.error is None else _first_line(r.error)
+            statuses[name] = trial_status(out / "trials" / name, r.error)
         return statuses
     finally:
         ray.shutdown()
+
+
+def trial_status(root: Path, error: BaseException | None) -> str:
+    """A trial's line in the sweep's tables: "ok", that it timed out (:data:`TIMED_OUT` in its folder ``root``),
+    or its error's first line."""
+    if error is None:
+        return "ok"
+    if (root / TIMED_OUT).exists():
+        given = json.loads((root / TIMED_OUT).read_text())["trial_timeout_s"]
+        return (f"timed out: still running after --trial-timeout {given:g} s (its log says where it was); "
+                "--resume runs it again from its checkpoint")
+    return _first_line(error)
 
 
 def _first_line(exc: BaseException) -> str:

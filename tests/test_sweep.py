@@ -341,3 +341,65 @@ def test_a_local_ray_that_does_not_start_is_one_line_saying_to_rerun(tmp_path, p
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith("hirl: error: Ray's local node did not start (The current node timed out during startup.)")
     assert "--resume" in err
+
+
+def test_a_trial_past_its_timeout_is_killed_whatever_it_does_and_named_in_the_table(tmp_path, pm_demos):
+    """--trial-timeout: a trial whose env hangs inside a step (never back in Python's checks) is killed once its
+    seconds are up, and the sweep's table names it as timed out, not by the bare error its dead worker gives Tune
+    (Tune itself runs in the tests above; here the trial's own process, as a Tune worker runs it)."""
+    from pathlib import Path
+
+    from hirl.sweep import _first_line, trial_status
+
+    root_dir = Path(__file__).resolve().parents[1]
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, """
+[[trials]]
+seed = 0
+env = "user_envs:usertest/HangingPointMass-v0"
+env_kwargs = '{"hang_at": 5}'
+"""))
+    out = tmp_path / "sw"
+    script = f"""
+import sys
+sys.path[:0] = [{str(root_dir / 'examples')!r}, {str(root_dir / 'tests')!r}]
+from pathlib import Path
+import hirl, hirl.sweep as sw
+trials = {{t.name: t for t in sw.load_plan(Path({str(f)!r}))}}
+(name,) = trials
+sw._trainable({{"trial": name}}, trials, {str(out)!r}, str(Path(hirl.__file__).resolve().parent), timeout=5)
+"""
+    t = time.time()
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=90)
+    assert r.returncode == -signal.SIGKILL, r.stderr
+    assert time.time() - t < 60
+    (root,) = (out / "trials").iterdir()
+    dead = RuntimeError("The actor died unexpectedly before finishing this task.")
+    assert trial_status(root, dead).startswith("timed out: still running after --trial-timeout 5 s"), root
+    assert trial_status(tmp_path, dead) == _first_line(dead)  # another trial's error, as it is
+    assert trial_status(root, None) == "ok"
+
+
+@pytest.mark.slow  # a local Ray sweep that waits out a trial's timeout, ~70 s
+@pytest.mark.xdist_group("ray")
+def test_a_hung_trial_is_named_timed_out_on_ray_while_the_other_finishes(tmp_path, pm_demos):
+    from pathlib import Path
+
+    root_dir = Path(__file__).resolve().parents[1]
+    f = _sweep_file(tmp_path / "s.toml", _toml(pm_demos, """
+[[trials]]
+seed = 0
+[[trials]]
+seed = 1
+env = "user_envs:usertest/HangingPointMass-v0"
+env_kwargs = '{"hang_at": 5}'
+"""))
+    out = tmp_path / "sw"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(root_dir / "examples"), str(root_dir / "tests")])}
+    r = subprocess.run([sys.executable, "-m", "hirl.cli", "sweep", str(f), "--out", str(out), "--concurrent", "2",
+                        "--trial-timeout", "45", "--no-progress"], capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 1, r.stderr
+    rows = _rows(out)
+    (hung,) = [n for n in rows if n != "seed=0"]
+    assert rows["seed=0"]["status"] == "ok"
+    assert rows[hung]["status"].startswith("timed out: still running after --trial-timeout 45 s"), rows[hung]
+    assert f"trial {hung} failed: timed out" in r.stderr

@@ -44,3 +44,25 @@ class FlakyPointMass(PointMassEnv):
 
 if "usertest/FlakyPointMass-v0" not in gym.registry:
     gym.register(id="usertest/FlakyPointMass-v0", entry_point=FlakyPointMass)
+
+
+class HangingPointMass(PointMassEnv):
+    """The point mass whose ``hang_at``-th step (in this process) never returns, as a simulator that hangs."""
+
+    steps = 0
+
+    def __init__(self, hang_at: int = 1, **kw):
+        super().__init__(**kw)
+        self.hang_at = hang_at
+
+    def step(self, action):
+        HangingPointMass.steps += 1
+        if HangingPointMass.steps >= self.hang_at:
+            import time
+
+            time.sleep(3600)
+        return super().step(action)
+
+
+if "usertest/HangingPointMass-v0" not in gym.registry:
+    gym.register(id="usertest/HangingPointMass-v0", entry_point=HangingPointMass)

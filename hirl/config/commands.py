@@ -270,6 +270,9 @@ class SweepConfig:
     """Seconds to wait for the Ray cluster at --address to answer before giving up with one line."""
     concurrent: int = 0
     """Trials at once (0: one per core here, or as many as the cluster's CPUs allow)."""
+    trial_timeout: float = 0.0
+    """Seconds a trial may run (0: no bound). One that runs longer (a hung env, say) is stopped and reported
+    as timed out while the others finish; --resume runs it again from its own checkpoint."""
     resume: bool = False
     """Continue an interrupted sweep in --out (the same sweep file): finished trials are kept, the others go on
     from their own checkpoints."""
@@ -284,6 +287,8 @@ class SweepConfig:
         check_fields(self)
         if self.concurrent < 0:
             raise ConfigError(f"concurrent: must be >= 0, got {self.concurrent}")
+        if not self.trial_timeout >= 0:
+            raise ConfigError(f"trial_timeout: must be >= 0 seconds (0: no bound), got {self.trial_timeout}")
         if not self.connect_timeout > 0:
             raise ConfigError(f"connect_timeout: must be > 0 seconds, got {self.connect_timeout}")
         if self.resume and self.force:
