@@ -16,9 +16,18 @@ def run_cli(*args, cwd=None):
                           cwd=cwd, timeout=600)
 
 
-def test_demos_discover_evaluate_report(tmp_path, capsys):
+def test_demos_discover_evaluate_report(tmp_path, capsys, monkeypatch):
     """The documented commands end to end: the first as a real process (the installed entry point's path),
-    the rest through the same main() in this process (no interpreter start-up per command)."""
+    the rest through the same main() in this process (no interpreter start-up per command). They write only
+    where they are told: nothing in the working directory or the temp directory, nothing beside their files."""
+    import tempfile
+
+    cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"
+    cwd.mkdir()
+    tmp.mkdir()
+    monkeypatch.chdir(cwd)
+    monkeypatch.setenv("TMPDIR", str(tmp))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp))
 
     def cli(*args):
         rc = main([str(a) for a in args])
@@ -27,7 +36,7 @@ def test_demos_discover_evaluate_report(tmp_path, capsys):
 
     demos = tmp_path / "d.hdf5"
     r = run_cli("demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes", 6,
-                "--out", demos, "--no-progress")
+                "--out", demos, "--no-progress", cwd=cwd)
     assert r.returncode == 0, r.stderr
     assert "wrote 6 demos" in r.stderr
     cfg = tmp_path / "cfg.toml"
@@ -57,6 +66,11 @@ def test_demos_discover_evaluate_report(tmp_path, capsys):
                      "--no-progress")
     assert rc == 0, err
     assert json.loads((out / "library" / "library.json").read_text())["config"]["steps"] == 2048
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg.toml", "cwd", "d.hdf5", "rep", "run", "tmp"]
+    # (torch makes its compiler's cache folder, empty, in the temp dir when an optimizer first runs; hirl
+    # compiles nothing)
+    assert list(cwd.iterdir()) == [] and [p.name for p in tmp.iterdir() if not p.name.startswith("torchinductor_")
+                                          or any(p.iterdir())] == []
 
 
 @pytest.mark.parametrize(("args", "match"), [
