@@ -11,6 +11,7 @@ high-level PPO break (a high-level policy that picks at random succeeds in ~25 %
 from __future__ import annotations
 
 import json
+import os
 
 import gymnasium as gym
 import numpy as np
@@ -229,11 +230,18 @@ def test_compose_killed_with_sigkill_resumes(pm_library, tmp_path, kill_after_ch
             "--n-steps", "32", "--checkpoint-every", "1000", "--eval-episodes", "0", "--no-progress"]
     done = kill_after_checkpoint([*args, "--steps", "1000000"], out / "checkpoint_hierarchical.pt", "env_steps")
     assert 0 < done < 1_000_000
-    r = subprocess.run([*args, "--steps", str(done + 2000), "--resume"], capture_output=True, text=True, timeout=300)
+    cwd, tmp = tmp_path / "cwd", tmp_path / "tmp"  # the resumed process writes only into its --out
+    cwd.mkdir()
+    tmp.mkdir()
+    r = subprocess.run([*args, "--steps", str(done + 2000), "--resume"], capture_output=True, text=True, timeout=300,
+                       cwd=cwd, env={**os.environ, "TMPDIR": str(tmp)})
     assert r.returncode == 0, r.stderr
     agent = Agent.load(out / "agent")
     assert done + 2000 <= agent.training["env_steps"] < done + 2000 + 10
     assert agent.training["episode_env_steps"][0] < done  # what was learnt before the kill is kept
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "cwd", "tmp"] and list(cwd.iterdir()) == []
+    # (torch's compiler cache folder, empty, made when an optimizer first runs; hirl compiles nothing)
+    assert [p.name for p in tmp.iterdir() if not p.name.startswith("torchinductor_") or any(p.iterdir())] == []
 
 
 def test_unsafe_or_broken_agent_files_are_refused(pm_library, tmp_path):
