@@ -113,6 +113,15 @@ def _hirl(*args, cwd=None):
                           cwd=cwd, timeout=600)
 
 
+def _scored_as_alone(metrics_file, demos, out, **kw):
+    """Check a trial's scores (seed 0) are those of the same run made alone in ``out``; that run's metrics."""
+    got = json.loads(metrics_file.read_text())["discover"]
+    want = OptionLibrary.load(cmd_discover(load_plan_config(demos, out, 0, **kw))).metrics
+    for key in set(want) - {"train_wall_time_s"}:
+        assert got[key] == want[key], key
+    return want
+
+
 def _rows(out):
     with open(out / "results.csv") as f:
         return {r["trial"]: r for r in csv.DictReader(f)}
@@ -141,10 +150,7 @@ env = "hirl/MultiReacher-v0"
     assert rows["seed=0"]["status"] == "ok" and rows["seed=0"]["code"] == code_version() != ""
     assert "observation_space" in rows["seed=2,env=hirl_MultiReacher-v0"]["status"]  # the trial's own error
     assert float(rows["seed=0"]["train_env_steps"]) == 2048
-    got = json.loads((out / "trials" / "seed=0" / "metrics.json").read_text())["discover"]
-    want = OptionLibrary.load(cmd_discover(load_plan_config(pm_demos, tmp_path / "one", 0))).metrics
-    for key in set(want) - {"train_wall_time_s"}:
-        assert got[key] == want[key], key
+    want = _scored_as_alone(out / "trials" / "seed=0" / "metrics.json", pm_demos, tmp_path / "one")
     with open(out / "summary.csv") as fh:
         groups = {g["env"]: g for g in csv.DictReader(fh)}
     assert (groups[""]["trials"], groups[""]["failed"]) == ("1", "0")
@@ -202,10 +208,7 @@ seed = 1
     assert rows["seed=0"]["code"] == code_version() != ""  # which hirl ran it
     assert all(float(rows[n]["train_env_steps"]) == 4096 for n in ("seed=0", "seed=1"))
     assert done_0.stat().st_mtime_ns == done  # kept, not run again
-    got = json.loads(done_0.read_text())["discover"]
-    want = OptionLibrary.load(cmd_discover(load_plan_config(pm_demos, tmp_path / "one", 0, steps=4096))).metrics
-    for key in set(want) - {"train_wall_time_s"}:
-        assert got[key] == want[key], key
+    want = _scored_as_alone(done_0, pm_demos, tmp_path / "one", steps=4096)
     assert float(rows["seed=0"]["coverage"]) == want["coverage"]
     assert [r["status"] for r in collect(out, load_plan(f), {})][::2] == ["ok", "ok"]
     with open(out / "summary.csv") as fh:

@@ -63,11 +63,7 @@ class Adversary:
             ei = rng.integers(0, n_exp, size=len(gi))
             loss, st = self.discriminator.loss(self.expert_obs[ei], self.expert_act[ei], s_all[gi], a_all[gi],
                                                noise_std=noise, grad_penalty=c.grad_penalty)
-            if not torch.isfinite(loss):
-                raise NonFiniteError(f"discriminator loss is {float(loss)} at env step {step}")
-            self.disc_opt.zero_grad()
-            loss.backward()
-            self.disc_opt.step()
+            _step(self.disc_opt, loss, "discriminator", step)
             add(st)
         for _ in range(c.posterior_updates):
             gi = rng.integers(0, n, size=min(c.disc_batch, n))
@@ -76,12 +72,17 @@ class Adversary:
                 ej = torch.as_tensor(rng.integers(0, n_exp, size=len(gi)))
                 e_loss, _ = self.posterior.loss(self.expert_obs[ej], self.expert_act[ej], anchor[ej])
                 loss = loss + e_loss
-            if not torch.isfinite(loss):
-                raise NonFiniteError(f"posterior loss is {float(loss)} at env step {step}")
-            self.post_opt.zero_grad()
-            loss.backward()
-            self.post_opt.step()
+            _step(self.post_opt, loss, "posterior", step)
             add(st)
         out = {k: float(np.mean(v)) for k, v in stats.items()}
         out["disc/noise_std"] = noise
         return out
+
+
+def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, what: str, step: int) -> None:
+    """One optimizer step on ``loss``, refused where it is not finite (naming ``what`` and the env step)."""
+    if not torch.isfinite(loss):
+        raise NonFiniteError(f"{what} loss is {float(loss)} at env step {step}")
+    opt.zero_grad()
+    loss.backward()
+    opt.step()

@@ -4,15 +4,15 @@ on the other), and each held-out pair's likelihood mixed with a uniform over the
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 import numpy as np
+
+from hirl.options.segments import Bounds
 
 PICK_OUTLIERS = 0.05
 """The share of the uniform in the likelihood a start is picked by (:func:`heldout_score`)."""
 
 
-def held_half(labels: np.ndarray, bounds: Sequence[tuple[int, int]]) -> np.ndarray:
+def held_half(labels: np.ndarray, bounds: Bounds) -> np.ndarray:
     """(N,) True on every other episode of each intention (its 2nd, 4th, ...): the episodes held out."""
     held = np.zeros(len(labels), bool)
     seen: dict[int, int] = {}

@@ -6,17 +6,15 @@ from __future__ import annotations
 
 import itertools
 import warnings
-from collections.abc import Sequence
 
 import numpy as np
+
+from hirl.options.segments import Bounds
 
 STARTS = ("whole", "thirds", "travel")
 """The E-step's k-means starts, each a summary of an episode's standardised (s, a) pairs: ``whole`` their mean,
 ``thirds`` the means of its three thirds side by side, ``travel`` the mean of its last third minus the mean
 of its first (where it goes from where it began)."""
-
-Bounds = Sequence[tuple[int, int]]
-
 
 def summaries(z: np.ndarray, bounds: Bounds, start: str) -> np.ndarray:
     """(episodes, features): each episode's summary of its standardised pairs ``z`` (``STARTS``; an episode

@@ -34,6 +34,10 @@ class Segmentation:
     def counts(self, k: int) -> list[int]:
         return np.bincount(self.labels, minlength=k).tolist()
 
+Bounds = Sequence[tuple[int, int]]
+"""Each episode's ``(start, stop)`` in the demo pairs (:func:`episode_bounds`)."""
+
+
 def episode_bounds(episode: np.ndarray) -> list[tuple[int, int]]:
     """``[(start, stop), ...]`` of each run of equal episode ids (demo pairs are stored episode by episode)."""
     if len(episode) == 0:
