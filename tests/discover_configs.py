@@ -10,7 +10,7 @@ def loop_config(tmp_path, demos, **kw) -> DiscoverConfig:
     own tests)."""
     base = dict(demos=demos, out=tmp_path / "run", steps=2048, n_steps=256, batch_size=64, progress=False,
                 eval_episodes=0, checkpoint_every=1024, learning_starts=256, disc_every=128, buffer_size=5000,
-                bc_coef=0.0, prior="uniform")
+                bc_coef=0.0, prior="uniform", bc_steps=0)
     return DiscoverConfig(**{**base, **kw})
 
 

@@ -103,9 +103,11 @@ class DiscoverSettings:
     """sac: replay buffer size."""
     learning_starts: int = 2_000
     """sac: env steps before learning starts."""
-    bc_steps: int = 0
-    """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off). With lambda_I > 0
-    it fits a mixture over the intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart)."""
+    bc_steps: int = 3_000
+    """Unsupervised behaviour-cloning warm start: gradient steps before the GAN (0 = off, the paper's). Each
+    pair is cloned into its E-step label's intention (--segment), with no labels a mixture over the
+    intentions, with lambda_I = 0 plain BC (see hirl.options.warmstart; docs/results.md, "Time to a result",
+    measures it)."""
     prior: Prior = "state"
     """How the intention is drawn in the policy's rollouts (categorical, lambda_I > 0): state = from a learned
     g(i|s) at each reset and again where the running option ends (g(i|s) < --termination), g fitted to the
