@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from written import stray
 
 from hirl.cli import main
 
@@ -67,10 +68,7 @@ def test_demos_discover_evaluate_report(tmp_path, capsys, monkeypatch):
     assert rc == 0, err
     assert json.loads((out / "library" / "library.json").read_text())["config"]["steps"] == 2048
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg.toml", "cwd", "d.hdf5", "rep", "run", "tmp"]
-    # (torch makes its compiler's cache folder, empty, in the temp dir when an optimizer first runs; hirl
-    # compiles nothing)
-    assert list(cwd.iterdir()) == [] and [p.name for p in tmp.iterdir() if not p.name.startswith("torchinductor_")
-                                          or any(p.iterdir())] == []
+    assert list(cwd.iterdir()) == [] and stray(tmp) == []
 
 
 @pytest.mark.parametrize(("args", "match"), [

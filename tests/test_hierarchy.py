@@ -17,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from written import stray
 
 from hirl.cli import main
 from hirl.config import ComposeConfig, DiscoverConfig
@@ -240,8 +241,7 @@ def test_compose_killed_with_sigkill_resumes(pm_library, tmp_path, kill_after_ch
     assert done + 2000 <= agent.training["env_steps"] < done + 2000 + 10
     assert agent.training["episode_env_steps"][0] < done  # what was learnt before the kill is kept
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c", "cwd", "tmp"] and list(cwd.iterdir()) == []
-    # (torch's compiler cache folder, empty, made when an optimizer first runs; hirl compiles nothing)
-    assert [p.name for p in tmp.iterdir() if not p.name.startswith("torchinductor_") or any(p.iterdir())] == []
+    assert stray(tmp) == []
 
 
 def test_unsafe_or_broken_agent_files_are_refused(pm_library, tmp_path):

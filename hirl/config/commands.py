@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 import tyro
 
+from hirl.config.discover import DiscoverSettings
 from hirl.config.rules import HELD_OUT_SEED, Generator, Prior, _need_all, check_fields, parse_env_kwargs
 from hirl.errors import ConfigError
 
@@ -211,7 +212,7 @@ class RunConfig:
     labels of the demo episodes) or uniform (the paper's)."""
     steps: int = 100_000
     """Env steps per discover run."""
-    bc_steps: int = 3_000
+    bc_steps: int = DiscoverSettings.bc_steps
     """Unsupervised BC warm-start steps of each discover run (0 = off)."""
     end_on_success: tuple[int, ...] = (0,)
     """Skills whose demos stop once done (default: the first skill of a chained task, the gripper-pusher's grasp;
