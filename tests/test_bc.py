@@ -34,7 +34,7 @@ def test_gmm_warm_start_clones_each_segment_into_its_intention(tmp_path, pm_demo
     labels = gmm_segments(demos.obs, demos.actions, 2, seed=cfg.seed)
     assert gan.segment_stats["posterior/accuracy"] > 0.9
     assert (gan.demos.labels == -1).all()  # the trainer is handed the demos without their hidden labels
-    pred = gan.posterior.predict(gan.expert_obs, gan.expert_act).numpy()
+    pred = gan.adversary.posterior.predict(gan.expert_obs, gan.expert_act).numpy()
     assert (pred == labels).mean() > 0.9
     lp = mixture_log_probs(policy_log_prob(gan.learner.policy), gan.expert_obs,
                            gan.bc.learner_actions(gan.expert_act), torch.eye(2)).detach().numpy()
@@ -60,7 +60,7 @@ def test_demo_assignments_name_the_intention_bc_trains(tmp_path, pm_demos):
     got = gan.bc.demo_assignments("policy")
     assert got.shape == labels.shape and (got == labels).mean() > 0.9 > max(untrained, 1 - untrained)
     np.testing.assert_array_equal(gan.bc.demo_assignments("posterior"),
-                                  gan.posterior.predict(gan.expert_obs, gan.expert_act).numpy())
+                                  gan.adversary.posterior.predict(gan.expert_obs, gan.expert_act).numpy())
     np.testing.assert_array_equal(gan.bc.demo_assignments(), gan.bc.demo_assignments("posterior"))  # the default
     with pytest.raises(HirlError, match="unknown codes"):
         gan.bc.demo_assignments("labels")
@@ -131,7 +131,7 @@ def test_bc_codes_follow_the_posterior_after_each_update(tmp_path, pm_demos):
         obs, _, m = gan.bc.batch()
         gan.rng.bit_generator.state = state
         ei = torch.as_tensor(gan.rng.integers(0, len(gan.expert_obs), size=gan.config.bc_batch))
-        want = torch.nn.functional.one_hot(gan.posterior.predict(gan.expert_obs[ei], gan.expert_act[ei]), 2)
+        want = torch.nn.functional.one_hot(gan.adversary.posterior.predict(gan.expert_obs[ei], gan.expert_act[ei]), 2)
         assert m == 1 and torch.equal(obs[:, gan.obs_dim:], want.float())
         return gan.bc.posterior_codes().clone()
 

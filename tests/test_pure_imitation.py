@@ -56,7 +56,7 @@ for _id, _cls in ((LOUD, LoudPointMass), (TRUTHLESS, TruthlessPointMass)):
 def _weights(gan: IntentionGAN) -> str:
     """One hash of every trained network (the generator, D, the posterior, g) and of the demos' labelling."""
     h = hashlib.sha256()
-    nets = {"policy": gan.learner.policy, "disc": gan.discriminator, "post": gan.posterior}
+    nets = {"policy": gan.learner.policy, "disc": gan.adversary.discriminator, "post": gan.adversary.posterior}
     if gan.prior is not None:
         nets["prior"] = gan.prior
     for name, net in nets.items():

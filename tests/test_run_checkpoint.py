@@ -16,11 +16,11 @@ def test_checkpoint_resume_continues(tmp_path, pm_demos):
     demos = load_demos(pm_demos)
     gan = IntentionGAN(config=cfg, demos=demos).learn()
     assert (cfg.out / "checkpoint.pt").exists()
-    w = {k: v.clone() for k, v in gan.discriminator.state_dict().items()}
+    w = {k: v.clone() for k, v in gan.adversary.discriminator.state_dict().items()}
     cfg2 = loop_config(tmp_path, pm_demos, steps=2048)
     gan2 = IntentionGAN(config=cfg2, demos=demos)
     gan2.load_checkpoint(cfg.out / "checkpoint.pt")
-    for k, v in gan2.discriminator.state_dict().items():
+    for k, v in gan2.adversary.discriminator.state_dict().items():
         torch.testing.assert_close(v, w[k])
     assert gan2.learner.num_timesteps == gan.learner.num_timesteps
     gan2.learn(resume=True)
@@ -118,8 +118,8 @@ def _stop_at(gan: IntentionGAN, step: int):
 
 
 def _state(gan: IntentionGAN) -> dict:
-    return {"learner": gan.learner.get_parameters(), "d": gan.discriminator.state_dict(),
-            "post": gan.posterior.state_dict(), "history": gan.history.to_dict(), "updates": gan.updates}
+    return {"learner": gan.learner.get_parameters(), "d": gan.adversary.discriminator.state_dict(),
+            "post": gan.adversary.posterior.state_dict(), "history": gan.history.to_dict(), "updates": gan.updates}
 
 
 @pytest.mark.parametrize("kind", ["default", "sac"])

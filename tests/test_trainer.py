@@ -37,7 +37,7 @@ def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos, monkeypat
     cfg = loop_config(tmp_path, pm_demos, steps=256 * 2, n_steps=256, lambda_i=0.7)
     gan = IntentionGAN(config=cfg, demos=load_demos(pm_demos))
     seen = {}
-    orig = gan.reward_fn.__call__
+    orig = gan.adversary.reward_fn.__call__
 
     def spy(obs, act):
         out = orig(obs, act)
@@ -58,7 +58,7 @@ def test_relabelled_rewards_are_the_learned_reward(tmp_path, pm_demos, monkeypat
     s, code = seen["obs"][:, :n], seen["obs"][:, n:]
     a = seen["act"].clamp(-1, 1)
     # the last relabel came after the last network update, so today's nets give the same reward
-    expected = gan.discriminator.reward(s, a, "gail") + 0.7 * gan.posterior.reward(s, a, code)
+    expected = gan.adversary.discriminator.reward(s, a, "gail") + 0.7 * gan.adversary.posterior.reward(s, a, code)
     torch.testing.assert_close(expected, seen["r"])
 
 
@@ -68,7 +68,7 @@ def test_lambda_zero_runs_the_same_code(tmp_path, pm_demos):
     # the posterior trained and was monitored, its reward term was computed and weighted by 0
     assert all(np.isfinite(gan.history.posterior_loss))
     assert np.isfinite(gan.history.reward_intention).all()
-    assert gan.reward_fn.lambda_i == 0.0
+    assert gan.adversary.reward_fn.lambda_i == 0.0
 
 
 def test_same_seed_same_losses(tmp_path, pm_demos):

@@ -19,21 +19,20 @@ class Adversary:
 
     def __init__(self, config: DiscoverConfig, space: IntentionSpace, expert_obs: torch.Tensor,
                  expert_act: torch.Tensor, action_low: np.ndarray, action_high: np.ndarray):
-        hp = config.settings
-        self.config = config
+        self.config = c = config
         obs_dim, act_dim = expert_obs.shape[1], expert_act.shape[1]
         self.expert_obs, self.expert_act = expert_obs, expert_act
-        self.discriminator = Discriminator(obs_dim, act_dim, hp.disc_hidden)
+        self.discriminator = Discriminator(obs_dim, act_dim, c.disc_hidden)
         self.posterior = IntentionPosterior(
-            obs_dim, act_dim, hidden=hp.posterior_hidden,
+            obs_dim, act_dim, hidden=c.posterior_hidden,
             num_intentions=space.num_intentions if space.categorical else 0, continuous_dim=space.continuous_dim)
         pairs = torch.cat([expert_obs, expert_act], 1)
         self.discriminator.norm.fit(pairs)
         self.posterior.norm.fit(pairs)
-        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=hp.disc_lr)
-        self.post_opt = torch.optim.Adam(self.posterior.parameters(), lr=hp.posterior_lr)
-        self.reward_fn = LearnedReward(self.discriminator, self.posterior, obs_dim=obs_dim, lambda_i=hp.lambda_i,
-                                       form=hp.reward_form, action_low=action_low, action_high=action_high)
+        self.disc_opt = torch.optim.Adam(self.discriminator.parameters(), lr=c.disc_lr)
+        self.post_opt = torch.optim.Adam(self.posterior.parameters(), lr=c.posterior_lr)
+        self.reward_fn = LearnedReward(self.discriminator, self.posterior, obs_dim=obs_dim, lambda_i=c.lambda_i,
+                                       form=c.reward_form, action_low=action_low, action_high=action_high)
 
     def noise_std(self, step: int) -> float:
         """Instance noise: linear from noise_start to noise_end over the first noise_anneal of training."""

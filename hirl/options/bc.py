@@ -33,7 +33,7 @@ class BCTerm:
     def __init__(self, config: DiscoverConfig, learner: BaseAlgorithm, space: IntentionSpace,
                  posterior: IntentionPosterior, structure: DemoStructure, expert_obs: torch.Tensor,
                  expert_act: torch.Tensor, rng: np.random.Generator):
-        self.config, self.settings = config, config.settings
+        self.config = config
         self.learner, self.space, self.posterior, self.structure, self.rng = learner, space, posterior, structure, rng
         self.expert_obs, self.expert_act = expert_obs, expert_act
         self.expert_act_learner = self.learner_actions(expert_act)
@@ -87,7 +87,7 @@ class BCTerm:
         if m == 1:
             return nll_rows.mean()
         nll = nll_rows.reshape(-1, m)
-        if self.settings.lambda_i > 0:  # bc_codes="policy"
+        if self.config.lambda_i > 0:  # bc_codes="policy"
             return nll.gather(1, nll.detach().argmin(1, keepdim=True)).mean()
         return nll.mean()
 
@@ -183,7 +183,7 @@ class BCTerm:
     def _weight_now(self) -> float:
         """The weight of the term at this gradient step: on one step in ``bc_every``, scaled by ``bc_every``."""
         self._calls += 1
-        every = self.settings.bc_every
+        every = self.config.bc_every
         return 0.0 if self._calls % every else every * self.weight(self.learner.num_timesteps)
 
     def draw(self) -> tuple[torch.Tensor, torch.Tensor, int, float] | None:

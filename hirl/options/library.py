@@ -84,27 +84,27 @@ class OptionLibrary:
     @classmethod
     def from_trainer(cls, gan: Any) -> OptionLibrary:
         obs_space = gan.space.augment(gan.env_observation_space)
-        pk = policy_kwargs_of(gan.settings, gan.obs_dim, gan.space)
-        policy = build_policy(gan.settings.generator, obs_space, gan.env_action_space, pk)
+        pk = policy_kwargs_of(gan.config, gan.obs_dim, gan.space)
+        policy = build_policy(gan.config.generator, obs_space, gan.env_action_space, pk)
         policy.load_state_dict(gan.learner.policy.state_dict())
-        disc = Discriminator(gan.obs_dim, gan.act_dim, gan.settings.disc_hidden)
-        disc.load_state_dict(gan.discriminator.state_dict())
-        post = IntentionPosterior(gan.obs_dim, gan.act_dim, hidden=gan.settings.posterior_hidden,
-                                  num_intentions=gan.posterior.num_intentions,
-                                  continuous_dim=gan.posterior.continuous_dim)
-        post.load_state_dict(gan.posterior.state_dict())
+        disc = Discriminator(gan.obs_dim, gan.act_dim, gan.config.disc_hidden)
+        disc.load_state_dict(gan.adversary.discriminator.state_dict())
+        post = IntentionPosterior(gan.obs_dim, gan.act_dim, hidden=gan.config.posterior_hidden,
+                                  num_intentions=gan.adversary.posterior.num_intentions,
+                                  continuous_dim=gan.adversary.posterior.continuous_dim)
+        post.load_state_dict(gan.adversary.posterior.state_dict())
         prior = None
         if gan.prior is not None:
             from hirl.options.prior import IntentionPrior
 
             prior = IntentionPrior(gan.obs_dim, gan.space.num_intentions, gan.prior.hidden)
             prior.load_state_dict(gan.prior.state_dict())
-        return cls(prior=prior, termination=gan.settings.termination if prior is not None else 0.0,
-                   env_id=gan.env_id, env_kwargs=gan.env_kwargs, intention=gan.space, generator=gan.settings.generator,
+        return cls(prior=prior, termination=gan.config.termination if prior is not None else 0.0,
+                   env_id=gan.env_id, env_kwargs=gan.env_kwargs, intention=gan.space, generator=gan.config.generator,
                    policy_kwargs=pk, policy=policy, discriminator=disc, posterior=post,
                    observation_space=gan.env_observation_space, action_space=gan.env_action_space,
                    skill_names=gan.demos.skill_names,
-                   config={**gan.config.to_dict(), "segment": gan.settings.segment_mode,
+                   config={**gan.config.to_dict(), "segment": gan.config.segment_mode,
                            # where the demos are, from anywhere, and what they held (evaluate checks both)
                            "demos": os.path.abspath(gan.demos.path) if gan.demos.path != "<memory>" else None,
                            "demos_sha256": gan.demos.sha256()},

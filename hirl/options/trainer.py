@@ -70,7 +70,7 @@ class IntentionGAN:
     def __init__(self, *, config: DiscoverConfig, demos: DemoSet, env_id: str | None = None,
                  env_kwargs: dict[str, Any] | None = None):
         self.config = config
-        self.settings = hp = config.settings  # the hyper-parameters (frozen); config adds the run options
+        c = config  # the hyper-parameters (config.settings, frozen) and the run options
         # the demos without their hidden labels, from here on (pure imitation: hirl.options.imitation)
         demos = self.demos = demos.unlabelled()
         self.env_id = env_id or config.env or demos.env_id
@@ -78,16 +78,16 @@ class IntentionGAN:
         self.env_kwargs = dict(demos.env_kwargs if kw is None else kw)
         self.out = Path(config.out)
         torch.set_num_threads(config.torch_threads)
-        self._seed_everything(hp.seed)
+        self._seed_everything(c.seed)
         estep = None  # --segment episodes: the E-step's labelling, made here as it sets the number of intentions
-        self.space = intention_space_of(hp)
+        self.space = intention_space_of(c)
         self._read_checkpoint: dict[str, Any] | None = None  # read for --resume's checks, loaded by learn()
         if config.resume and self.checkpoint_path.exists():  # a refused resume costs no E-step and writes nothing
             self._read_checkpoint = load_checkpoint(self.checkpoint_path, kind=CHECKPOINT_KIND)
             self.check_checkpoint(self._read_checkpoint, self.checkpoint_path)
-        if hp.segment_mode == "episodes":
+        if c.segment_mode == "episodes":
             ck = self._read_checkpoint  # a resume keeps the labels it trained with
-            estep = (checkpoint_segmentation(ck) if ck is not None else None) or label_episodes(hp, demos, self.out)
+            estep = (checkpoint_segmentation(ck) if ck is not None else None) or label_episodes(c, demos, self.out)
             if self.space.categorical:  # a continuous intention anchors each group on a code of its own
                 self.space = IntentionSpace(num_intentions=int(estep.labels.max()) + 1)
 
@@ -102,22 +102,20 @@ class IntentionGAN:
         self.structure = DemoStructure(config, demos, self.space, self.obs_dim, estep)
         """The demos' labels and g(i|s) (:meth:`infer_structure`, once per run; a checkpoint holds them)."""
 
-        cache = (hp.start_cache, hp.seed)
+        cache = (c.start_cache, c.seed)
         fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space, start_cache=cache)
-               for _ in range(hp.n_envs)]
+               for _ in range(c.n_envs)]
         self.venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
-        self.venv.seed(hp.seed)
+        self.venv.seed(c.seed)
         tb = str(self.out / "tb")
-        self.learner = build_learner(hp, self.venv, tb, self.obs_dim, self.space)
-        if hp.normalize_obs:
+        self.learner = build_learner(c, self.venv, tb, self.obs_dim, self.space)
+        if c.normalize_obs:
             set_policy_normalizer(self.learner.policy, demos.obs)
 
         self.expert_obs = torch.as_tensor(demos.obs)
         self.expert_act = torch.as_tensor(demos.actions)
         adv = self.adversary = Adversary(config, self.space, self.expert_obs, self.expert_act, act_space.low,
                                          act_space.high)
-        # the adversary's parts by their names (the same objects)
-        self.discriminator, self.posterior, self.reward_fn = adv.discriminator, adv.posterior, adv.reward_fn
         if isinstance(self.learner, SAC):
             assert isinstance(self.learner.replay_buffer, RelabelingReplayBuffer)
             sac_policy = self.learner.policy
@@ -125,11 +123,11 @@ class IntentionGAN:
             def sac_reward(obs: torch.Tensor, scaled: torch.Tensor) -> torch.Tensor:
                 # SAC stores actions scaled to [-1, 1] (SB3's scale_action); D and the posterior see env actions
                 act = torch.as_tensor(sac_policy.unscale_action(scaled.numpy()), dtype=scaled.dtype)
-                return self.reward_fn(obs, act)
+                return adv.reward_fn(obs, act)
 
             self.learner.replay_buffer.reward_fn = sac_reward
         self.rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0xD15C]))
-        self.bc = BCTerm(config, self.learner, self.space, self.posterior, self.structure, self.expert_obs,
+        self.bc = BCTerm(config, self.learner, self.space, adv.posterior, self.structure, self.expert_obs,
                          self.expert_act, self.rng)
         """The behaviour-cloning term of the generator's loss (installed in the learner where ``--bc-coef`` > 0)."""
         self.history = TrainingHistory()
@@ -173,14 +171,14 @@ class IntentionGAN:
 
     def relabel(self, buffer: RolloutBuffer, last_values: torch.Tensor, dones: np.ndarray,
                 off_prior: np.ndarray | None) -> None:
-        relabel_rollout(buffer, self.reward_fn, last_values, dones, off_prior)
+        relabel_rollout(buffer, self.adversary.reward_fn, last_values, dones, off_prior)
 
     def reward_stats(self) -> dict[str, float]:
-        return self.reward_fn.last_stats
+        return self.adversary.reward_fn.last_stats
 
     def recent_pairs(self, buffer: RelabelingReplayBuffer) -> tuple[np.ndarray, np.ndarray]:
-        hp = self.settings
-        return buffer.recent(max(hp.disc_batch, hp.disc_every * hp.n_envs), self.rng)
+        c = self.config
+        return buffer.recent(max(c.disc_batch, c.disc_every * c.n_envs), self.rng)
 
     def policy_code(self, policy_obs: np.ndarray) -> np.ndarray:
         return np.asarray(policy_obs[self.obs_dim:])
@@ -229,7 +227,7 @@ class IntentionGAN:
 
     def push_prior(self) -> None:
         """Hand g(i|s) to the rollout envs (each draws its episodes' intentions from it)."""
-        self.venv.env_method("set_prior", self.prior.numpy_fn(), self.settings.termination, self.settings.explore)
+        self.venv.env_method("set_prior", self.prior.numpy_fn(), self.config.termination, self.config.explore)
 
     def warm_start(self) -> list[float]:
         """The unsupervised BC warm start (``config.bc_steps``): each pair cloned into its label's intention
@@ -246,7 +244,7 @@ class IntentionGAN:
         labels = self.segment_labels
         if labels is not None:
             codes = torch.as_tensor(self.space.label_codes(labels))
-            self.structure.stats.update(self.posterior.fit_labels(
+            self.structure.stats.update(self.adversary.posterior.fit_labels(
                 self.adversary.post_opt, self.expert_obs, self.expert_act, codes, steps=c.bc_steps,
                 batch=c.batch_size, rng=self.rng))
         self.bc_curve = warm_start(policy, opt, self.demos.obs, self.bc.expert_act_learner.numpy(), self.space,
