@@ -81,3 +81,29 @@ def test_same_seed_same_losses(tmp_path, pm_demos):
     assert a.posterior_loss != c.posterior_loss
 
 
+
+
+def test_a_structure_made_before_the_trainer_is_the_one_it_trains_with(tmp_path, pm_demos, monkeypatch):
+    """The demos' structure (the E-step's labels, which set the number of intentions) is made before the trainer
+    and handed to it: the trainer runs no E-step of its own and gets the same networks and labels as a trainer
+    that made the structure itself."""
+    from discover_configs import default_config
+
+    from hirl.options.structure import DemoStructure
+
+    demos = load_demos(pm_demos)
+    cfg = default_config(tmp_path / "a", pm_demos, intentions=2)
+    made = DemoStructure.for_run(cfg, demos, tmp_path / "a")
+    assert (made.demos.labels == -1).all()  # it holds the demos without their hidden labels
+
+    def no_estep(*a, **k):
+        raise AssertionError("the trainer ran an E-step")
+
+    monkeypatch.setattr("hirl.options.segmentation.infer_intentions", no_estep)
+    gan = IntentionGAN(config=cfg, demos=demos, structure=made)
+    assert gan.structure is made and gan.space == made.space and made.estep is not None
+    monkeypatch.undo()
+    alone = IntentionGAN(config=default_config(tmp_path / "b", pm_demos, intentions=2), demos=demos)
+    np.testing.assert_array_equal(alone.structure.estep.labels, made.estep.labels)
+    a, b = gan.learner.policy.state_dict(), alone.learner.policy.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

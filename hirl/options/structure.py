@@ -100,6 +100,23 @@ class DemoStructure:
         self.done = False
         self._codes: tuple[np.ndarray, torch.Tensor] | None = None  # (the labels, their codes)
 
+    @classmethod
+    def for_run(cls, config: DiscoverConfig, demos: DemoSet, out: Path | None = None,
+                checkpoint: dict[str, Any] | None = None) -> DemoStructure:
+        """The structure a run of ``config`` trains with, before its networks: with ``--segment episodes`` the
+        E-step's labels (a resume's ``checkpoint`` keeps those it trained with; else cached in ``out``), which
+        set the number of intentions; g(i|s) is fitted by :meth:`infer` (or restored) once the run starts."""
+        from hirl.options.learners import intention_space_of
+
+        demos = demos.unlabelled()  # pure imitation: the structure never holds the hidden labels
+        space, estep = intention_space_of(config), None
+        if config.segment_mode == "episodes":
+            estep = (checkpoint_segmentation(checkpoint) if checkpoint is not None else None) or label_episodes(
+                config, demos, out)
+            if space.categorical:  # a continuous intention anchors each group on a code of its own
+                space = IntentionSpace(num_intentions=int(estep.labels.max()) + 1)
+        return cls(config, demos, space, int(demos.obs.shape[1]), estep)
+
     def codes(self) -> torch.Tensor:
         """The codes of the demo pairs' labels (one-hot, or a continuous intention's anchor per group:
         :meth:`~hirl.options.intention.IntentionSpace.label_codes`; computed once per labelling)."""

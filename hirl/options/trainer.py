@@ -42,7 +42,6 @@ from hirl.options.adversary import Adversary
 from hirl.options.bc import BCTerm
 from hirl.options.callback import GANCallback
 from hirl.options.features import set_policy_normalizer
-from hirl.options.intention import IntentionSpace
 from hirl.options.learners import TrainingHistory, build_learner, intention_space_of, make_intention_env
 from hirl.options.reward import RelabelingReplayBuffer, relabel_rollout
 from hirl.options.run_checkpoint import (
@@ -53,7 +52,7 @@ from hirl.options.run_checkpoint import (
     write_checkpoint,
 )
 from hirl.options.segments import Segmentation
-from hirl.options.structure import DemoStructure, checkpoint_segmentation, label_episodes
+from hirl.options.structure import DemoStructure
 
 __all__ = ["CHECKPOINT_KIND", "IntentionGAN", "TrainingHistory", "build_learner", "intention_space_of",
            "make_intention_env"]
@@ -68,7 +67,9 @@ class IntentionGAN:
     """
 
     def __init__(self, *, config: DiscoverConfig, demos: DemoSet, env_id: str | None = None,
-                 env_kwargs: dict[str, Any] | None = None):
+                 env_kwargs: dict[str, Any] | None = None, structure: DemoStructure | None = None):
+        """``structure``: the demos' structure, made beforehand by :meth:`DemoStructure.for_run` (default: made
+        here, after a resume's checks)."""
         self.config = config
         c = config  # the hyper-parameters (config.settings, frozen) and the run options
         # the demos without their hidden labels, from here on (pure imitation: hirl.options.imitation)
@@ -79,17 +80,13 @@ class IntentionGAN:
         self.out = Path(config.out)
         torch.set_num_threads(config.torch_threads)
         self._seed_everything(c.seed)
-        estep = None  # --segment episodes: the E-step's labelling, made here as it sets the number of intentions
-        self.space = intention_space_of(c)
         self._read_checkpoint: dict[str, Any] | None = None  # read for --resume's checks, loaded by learn()
         if config.resume and self.checkpoint_path.exists():  # a refused resume costs no E-step and writes nothing
             self._read_checkpoint = load_checkpoint(self.checkpoint_path, kind=CHECKPOINT_KIND)
             self.check_checkpoint(self._read_checkpoint, self.checkpoint_path)
-        if c.segment_mode == "episodes":
-            ck = self._read_checkpoint  # a resume keeps the labels it trained with
-            estep = (checkpoint_segmentation(ck) if ck is not None else None) or label_episodes(c, demos, self.out)
-            if self.space.categorical:  # a continuous intention anchors each group on a code of its own
-                self.space = IntentionSpace(num_intentions=int(estep.labels.max()) + 1)
+        self.structure = structure or DemoStructure.for_run(config, demos, self.out, self._read_checkpoint)
+        """The demos' labels and g(i|s) (:meth:`infer_structure`, once per run; a checkpoint holds them)."""
+        self.space = self.structure.space  # the E-step's labels set the number of intentions
 
         probe = make_env(self.env_id, **self.env_kwargs)
         demos.check_env(probe)
@@ -99,8 +96,6 @@ class IntentionGAN:
         probe.close()
         self.obs_dim = int(obs_space.shape[0])
         self.act_dim = int(act_space.shape[0])
-        self.structure = DemoStructure(config, demos, self.space, self.obs_dim, estep)
-        """The demos' labels and g(i|s) (:meth:`infer_structure`, once per run; a checkpoint holds them)."""
 
         cache = (c.start_cache, c.seed)
         fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space, start_cache=cache)
