@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("cases", nargs="+", help="FILE:N, a demo file and its number of skills")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--merge-threshold", type=float, default=1.0)
+    ap.add_argument("--no-overlap", action="store_true", help="the merge without its overlap test (MERGE_OVERLAP)")
     args = ap.parse_args()
     print("| demos | N | seed | before the merge: groups, purity | after: groups, purity | segmentation NMI | merged | "
           "E-step (s) |")
@@ -51,7 +52,8 @@ def main() -> None:
         starts = np.r_[0, np.flatnonzero(np.diff(d.episode)) + 1]
         for seed in args.seeds:
             t = time.time()
-            e = _Recording(d.obs, d.actions, d.episode, 2 * int(n), seed=seed, merge_threshold=args.merge_threshold)
+            e = _Recording(d.obs, d.actions, d.episode, 2 * int(n), seed=seed, merge_threshold=args.merge_threshold,
+                           merge_overlap=not args.no_overlap)
             seg = e.run()
             k0, p0 = _purity(e.before if e.before is not None else seg.labels, d.labels, starts)
             k1, p1 = _purity(seg.labels, d.labels, starts)

@@ -1,170 +1,97 @@
-"""The robustness table: discovery on Reacher-N with N = 2..6 targets, ``--intentions N``, every other setting
-at its default, 3 seeds, and one extra column with half the demos.
+"""The robustness table from a sweep's kept metrics: discovery on Reacher-N (N = 2..6) in four columns of demos
+(all, half, a quarter, rough; ``benchmarks/sweeps/robustness.toml``) and the other envs with half the demos
+(``benchmarks/sweeps/robustness_envs.toml``), 3 seeds each.
 
-    python benchmarks/robustness.py --out runs/robustness            # runs (or continues) every cell
-    python benchmarks/robustness.py --out runs/robustness --table    # only the table of the cells done
-    python benchmarks/robustness.py --out runs/robustness --targets 5 6 --seeds 1 --columns all   # some cells
+    python benchmarks/robustness.py [KEPT ...]   # default: benchmarks/results/sweeps/robustness{,_envs}
 
-Budget rule: ``--steps-per-target`` (default 500k) env steps per target, i.e. 1M for Reacher-2, as the
-docs' Reacher-2 row. Demos: ``--demos-per-target`` (default 100) per target, made once per N by ``hirl
-demos`` (seed 0); the half-demos column uses the first half of them. Each cell is an ordinary ``hirl
-discover`` output directory run with ``--resume`` where it has a checkpoint, so a killed run continues
-where it stopped and a finished cell is skipped; cells run one after the other (one core).
+``KEPT`` is a folder of kept trials (``benchmarks/keep_metrics.py``) or a sweep's ``--out`` (its ``trials/``).
+Prints one markdown row per trial label: per seed the coverage, the worst skill, segmentation NMI and the
+intentions the policy got, and how many seeds meet the target: coverage N/N, worst skill >= 0.8, NMI >= 0.9.
 
-By default the E-step starts from 2N intentions and the policy gets one per behaviour it keeps (the
-``intentions`` column); ``--estep-at-n`` passes ``--estep-clusters N`` (the E-step at N, the policy at N).
-
-Writes ``OUT/robustness.md`` and ``OUT/robustness.csv``: per cell the policy's intentions, coverage, min
-per-target success (by the matched intention, and where a target has several intentions by g's pick among
-them at each start: ``hirl.evaluate``), segmentation NMI, env steps and wall time, and the run's own end-of-run warnings
-(``hirl.diagnose``).
+The worst skill is each skill's success as the library serves it: by its single matched intention, or, where
+the skill has two or more intentions (its demos in two styles: each of those intentions does that skill more
+than any other), by g(i|s)'s pick among them at each start (``per_skill_success_by_prior``, ``hirl.evaluate``).
+A skill that only g's pick brings to 0.8 is marked.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import subprocess
-import sys
+import re
 from pathlib import Path
 
-import h5py
-import numpy as np
-
-ENV = "hirl/MultiReacher-v0"
-
-
-def _hirl(*args: str, log: Path) -> int:
-    with log.open("a") as f:
-        return subprocess.call([sys.executable, "-m", "hirl.cli", *args], stdout=f, stderr=subprocess.STDOUT)
+ROOT = Path(__file__).resolve().parent / "results" / "sweeps"
+TARGET_SUCCESS, TARGET_NMI = 0.8, 0.9
+COLUMNS = ("all", "half", "quarter", "rough")
 
 
-def _half(src: Path, dst: Path) -> None:
-    """The first half of each skill's demos of ``src`` (hirl's own HDF5 layout: one group per demo)."""
-    with h5py.File(src, "r") as f, h5py.File(dst, "w") as g:
-        for k, v in f.attrs.items():
-            g.attrs[k] = v
-        names = sorted(f["data"].keys(), key=lambda n: int(n.split("_")[-1]))
-        by_skill: dict[int, list[str]] = {}
-        for n in names:
-            by_skill.setdefault(int(f["data"][n].attrs["skill"]), []).append(n)
-        keep = [n for ns in by_skill.values() for n in ns[: len(ns) // 2]]
-        grp = g.create_group("data")
-        for k, v in f["data"].attrs.items():
-            grp.attrs[k] = v
-        for i, n in enumerate(sorted(keep, key=lambda n: int(n.split("_")[-1]))):
-            f.copy(f["data"][n], grp, name=f"demo_{i}")
-        grp.attrs["total"] = int(sum(int(f["data"][n].attrs["num_samples"]) for n in keep))
-
-
-def cells(args: argparse.Namespace) -> list[dict]:
-    out = []
-    for n in args.targets:
-        if "all" in args.columns:
-            out += [{"targets": n, "seed": seed, "demos": "all"} for seed in args.seeds]
-        if "half" in args.columns:
-            out.append({"targets": n, "seed": args.seeds[0], "demos": "half"})
+def trial_metrics(folder: Path) -> dict[str, dict]:
+    """{trial name: its discover metrics (with the commit under "code")}."""
+    out = {}
+    files = sorted(folder.glob("*.json")) or sorted(folder.glob("trials/*/metrics.json"))
+    for f in files:
+        m = json.loads(f.read_text())
+        name = f.stem if f.name != "metrics.json" else f.parent.name
+        out[name] = {**m["discover"], "code": m.get("code")}
     return out
 
 
-def run_cell(c: dict, args: argparse.Namespace) -> None:
-    root = Path(args.out)
-    n = c["targets"]
-    demos = root / f"demos_n{n}.hdf5"
-    log = root / "robustness.log"
-    if not demos.exists():
-        _hirl("demos", "--env", ENV, "--env-kwargs", json.dumps({"num_targets": n}), "--episodes",
-              str(args.demos_per_target * n), "--seed", "0", "--out", str(demos), "--no-progress", log=log)
-    if c["demos"] == "half":
-        half = root / f"demos_n{n}_half.hdf5"
-        if not half.exists():
-            _half(demos, half)
-        demos = half
-    run = root / f"n{n}_{c['demos']}_s{c['seed']}"
-    if (run / "library" / "library.json").exists():
-        return
-    args_ = ["discover", "--demos", str(demos), "--intentions", str(n), "--steps", str(args.steps_per_target * n),
-             "--seed", str(c["seed"]), "--eval-episodes", "50", "--out", str(run), "--no-progress"]
-    if args.estep_at_n:
-        args_ += ["--estep-clusters", str(n)]
-    if (run / "checkpoint.pt").exists():
-        args_.append("--resume")
-    else:
-        args_.append("--force")
-    with log.open("a") as f:
-        f.write(f"== {run.name}\n")
-    _hirl(*args_, log=log)
+def served(m: dict) -> tuple[list[float], list[bool]]:
+    """Each skill's success as the library serves it, and whether g's pick among its styles' intentions was
+    needed to reach the target (module docstring)."""
+    rows = m["success_matrix"]  # intentions x skills
+    single = m["per_skill_success"]
+    by_prior = m.get("per_skill_success_by_prior") or single
+    out, by_pick = [], []
+    for k, s in enumerate(single):
+        styles = sum(1 for r in rows if max(r) > 0 and max(range(len(r)), key=r.__getitem__) == k)
+        v = by_prior[k] if styles > 1 else s
+        out.append(v)
+        by_pick.append(styles > 1 and s < TARGET_SUCCESS <= v)
+    return out, by_pick
 
 
-def table(args: argparse.Namespace) -> None:
-    from hirl.demos import load_demos
-    from hirl.diagnose import split_warnings
-    from hirl.options.library import OptionLibrary
+def meets(m: dict) -> bool:
+    worst = min(served(m)[0])
+    return m["coverage"] == m["num_skills"] and worst >= TARGET_SUCCESS and m["segmentation_nmi"] >= TARGET_NMI
 
-    root = Path(args.out)
-    rows = []
-    for c in cells(args):
-        run = root / f"n{c['targets']}_{c['demos']}_s{c['seed']}"
-        if not (run / "library" / "library.json").exists():
-            continue
-        lib = OptionLibrary.load(run / "library")
-        m = lib.metrics
-        demos = load_demos(lib.config["demos"])
-        rows.append({**c, "intentions": lib.num_options, "coverage": f"{m['coverage']}/{m['num_skills']}",
-                     "min_success": round(min(m["per_skill_success"]), 2),
-                     "min_success_by_prior": round(min(m.get("per_skill_success_by_prior", m["per_skill_success"])),
-                                                   2),
-                     "segmentation_nmi": round(m["segmentation_nmi"], 2),
-                     "env_steps": m["train_env_steps"], "wall_time_min": round(m["train_wall_time_s"] / 60, 1),
-                     "warnings": " / ".join(split_warnings(lib, demos)) or "-"})
-    if not rows:
-        print("no cell has finished yet")
-        return
-    with (root / "robustness.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    head = ("| targets | demos | seed | intentions | coverage | min success | min success, g's pick "
-            "| segmentation NMI | env steps | wall time (min) | warnings |")
-    lines = [head, "|" + "---|" * 11]
-    for r in rows:
-        lines.append(f"| {r['targets']} | {r['demos']} | {r['seed']} | {r['intentions']} | {r['coverage']} | "
-                     f"{r['min_success']:.2f} | {r['min_success_by_prior']:.2f} | "
-                     f"{r['segmentation_nmi']:.2f} | {r['env_steps']} | {r['wall_time_min']} | {r['warnings']} |")
-    lines.append("")
-    for key, what in (("min_success", "the matched intention's"), ("min_success_by_prior", "g's pick")):
-        ok: dict[int, list[bool]] = {}
-        for r in rows:
-            if r["demos"] == "all":
-                n = r["targets"]
-                ok.setdefault(n, []).append(r["coverage"] == f"{n}/{n}" and r[key] >= 0.8
-                                            and r["segmentation_nmi"] >= 0.9)
-        lines.append(f"target met (coverage N/N, min success >= 0.8 by {what}, NMI >= 0.9) on: "
-                     + ", ".join(f"N={n}: {sum(v)}/{len(v)} seeds" for n, v in sorted(ok.items())))
-    (root / "robustness.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+
+def cell(m: dict) -> str:
+    vals, by_pick = served(m)
+    k = min(range(len(vals)), key=vals.__getitem__)
+    worst = f"{vals[k]:.2f}" + (" (g's pick)" if any(by_pick) else "")
+    text = f"{m['coverage']}/{m['num_skills']}, {worst}, {m['segmentation_nmi']:.2f}, K {m['effective_k']}"
+    return f"**{text}**" if meets(m) else text
+
+
+def _order(label: str) -> tuple:
+    n = re.match(r"n(\d+)-(\w+)", label)
+    return (0, COLUMNS.index(n.group(2)), int(n.group(1))) if n else (1, 0, label)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default="runs/robustness")
-    ap.add_argument("--targets", type=int, nargs="+", default=[2, 3, 4, 5, 6])
-    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--columns", nargs="+", default=["all", "half"], choices=["all", "half"],
-                    help="which demo columns to run or tabulate: all the demos (each seed), half (the first seed)")
-    ap.add_argument("--steps-per-target", type=int, default=500_000)
-    ap.add_argument("--demos-per-target", type=int, default=100)
-    ap.add_argument("--estep-at-n", action="store_true", help="the E-step at N intentions (--estep-clusters N)")
-    ap.add_argument("--table", action="store_true", help="only write the table of the cells done")
+    ap.add_argument("kept", nargs="*", type=Path, default=[ROOT / "robustness", ROOT / "robustness_envs"])
     args = ap.parse_args()
-    Path(args.out).mkdir(parents=True, exist_ok=True)
-    if not args.table:
-        for c in sorted(cells(args), key=lambda c: (c["seed"] if c["demos"] == "all" else 9, c["targets"])):
-            run_cell(c, args)
-    table(args)
+    trials: dict[str, dict] = {}
+    for folder in args.kept:
+        if folder.exists():
+            trials.update(trial_metrics(folder))
+    by_label: dict[str, dict[int, dict]] = {}
+    for name, m in trials.items():
+        label, seed = name.rsplit(",seed=", 1)
+        by_label.setdefault(label, {})[int(seed)] = m
+    seeds = sorted({s for runs in by_label.values() for s in runs})
+    print("cell: coverage, worst skill, segmentation NMI, the policy's intentions; **bold**: the target met")
+    print(f"hirl at {', '.join(sorted({str(m['code']) for m in trials.values()}))}\n")
+    print("| trial | " + " | ".join(f"seed {s}" for s in seeds) + " | seeds at the target |")
+    print("|---|" + "---|" * len(seeds) + "---|")
+    for label in sorted(by_label, key=_order):
+        runs = by_label[label]
+        cells = [cell(runs[s]) if s in runs else "–" for s in seeds]
+        print(f"| {label} | " + " | ".join(cells) + f" | {sum(meets(m) for m in runs.values())} of {len(runs)} |")
 
 
 if __name__ == "__main__":
-    np.set_printoptions(precision=2)
     main()

@@ -246,6 +246,51 @@ def test_the_merge_goes_down_to_the_intentions_asked_for_by_how_the_costs_compar
     assert merge(_HALF_R2, 10) == [[0, 3], [1], [2]]  # the threshold at every join: three groups
 
 
+# the same seen with all of Reacher-3's demos at seed 2: target 2's groups 1 and 5, target 0's 0 and 2, target 1's
+# two ways round in 3 and 4; with each pair's overlap (merge_overlaps) as the E-step measured it
+_STYLES_R3_SEED2 = {(0, 1): 3.96, (0, 2): 0.18, (0, 3): 4.93, (0, 4): 3.76, (0, 5): 3.27, (1, 2): 3.3, (1, 3): 1.4,
+                    (1, 4): 2.84, (1, 5): 0.01, (2, 3): 2.93, (2, 4): 1.94, (2, 5): 2.85, (3, 4): 5.16, (3, 5): 1.36,
+                    (4, 5): 2.68}  # targets 0 2 0 1 1 2
+_STYLES_R3_SEED2_OVERLAP = {(0, 1): 0.0, (0, 2): 0.26, (0, 3): 0.0, (0, 4): 0.0, (0, 5): 0.0, (1, 2): 0.0,
+                            (1, 3): 0.03, (1, 4): 0.0, (1, 5): 0.35, (2, 3): 0.0, (2, 4): 0.04, (2, 5): 0.0,
+                            (3, 4): 0.0, (3, 5): 0.06, (4, 5): 0.0}
+_HALF_R2_OVERLAP = {(0, 1): 0.0, (0, 2): 0.0, (0, 3): 0.46, (1, 2): 0.33, (1, 3): 0.0, (2, 3): 0.0}
+
+
+def test_a_join_that_is_not_sure_needs_the_two_groups_to_overlap():
+    """The neighbour rule alone joins Reacher-3's target 2 with one of target 1's two styles (1.4 apart, the
+    rest 2.68 or more away: the floor of 3 groups asks for one more join); every one of those episodes is far
+    better explained by its own group's policy (overlap 0.03-0.06), so with the overlap test they stay apart
+    and the target keeps its two styles. Half of Reacher-2's demos, one target's two groups 1.83 apart,
+    overlap by 0.33 and still join."""
+    from hirl.options.segmentation import MERGE_APART, MERGE_SURE, complete_linkage
+
+    def merge(costs, overlap, floor):
+        return complete_linkage(costs, range(max(j for _, j in costs) + 1), MERGE_SURE, apart=MERGE_APART,
+                                floor=floor, overlap=overlap)
+
+    assert merge(_STYLES_R3_SEED2, None, 3) == [[0, 2], [1, 3, 5], [4]]  # without it: two targets in one group
+    assert merge(_STYLES_R3_SEED2, _STYLES_R3_SEED2_OVERLAP, 3) == [[0, 2], [1, 5], [3], [4]]
+    assert merge(_HALF_R2, _HALF_R2_OVERLAP, 2) == [[0, 3], [1, 2]]
+
+
+def test_overlaps_tell_one_skill_split_in_two_from_two_skills():
+    """merge_overlaps on constructed log-likelihoods: two groups whose held-out episodes run into each other
+    (some explained as well by either policy) overlap; two whose every episode is far better explained by its
+    own do not."""
+    from hirl.options.merge import merge_overlaps
+
+    bounds = [(10 * i, 10 * i + 10) for i in range(8)]
+    labels = np.repeat([0, 0, 0, 0, 1, 1, 1, 1], 10)
+    held = np.repeat([False, True] * 4, 10)
+    own = np.repeat([0.0] * 4 + [-2.0] * 4, 10)  # group 0's policy: its own episodes well, group 1's badly
+    apart = {0: own, 1: own[::-1]}  # every held-out episode 2 nats per pair better under its own policy
+    assert merge_overlaps(labels, held, apart, bounds)[(0, 1)] == 0.0
+    near = own[::-1].copy()
+    near[30:40] = -0.05  # group 0's second held-out episode explained nearly as well by group 1's policy
+    assert merge_overlaps(labels, held, {0: own, 1: near}, bounds)[(0, 1)] == 0.5
+
+
 def test_models_fitted_together_get_the_steps_each_would_get_alone(alike):
     """The E-step fits its intentions' BC policies in one batched step; each ends where it would alone (same
     minibatches, its own loss), a model without pairs is left untouched, and unequal minibatches (a model

@@ -15,7 +15,14 @@ from torch.nn import functional as F
 
 from hirl.options.estep_score import PICK_OUTLIERS, held_half, heldout_score
 from hirl.options.estep_starts import STARTS, kmeans_start, partition, random_start, spread
-from hirl.options.merge import MERGE_APART, MERGE_MIN_HALF, MERGE_SURE, complete_linkage, merge_costs
+from hirl.options.merge import (
+    MERGE_APART,
+    MERGE_MIN_HALF,
+    MERGE_SURE,
+    complete_linkage,
+    merge_costs,
+    merge_overlaps,
+)
 from hirl.options.segments import Segmentation, episode_bounds
 
 
@@ -79,7 +86,7 @@ class EStep:
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
                  restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float = MERGE_APART,
-                 merge_floor: int | None = None, starts: Sequence[str] = STARTS):
+                 merge_floor: int | None = None, starts: Sequence[str] = STARTS, merge_overlap: bool = True):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         if not starts or set(starts) - set(STARTS):
@@ -90,6 +97,7 @@ class EStep:
         self.max_iterations, self.restarts = int(max_iterations), int(restarts)
         self.merge_threshold = float(merge_threshold)
         self.merge_apart = float(merge_apart)
+        self.merge_overlap = bool(merge_overlap)
         self.merge_floor = max(1, self.k // 2) if merge_floor is None else int(merge_floor)
         self.bounds = episode_bounds(np.asarray(episode))
         mean, std = obs.mean(0), obs.std(0) + 1e-3
@@ -244,7 +252,9 @@ class EStep:
                     extra[best].append(j)
             pair_ll = {j: ms.log_prob(r, self.x, self.a).numpy() for j, r in row.items()}
         groups = complete_linkage(merge_costs(labels, held, pair_ll, self.a.shape[1]), scored,
-                                  MERGE_SURE * self.merge_threshold, apart=self.merge_apart, floor=self.merge_floor)
+                                  MERGE_SURE * self.merge_threshold, apart=self.merge_apart, floor=self.merge_floor,
+                                  overlap=merge_overlaps(labels, held, pair_ll, self.bounds) if self.merge_overlap
+                                  else None)
         out = []
         for g in groups:
             members = sorted(g + [x for j in g for x in extra[j]])

@@ -32,7 +32,12 @@ demo file still says which pairs follow each other within one demo, and that is 
   decides, whatever the costs' scale: fewer demos per intention raise every cost, noisier demos lower them,
   and an absolute threshold kept one skill's halves apart in the first case and joined two skills in the
   second. Below ``merge_floor`` a join also needs its cost under the threshold, and the last two groups
-  join only under half of it. An intention with under 4 episodes is not scored
+  join only under half of it. A join that is not sure (half the threshold or more) also needs every pair
+  across the two groups to overlap: one skill's episodes split in two run into each other, so some of either
+  group's held-out episodes lose little (under a quarter of the group's mean loss) under the other's policy;
+  two skills, or two styles of one skill, leave a gap, every episode far better explained by its own (a
+  share under 0.15 of either group's held-out episodes near the other: no join). An intention with under 4
+  episodes is not scored
   (a policy fitted on one episode explains even the same skill's next one poorly): it joins the group whose
   policies explain its episodes best. A merged group is never refitted and scored as
   one policy: a policy fitted on two skills' episodes explains a third one's more cheaply than either
@@ -59,12 +64,12 @@ import numpy as np
 
 from hirl.options.chain_estep import ChainEStep, LinearOptions
 from hirl.options.estep import PICK_OUTLIERS, STARTS, EStep
-from hirl.options.merge import MERGE_APART, MERGE_MIN_HALF, MERGE_SURE, complete_linkage
+from hirl.options.merge import MERGE_APART, MERGE_MIN_HALF, MERGE_NEAR, MERGE_OVERLAP, MERGE_SURE, complete_linkage
 from hirl.options.segments import Segmentation, episode_bounds, groups_of_text, groups_text, viterbi
 
-__all__ = ["MERGE_APART", "MERGE_MIN_HALF", "MERGE_SURE", "PICK_OUTLIERS", "STARTS", "ChainEStep", "EStep",
-           "LinearOptions", "Segmentation", "complete_linkage", "episode_bounds", "groups_of_text", "groups_text",
-           "infer_intentions", "viterbi"]
+__all__ = ["MERGE_APART", "MERGE_MIN_HALF", "MERGE_NEAR", "MERGE_OVERLAP", "MERGE_SURE", "PICK_OUTLIERS", "STARTS",
+           "ChainEStep", "EStep", "LinearOptions", "Segmentation", "complete_linkage", "episode_bounds",
+           "groups_of_text", "groups_text", "infer_intentions", "viterbi"]
 
 
 def infer_intentions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,

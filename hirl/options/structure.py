@@ -19,6 +19,8 @@ from hirl.options.intention import IntentionSpace
 from hirl.options.segmentation import (
     MERGE_APART,
     MERGE_MIN_HALF,
+    MERGE_NEAR,
+    MERGE_OVERLAP,
     MERGE_SURE,
     PICK_OUTLIERS,
     STARTS,
@@ -32,7 +34,9 @@ ESTEP_FILE = "estep.npz"
 
 MERGE_RULE = (f"complete linkage over intentions of {2 * MERGE_MIN_HALF} or more episodes; over {MERGE_SURE} "
               f"of the threshold, joins at most {MERGE_APART} of the cheapest pair to any other group; the threshold "
-              "only below --intentions groups, and the last two only under the sure share")
+              "only below --intentions groups, and the last two only under the sure share; a join that is not sure "
+              f"also needs every pair across to overlap by {MERGE_OVERLAP} (held-out episodes losing under "
+              f"{MERGE_NEAR} of the mean)")
 """Part of the E-step cache's key, with the k-means starts (``STARTS``) and ``START_PICK``: labels merged
 by an earlier rule (each merged group refitted and scored as one policy), from other starts or picked among them
 another way are not read back by a new run. A resume takes its labels from its checkpoint, whatever the rule
