@@ -20,8 +20,7 @@ RUNS = [
     ("memory.py", ["--steps", "4096", "--compose-steps", "8192"]),
     ("humanoid_pilots.py", ["--minutes", "0.05", "--eval-every", "0.05", "--eval-episodes", "1", "--candidates", "sac",
                             "ppo", "--out", "{tmp}"]),
-    ("robustness.py", ["--targets", "2", "--seeds", "0", "--steps-per-target", "2048", "--demos-per-target", "5",
-                       "--out", "{tmp}"]),
+    ("robustness.py", []),
 ]
 
 
