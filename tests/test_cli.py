@@ -41,7 +41,7 @@ def test_demos_discover_evaluate_report(tmp_path, capsys, monkeypatch):
     assert r.returncode == 0, r.stderr
     assert "wrote 6 demos" in r.stderr
     cfg = tmp_path / "cfg.toml"
-    cfg.write_text('n_steps = 256\nbatch_size = 64\neval_episodes = 2\nlambda_i = 0.3\n')
+    cfg.write_text('n_steps = 256\nbatch_size = 64\neval_episodes = 2\nlambda_i = 0.3\nbc_steps = 300\n')
     out = tmp_path / "run"
     rc, _, err = cli("discover", "--demos", demos, "--intentions", 2, "--steps", 1024, "--out", out, "--config", cfg,
                      "--no-progress")
@@ -113,7 +113,8 @@ def test_sigkill_then_resume(tmp_path, kill_after_checkpoint, pm_demos, pm_estep
     demos = pm_demos
     out = pm_estep(tmp_path / "run")
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
-            "12288", "--n-steps", "256", "--checkpoint-every", "1024", "--eval-episodes", "1", "--no-progress"]
+            "12288", "--n-steps", "256", "--checkpoint-every", "1024", "--eval-episodes", "1", "--no-progress",
+            "--bc-steps", "300"]
     ck = out / "checkpoint.pt"
     done = kill_after_checkpoint(args, ck, "num_timesteps", settle=1.5)
     assert 0 < done < 12288
@@ -134,7 +135,7 @@ def test_sigterm_stops_discover_at_a_rollout_boundary_and_resumes(tmp_path, sigt
     out = pm_estep(tmp_path / "run")
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
             "10000000", "--n-steps", "256", "--checkpoint-every", "100000000", "--eval-episodes", "0",
-            "--no-progress"]
+            "--no-progress", "--bc-steps", "300"]
     rc, err = sigterm_once_learning(args, out / "tb" / "discover_1")
     assert rc == 130, err
     assert "stopped by a signal" in err and "--resume" in err

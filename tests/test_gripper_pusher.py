@@ -11,6 +11,7 @@ import pytest
 
 robosuite = pytest.importorskip("robosuite")
 
+from discover_configs import TINY_BC_STEPS  # noqa: E402
 from gripper_actions import scripted  # noqa: E402
 
 from hirl.envs.gripper_pusher import GripperPusher  # noqa: E402
@@ -237,7 +238,7 @@ def test_robomimic_layout_file_feeds_discover(tmp_path):
     assert demos.env_id == "hirl/GripperPusher-v0" and demos.obs.shape == (240, 18)
     assert (demos.labels == -1).all()  # no hidden labels in a teleop file
     cfg = DiscoverConfig(demos=path, out=tmp_path / "run", steps=512, n_steps=128, n_envs=2, progress=False,
-                         eval_episodes=0)
+                         eval_episodes=0, bc_steps=TINY_BC_STEPS)
     gan = IntentionGAN(config=cfg, demos=demos).learn()
     assert gan.learner.num_timesteps >= 512
 
@@ -267,7 +268,8 @@ def tiny_gp_library(tmp_path_factory):
     d = tmp_path_factory.mktemp("gp")
     write_demos(d / "gp.hdf5", collect_demos("hirl/GripperPusher-v0", episodes=4, seed=0, progress=False),
                 env_id="hirl/GripperPusher-v0")
-    cfg = DiscoverConfig(demos=d / "gp.hdf5", out=d / "run", steps=256, n_steps=128, progress=False, eval_episodes=0)
+    cfg = DiscoverConfig(demos=d / "gp.hdf5", out=d / "run", steps=256, n_steps=128, progress=False, eval_episodes=0,
+                         bc_steps=TINY_BC_STEPS)
     lib = IntentionGAN(config=cfg, demos=load_demos(d / "gp.hdf5")).learn().to_library()
     lib.save(d / "library")
     lib.save_metrics({"matched_intention": [0, 1]})
@@ -306,7 +308,7 @@ def test_discover_trains_on_the_start_cache_and_scores_on_fresh_set_ups(tiny_gp_
     demos = Path(tiny_gp_library.config["demos"])
     for slots in (8, 0):
         cfg = DiscoverConfig(demos=demos, out=tmp_path / str(slots), steps=256, n_steps=128, progress=False,
-                             eval_episodes=0, start_cache=slots, seed=3)
+                             eval_episodes=0, start_cache=slots, seed=3, bc_steps=TINY_BC_STEPS)
         gan = IntentionGAN(config=cfg, demos=load_demos(demos))
         caches = [env.unwrapped.sim_env.start_cache for env in gan.venv.envs]
         if slots:

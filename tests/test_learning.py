@@ -32,7 +32,7 @@ def _run(demos, tmp_path, lam):
     cfg = DiscoverConfig(demos=demos, out=tmp_path / f"lam{lam}", lambda_i=lam, steps=60_000, seed=2,
                          n_steps=512, gamma=0.99, normalize_obs=False, log_std_init=-0.5, noise_anneal=0.8,
                          noise_end=0.05, disc_hidden=(64, 64), disc_updates=4, bc_coef=0.0, prior="uniform",
-                         progress=False,
+                         bc_steps=0, progress=False,
                          eval_episodes=0)
     gan = IntentionGAN(config=cfg, demos=load_demos(demos)).learn()
     return score(gan.to_library(), episodes=20, demos=load_demos(demos)), gan

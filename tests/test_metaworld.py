@@ -57,7 +57,7 @@ def test_demos_discover_and_evaluate_on_the_drawer(tmp_path, capsys):
     assert main(["demos", "--env", "hirl/MetaWorldDrawer-v0", "--episodes", "8", "--out", str(demos),
                  "--no-progress"]) == 0
     assert main(["discover", "--demos", str(demos), "--intentions", "2", "--steps", "512", "--n-steps", "256",
-                 "--eval-episodes", "2", "--out", str(out), "--no-progress"]) == 0
+                 "--eval-episodes", "2", "--out", str(out), "--no-progress", "--bc-steps", "300"]) == 0
     err = capsys.readouterr().err
     assert "E-step:" in err and "coverage" in err
     metrics = json.loads((out / "library" / "library.json").read_text())["metrics"]

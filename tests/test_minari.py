@@ -48,7 +48,7 @@ def test_demos_writes_minari_and_discover_reads_it(tmp_path, capsys):
                  "--no-progress"]) == 0
     assert is_minari_dataset(out)
     assert main(["discover", "--demos", str(out), "--steps", "1024", "--n-steps", "256", "--eval-episodes", "0",
-                 "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+                 "--out", str(tmp_path / "run"), "--no-progress", "--bc-steps", "300"]) == 0
     assert (tmp_path / "run" / "library" / "library.json").exists()
     capsys.readouterr()
     # the library records the dataset, so scoring finds the demos again

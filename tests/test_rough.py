@@ -52,7 +52,8 @@ def test_rough_demos_keep_the_intentions_asked_for_and_a_run_that_ends_with_fewe
 
     def discover(k: int) -> str:
         assert main(["discover", "--demos", str(demos), "--intentions", str(k), "--steps", "512", "--n-steps", "256",
-                     "--eval-episodes", "4", "--out", str(tmp_path / f"run{k}"), "--no-progress"]) == 0
+                     "--eval-episodes", "4", "--out", str(tmp_path / f"run{k}"), "--no-progress",
+                     "--bc-steps", "300"]) == 0
         return capsys.readouterr().err
 
     two = discover(2)

@@ -12,6 +12,7 @@ import sys
 import time
 
 import pytest
+from discover_configs import TINY_BC_STEPS
 
 from hirl.commands import cmd_discover
 from hirl.errors import ConfigError, HirlError
@@ -19,7 +20,7 @@ from hirl.options.library import OptionLibrary
 from hirl.sweep import Trial, code_version, collect, flatten, load_plan, summarize
 
 SMALL = {"steps": 2048, "n_steps": 256, "batch_size": 64, "eval_episodes": 10, "checkpoint_every": 1024,
-         "prior": "uniform"}
+         "prior": "uniform", "bc_steps": TINY_BC_STEPS}
 """The trials' discover settings: a tiny budget, and the paper's configuration (no E-step: what a sweep does with
 a trial does not depend on it, and the E-step has its own tests)."""
 

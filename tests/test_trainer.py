@@ -103,7 +103,7 @@ def test_a_structure_made_before_the_trainer_is_the_one_it_trains_with(tmp_path,
     gan = IntentionGAN(config=cfg, demos=demos, structure=made)
     assert gan.structure is made and gan.space == made.space and made.estep is not None
     monkeypatch.undo()
-    alone = IntentionGAN(config=default_config(tmp_path / "b", pm_demos, intentions=2), demos=demos)
+    alone = IntentionGAN(config=cfg, demos=demos)  # (its E-step read back from the cache in --out)
     np.testing.assert_array_equal(alone.structure.estep.labels, made.estep.labels)
     a, b = gan.learner.policy.state_dict(), alone.learner.policy.state_dict()
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
