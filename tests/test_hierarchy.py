@@ -40,7 +40,7 @@ def pm_library(pm_demos, pm_estep, tmp_path_factory):
     out = tmp_path_factory.mktemp("pmlib")
     pm_estep(out / "run")
     cfg = DiscoverConfig(demos=demos, out=out / "run", steps=16_384, n_steps=512, gamma=0.99, lambda_i=0.2,
-                         seed=0, progress=False, eval_episodes=0)
+                         seed=0, progress=False, eval_episodes=0, bc_steps=0)  # the library its tests were measured on
     lib = IntentionGAN(config=cfg, demos=load_demos(demos)).learn().to_library()
     lib.save(out / "library")
     lib.save_metrics(score(lib, episodes=20, demos=load_demos(demos)))
