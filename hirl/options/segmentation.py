@@ -34,10 +34,10 @@ demo file still says which pairs follow each other within one demo, and that is 
   second. Below ``merge_floor`` a join also needs its cost under the threshold, and the last two groups
   join only under half of it. A join that is not sure (half the threshold or more) also needs every pair
   across the two groups to overlap: one skill's episodes split in two run into each other, so some of either
-  group's held-out episodes lose little (under a quarter of the group's mean loss) under the other's policy;
-  two skills, or two styles of one skill, leave a gap, every episode far better explained by its own (a
-  share under 0.15 of either group's held-out episodes near the other: no join). An intention with under 4
-  episodes is not scored
+  group's held-out episodes lose little (under ``MERGE_NEAR`` of the group's mean loss) under the other's
+  policy; two skills, or two styles of one skill, leave a gap, every episode far better explained by its own
+  (a share under ``MERGE_OVERLAP`` of either group's held-out episodes near the other: no join). An intention
+  with under 4 episodes is not scored
   (a policy fitted on one episode explains even the same skill's next one poorly): it joins the group whose
   policies explain its episodes best. A merged group is never refitted and scored as
   one policy: a policy fitted on two skills' episodes explains a third one's more cheaply than either

@@ -71,7 +71,6 @@ class IntentionGAN:
         """``structure``: the demos' structure, made beforehand by :meth:`DemoStructure.for_run` (default: made
         here, after a resume's checks)."""
         self.config = config
-        c = config  # the hyper-parameters (config.settings, frozen) and the run options
         # the demos without their hidden labels, from here on (pure imitation: hirl.options.imitation)
         demos = self.demos = demos.unlabelled()
         self.env_id = env_id or config.env or demos.env_id
@@ -79,7 +78,7 @@ class IntentionGAN:
         self.env_kwargs = dict(demos.env_kwargs if kw is None else kw)
         self.out = Path(config.out)
         torch.set_num_threads(config.torch_threads)
-        self._seed_everything(c.seed)
+        self._seed_everything(config.seed)
         self._read_checkpoint: dict[str, Any] | None = None  # read for --resume's checks, loaded by learn()
         if config.resume and self.checkpoint_path.exists():  # a refused resume costs no E-step and writes nothing
             self._read_checkpoint = load_checkpoint(self.checkpoint_path, kind=CHECKPOINT_KIND)
@@ -97,14 +96,14 @@ class IntentionGAN:
         self.obs_dim = int(obs_space.shape[0])
         self.act_dim = int(act_space.shape[0])
 
-        cache = (c.start_cache, c.seed)
+        cache = (config.start_cache, config.seed)
         fns = [lambda: make_intention_env(self.env_id, self.env_kwargs, self.space, start_cache=cache)
-               for _ in range(c.n_envs)]
+               for _ in range(config.n_envs)]
         self.venv = SubprocVecEnv(fns) if config.vec_env == "subproc" else DummyVecEnv(fns)
-        self.venv.seed(c.seed)
+        self.venv.seed(config.seed)
         tb = str(self.out / "tb")
-        self.learner = build_learner(c, self.venv, tb, self.obs_dim, self.space)
-        if c.normalize_obs:
+        self.learner = build_learner(config, self.venv, tb, self.obs_dim, self.space)
+        if config.normalize_obs:
             set_policy_normalizer(self.learner.policy, demos.obs)
 
         self.expert_obs = torch.as_tensor(demos.obs)
