@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from discover_configs import TINY_BC_STEPS
 from written import stray
 
 from hirl.cli import main
@@ -173,7 +174,8 @@ def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path
     the whole job on a tiny budget: both libraries, the report, and the composition with its baselines."""
     out = tmp_path / "main"
     args = [sys.executable, "-m", "hirl.cli", "run", "--env", "hirl/PointMass-v0", "--env-kwargs", "{}", "--episodes",
-            "4", "--steps", "8000", "--eval-episodes", "1", "--compose-steps", "400", "--out", str(out)]
+            "4", "--steps", "8000", "--eval-episodes", "1", "--compose-steps", "400", "--bc-steps", str(TINY_BC_STEPS),
+            "--out", str(out)]
     # the state run starts learning last; 8000 env steps take it ~4 s here, so the signal comes soon after
     rc, err = sigterm_once_learning(args, out / "discover_state" / "tb" / "discover_1", settle=0.5)
     assert rc == 130, err

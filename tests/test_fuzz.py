@@ -144,7 +144,8 @@ def test_any_demo_file_is_read_or_refused_in_one_line(base_demos, tmp_path_facto
     bad = _surely_bad(path)
     capsys.readouterr()
     rc = main(["discover", "--demos", str(path), "--out", str(out), "--prior", "uniform", "--bc-coef", "0",
-               "--steps", "32", "--n-steps", "16", "--batch-size", "16", "--eval-episodes", "0", "--no-progress"])
+               "--steps", "32", "--n-steps", "16", "--batch-size", "16", "--eval-episodes", "0", "--no-progress",
+               "--bc-steps", "10"])
     err = capsys.readouterr().err
     _one_line_or_success(rc, err, out)
     assert bad is None or rc == 2, f"{bad}, yet exit {rc}: {err}"

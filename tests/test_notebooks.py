@@ -7,6 +7,7 @@ from pathlib import Path
 
 import nbformat
 import pytest
+from discover_configs import TINY_BC_STEPS
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
@@ -29,6 +30,7 @@ def test_notebook_runs_and_is_stripped(path, tmp_path, monkeypatch):
     monkeypatch.setenv("HIRL_NB_STEPS", "512")
     monkeypatch.setenv("HIRL_NB_EPISODES", "4")
     monkeypatch.setenv("HIRL_NB_EVAL", "1")
+    monkeypatch.setenv("HIRL_NB_BC_STEPS", str(TINY_BC_STEPS))
     NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}).execute()
     for name in WRITES[path.name]:
         assert os.path.exists(tmp_path / name), name

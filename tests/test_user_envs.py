@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from discover_configs import TINY_BC_STEPS
 
 ROOT = Path(__file__).resolve().parents[1]
 SLIDER = "slider_env:slider/Slider-v0"
@@ -43,7 +44,7 @@ def test_the_example_adapter_end_to_end_by_its_module_id(tmp_path, cli):
     r = run_cli("demos", "--env", SLIDER, "--episodes", 16, "--out", demos, "--no-progress")
     assert r.returncode == 0, r.stderr
     assert "16 passed" in r.stderr
-    tiny = ["--steps", 2048, "--n-steps", 256, "--batch-size", 64, "--no-progress"]
+    tiny = ["--steps", 2048, "--n-steps", 256, "--batch-size", 64, "--no-progress", "--bc-steps", TINY_BC_STEPS]
     rc, err = cli("discover", "--demos", demos, "--intentions", 2, "--eval-episodes", 4, "--out", out, *tiny)
     assert rc == 0, err
     lib = json.loads((out / "library" / "library.json").read_text())
