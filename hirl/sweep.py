@@ -30,6 +30,8 @@ import json
 import logging
 import os
 import shutil
+import signal
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -283,24 +285,13 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial], names: list[s
         os.environ.setdefault("RAY_worker_niceness", "0")
     if not local:
         reach_cluster(str(cfg.address), cfg.connect_timeout)
+    # a local Ray's session files (sockets, logs) in a temp folder of this sweep's own, removed when it ends,
+    # not in the temp dir's ray/ that every local Ray adds to and none cleans; kept short, as Ray's sockets are
+    session = tempfile.mkdtemp(prefix="hirl-ray-") if local else None
     try:
-        ray.init(address=cfg.address, num_cpus=cores if local else None, include_dashboard=False,
-                 log_to_driver=False, logging_level=logging.ERROR, runtime_env={"env_vars": env_vars})
-    except (ConnectionError, ValueError, RuntimeError) as exc:
-        if local:
-            raise HirlError(f"Ray's local node did not start ({exc}); rerun the same command (with --resume "
-                            "where the sweep had begun)") from None
-        raise HirlError(f"--address {cfg.address}: cannot connect to a Ray cluster there ({exc})") from None
-    except Exception as exc:  # Ray raises a bare Exception when its local node times out (an overloaded machine)
-        if not local:
-            raise
-        raise HirlError(f"Ray's local node did not start ({exc}): the machine may be overloaded; rerun the same "
-                        "command (with --resume where the sweep had begun) when it is less busy") from None
-    import signal
-
-    # SIGTERM stops the sweep as Ctrl-C does (Tune saves its state); Ray's own handler would end the process
-    signal.signal(signal.SIGTERM, lambda *_: os.kill(os.getpid(), signal.SIGINT))
-    try:
+        _init_ray(cfg.address, num_cpus=cores if local else None, env_vars=env_vars, temp_dir=session)
+        # SIGTERM stops the sweep as Ctrl-C does (Tune saves its state); Ray's own handler would end the process
+        signal.signal(signal.SIGTERM, lambda *_: os.kill(os.getpid(), signal.SIGINT))
         concurrent = cfg.concurrent or (cores if local else max(1, int(ray.cluster_resources().get("CPU", 1))))
         import hirl
 
@@ -329,6 +320,29 @@ def _run_on_tune(cfg: SweepConfig, out: Path, trials: list[Trial], names: list[s
         return statuses
     finally:
         ray.shutdown()
+        if session is not None:
+            shutil.rmtree(session, ignore_errors=True)
+
+
+def _init_ray(address: str | None, *, num_cpus: int | None, env_vars: dict[str, str], temp_dir: str | None) -> None:
+    """``ray.init`` for a sweep: a local node (``address`` None) with ``num_cpus`` and its session files in
+    ``temp_dir``, or the cluster at ``address``; Ray's failures to start or connect as one-line HirlErrors."""
+    import ray
+
+    local = address is None
+    try:
+        ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
+                 logging_level=logging.ERROR, runtime_env={"env_vars": env_vars}, _temp_dir=temp_dir)
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        if local:
+            raise HirlError(f"Ray's local node did not start ({exc}); rerun the same command (with --resume "
+                            "where the sweep had begun)") from None
+        raise HirlError(f"--address {address}: cannot connect to a Ray cluster there ({exc})") from None
+    except Exception as exc:  # Ray raises a bare Exception when its local node times out (an overloaded machine)
+        if not local:
+            raise
+        raise HirlError(f"Ray's local node did not start ({exc}): the machine may be overloaded; rerun the same "
+                        "command (with --resume where the sweep had begun) when it is less busy") from None
 
 
 def trial_status(root: Path, error: BaseException | None) -> str:

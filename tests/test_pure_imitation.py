@@ -119,19 +119,16 @@ def chained_demos(demo_file_factory):
 
 @pytest.mark.heavy
 def test_the_default_run_learns_nothing_from_rewards_success_endings_ground_truth_or_labels(small_demos, tmp_path):
-    """The default (PPO, state-dependent intentions, the E-step, the BC term): five ways, one set of weights."""
+    """The default (PPO, state-dependent intentions, the E-step, the BC term): the loud env with success endings
+    on demos whose labels are deleted, and the env without ground truth on demos whose labels are permuted,
+    train what the plain run trains."""
     kw = {"steps": 768, "n_steps": 128, "bc_steps": 50}
     base = _train(tmp_path, "env", small_demos, **kw)
-    variants = {
-        "a loud reward and success endings": _train(tmp_path, "loud", small_demos, LOUD,
-                                                    {"terminate_on_success": True}, **kw),
-        "no ground truth in info": _train(tmp_path, "truthless", small_demos, TRUTHLESS, {}, **kw),
-        "labels deleted": _train(tmp_path, "deleted", _rewrite_labels(small_demos, tmp_path / "del.hdf5", "deleted"),
-                                 **kw),
-        "labels permuted": _train(tmp_path, "permuted",
-                                  _rewrite_labels(small_demos, tmp_path / "perm.hdf5", "permuted"), **kw),
-    }
-    assert {k: v == base for k, v in variants.items()} == dict.fromkeys(variants, True)
+    loud = _train(tmp_path, "loud", _rewrite_labels(small_demos, tmp_path / "del.hdf5", "deleted"), LOUD,
+                  {"terminate_on_success": True}, **kw)
+    perm = _train(tmp_path, "perm", _rewrite_labels(small_demos, tmp_path / "perm.hdf5", "permuted"), TRUTHLESS, {},
+                  **kw)
+    assert (loud == base, perm == base) == (True, True)
 
 
 @pytest.mark.heavy

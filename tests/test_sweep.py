@@ -6,13 +6,17 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 from discover_configs import TINY_BC_STEPS
+from written import stray
 
 from hirl.commands import cmd_discover
 from hirl.errors import ConfigError, HirlError
@@ -109,9 +113,9 @@ def test_a_metric_named_like_another_trials_key_does_not_split_the_summary(tmp_p
     assert [(x["label"], x["trials"], x["coverage_mean"]) for x in s] == [("paper", 2, 2.0), ("gail", 2, 2.0)]
 
 
-def _hirl(*args, cwd=None):
+def _hirl(*args, cwd=None, env=None):
     return subprocess.run([sys.executable, "-m", "hirl.cli", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, timeout=600)
+                          cwd=cwd, timeout=600, env=None if env is None else {**os.environ, **env})
 
 
 def _scored_as_alone(metrics_file, demos, out, **kw):
@@ -143,7 +147,12 @@ seed = 2
 env = "hirl/MultiReacher-v0"
 """))
     out = tmp_path / "sw"
-    r = _hirl("sweep", f, "--out", out, "--concurrent", "1", "--no-progress")
+    temp = Path(tempfile.mkdtemp(prefix="hirlt"))  # the sweep's temp dir: short, as Ray's sockets need
+    try:
+        r = _hirl("sweep", f, "--out", out, "--concurrent", "1", "--no-progress", env={"TMPDIR": str(temp)})
+        assert stray(temp) == []  # Ray's session files went with the sweep
+    finally:
+        shutil.rmtree(temp, ignore_errors=True)
     assert r.returncode == 1, r.stderr  # the other env's trial fails, the other finishes
     assert "trial seed=2,env=hirl_MultiReacher-v0 failed" in r.stderr
     rows = _rows(out)
@@ -351,8 +360,6 @@ def test_a_trial_past_its_timeout_is_killed_whatever_it_does_and_named_in_the_ta
     """--trial-timeout: a trial whose env hangs inside a step (never back in Python's checks) is killed once its
     seconds are up, and the sweep's table names it as timed out, not by the bare error its dead worker gives Tune
     (Tune itself runs in the tests above; here the trial's own process, as a Tune worker runs it)."""
-    from pathlib import Path
-
     from hirl.sweep import _first_line, trial_status
 
     root_dir = Path(__file__).resolve().parents[1]

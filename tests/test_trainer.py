@@ -83,16 +83,16 @@ def test_same_seed_same_losses(tmp_path, pm_demos):
 
 
 
-def test_a_structure_made_before_the_trainer_is_the_one_it_trains_with(tmp_path, pm_demos, monkeypatch):
+def test_a_structure_made_before_the_trainer_is_the_one_it_trains_with(tmp_path, pm_demos, pm_estep, monkeypatch):
     """The demos' structure (the E-step's labels, which set the number of intentions) is made before the trainer
     and handed to it: the trainer runs no E-step of its own and gets the same networks and labels as a trainer
-    that made the structure itself."""
+    that made the structure itself (both read the E-step's labels from the pytest run's cache)."""
     from discover_configs import default_config
 
     from hirl.options.structure import DemoStructure
 
     demos = load_demos(pm_demos)
-    cfg = default_config(tmp_path / "a", pm_demos, intentions=2)
+    cfg = default_config(pm_estep(tmp_path / "a"), pm_demos, intentions=2)
     made = DemoStructure.for_run(cfg, demos, tmp_path / "a")
     assert (made.demos.labels == -1).all()  # it holds the demos without their hidden labels
 
