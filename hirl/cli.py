@@ -20,6 +20,7 @@ main job in :mod:`hirl.pipeline`); every user mistake ends here as one line on s
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import os
 import sys
@@ -182,5 +183,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def entry() -> int:
+    """The ``hirl`` command (and ``python -m hirl.cli``): :func:`main`, with what the imports made (torch, the
+    commands) moved out of the garbage collector's reach (:func:`gc.freeze`). They live as long as the process,
+    and robosuite runs a full collection each time an env closes, which would walk them every time."""
+    gc.freeze()
+    return main()
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(entry())

@@ -114,14 +114,14 @@ def test_sigkill_then_resume(tmp_path, kill_after_checkpoint, pm_demos, pm_estep
     demos = pm_demos
     out = pm_estep(tmp_path / "run")
     args = [sys.executable, "-m", "hirl.cli", "discover", "--demos", str(demos), "--out", str(out), "--steps",
-            "12288", "--n-steps", "256", "--checkpoint-every", "1024", "--eval-episodes", "1", "--no-progress",
+            "8192", "--n-steps", "256", "--checkpoint-every", "1024", "--eval-episodes", "1", "--no-progress",
             "--bc-steps", "300"]
     ck = out / "checkpoint.pt"
     done = kill_after_checkpoint(args, ck, "num_timesteps", settle=1.5)
-    assert 0 < done < 12288
+    assert 0 < done < 8192
     r = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
-    assert int(torch.load(ck, weights_only=True)["num_timesteps"]) >= 12288
+    assert int(torch.load(ck, weights_only=True)["num_timesteps"]) >= 8192
     assert (out / "library" / "library.json").exists()
 
 

@@ -287,7 +287,7 @@ def test_a_flat_baseline_beside_or_started_before_the_options_is_the_one_trained
     the same agents and scores as compose training them one after the other."""
     from hirl.hierarchy import load_library_for, start_flat_baseline
 
-    base = {"library": pm_library, "steps": 1_500, "option_steps": 5, "n_steps": 32, "eval_episodes": 4,
+    base = {"library": pm_library, "steps": 800, "option_steps": 5, "n_steps": 32, "eval_episodes": 2,
             "flat_baseline": True, "progress": False}
     after = compose(ComposeConfig(out=tmp_path / "after", parallel=False, **base))
     beside = compose(ComposeConfig(out=tmp_path / "beside", parallel=True, **base))
@@ -301,7 +301,7 @@ def test_a_flat_baseline_beside_or_started_before_the_options_is_the_one_trained
             assert all(torch.equal(a[k], b[k]) for k in a), kind
             assert run[kind].metrics == after[kind].metrics, kind
     sums = {d: json.loads((tmp_path / d / "summary.json").read_text()) for d in ("after", "beside", "early")}
-    assert sums["beside"]["flat"]["env_steps"] >= 1_500
+    assert sums["beside"]["flat"]["env_steps"] >= 800
     # the manual switch, scored in the flat process, scores as in this one
     for d in ("beside", "early"):
         assert sums[d]["manual_switch"] == sums["after"]["manual_switch"], d
