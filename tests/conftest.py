@@ -142,3 +142,12 @@ def pytest_collection_modifyitems(config, items):
     """The ``heavy`` tests first (a stable sort, so the rest keep their order): xdist hands the next test to
     whichever worker is free, so a minute-long test collected last leaves the other worker idle meanwhile."""
     items.sort(key=lambda item: item.get_closest_marker("heavy") is None)
+
+
+def pytest_collection_finish(session):
+    """What the imports and the collection made lives as long as the worker: out of the garbage collector's
+    reach (:func:`gc.freeze`), as the ``hirl`` command does, since robosuite runs a full collection at each env
+    close."""
+    import gc
+
+    gc.freeze()
