@@ -29,7 +29,9 @@ COLUMNS = ("all", "half", "quarter", "rough")
 def trial_metrics(folder: Path) -> dict[str, dict]:
     """{trial name: its discover metrics (with the commit under "code")}."""
     out = {}
-    files = sorted(folder.glob("*.json")) or sorted(folder.glob("trials/*/metrics.json"))
+    # a sweep's --out holds its trials under trials/ (and its own sweep.json); a kept folder, one file per trial
+    files = sorted(folder.glob("trials/*/metrics.json")) if (folder / "trials").is_dir() else sorted(
+        folder.glob("*.json"))
     for f in files:
         m = json.loads(f.read_text())
         name = f.stem if f.name != "metrics.json" else f.parent.name
