@@ -2,7 +2,7 @@
 the groups hard EM leaves and their purity before the merge, then the merge's groups, their purity and the
 segmentation NMI against the hidden labels (read for scoring only).
 
-    python benchmarks/estep_purity.py FILE:N [FILE:N ...] [--seeds 0 1 2]
+    python benchmarks/estep_purity.py FILE:N [FILE:N ...] [--seeds 0 1 2] [--hidden 64]
 
 N is the number of skills the file holds (the run's --intentions). "Purity": the share of demo episodes in
 their group's majority skill. Prints one markdown row per file and seed.
@@ -41,6 +41,7 @@ def main() -> None:
     ap.add_argument("cases", nargs="+", help="FILE:N, a demo file and its number of skills")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--merge-threshold", type=float, default=1.0)
+    ap.add_argument("--hidden", type=int, default=64, help="the BC policies' hidden width (0: linear)")
     ap.add_argument("--no-overlap", action="store_true", help="the merge without its overlap test (MERGE_OVERLAP)")
     args = ap.parse_args()
     print("| demos | N | seed | before the merge: groups, purity | after: groups, purity | segmentation NMI | merged | "
@@ -53,7 +54,7 @@ def main() -> None:
         for seed in args.seeds:
             t = time.time()
             e = _Recording(d.obs, d.actions, d.episode, 2 * int(n), seed=seed, merge_threshold=args.merge_threshold,
-                           merge_overlap=not args.no_overlap)
+                           merge_overlap=not args.no_overlap, hidden=args.hidden)
             seg = e.run()
             k0, p0 = _purity(e.before if e.before is not None else seg.labels, d.labels, starts)
             k1, p1 = _purity(seg.labels, d.labels, starts)

@@ -6,7 +6,8 @@
 
 ``KEPT`` is a folder of kept trials (``benchmarks/keep_metrics.py``) or a sweep's ``--out`` (its ``trials/``).
 Prints one markdown row per trial label: per seed the coverage, the worst skill, segmentation NMI and the
-intentions the policy got, and how many seeds meet the target: coverage N/N, worst skill >= 0.8, NMI >= 0.9.
+effective K (`hirl evaluate`'s: the intentions the library's labelling of the demos uses,
+those that act alike counted once), and how many seeds meet the target: coverage N/N, worst skill >= 0.8, NMI >= 0.9.
 
 The worst skill is each skill's success as the library serves it: by its single matched intention, or, where
 the skill has two or more intentions (its demos in two styles: each of those intentions does that skill more
@@ -85,7 +86,7 @@ def main() -> None:
         label, seed = name.rsplit(",seed=", 1)
         by_label.setdefault(label, {})[int(seed)] = m
     seeds = sorted({s for runs in by_label.values() for s in runs})
-    print("cell: coverage, worst skill, segmentation NMI, the policy's intentions; **bold**: the target met")
+    print("cell: coverage, worst skill, segmentation NMI, the effective K; **bold**: the target met")
     print(f"hirl at {', '.join(sorted({str(m['code']) for m in trials.values()}))}\n")
     print("| trial | " + " | ".join(f"seed {s}" for s in seeds) + " | seeds at the target |")
     print("|---|" + "---|" * len(seeds) + "---|")
