@@ -43,7 +43,7 @@ def _halves(e: EStep, seed: int) -> np.ndarray:
     return side
 
 
-def _cross_assign(e: EStep, models: list, side: np.ndarray, labels: np.ndarray) -> np.ndarray:
+def _cross_assign(e: EStep, models: list, side: np.ndarray) -> np.ndarray:
     """Each half's episodes assigned by the policies of the other half (``models[0]`` fitted off ``side``)."""
     ll = np.where(side[:, None], e.pair_log_likelihood(models[0]), e.pair_log_likelihood(models[1]))
     new = e.assign(ll)
@@ -59,7 +59,7 @@ def _cross_em(e: EStep, labels: np.ndarray, side: np.ndarray, iterations: int, l
     for it in range(1, iterations + 1):
         e._fit_many(models[0], opts[0], [np.flatnonzero(~side & (labels == j)) for j in range(e.k)])
         e._fit_many(models[1], opts[1], [np.flatnonzero(side & (labels == j)) for j in range(e.k)])
-        new = _cross_assign(e, models, side, labels)
+        new = _cross_assign(e, models, side)
         changed = int((new != labels).sum())
         labels = new
         if log is not None:
@@ -72,13 +72,12 @@ def _cross_em(e: EStep, labels: np.ndarray, side: np.ndarray, iterations: int, l
 class _Variant(_Recording):
     variant = "xfit-pick"
     skills: np.ndarray
-    first: np.ndarray
     notes: list[str]
 
     def refine(self, labels: np.ndarray) -> tuple[np.ndarray, int]:
         base, it = super().refine(labels)
         side = _halves(self, self.seed)
-        pur = lambda lab: _purity(lab, self.skills, self.first)[1]  # noqa: E731
+        pur = lambda lab: _purity(lab, self.skills, _firsts(self))[1]  # noqa: E731
         if self.variant == "xfit-pick":
             x, xit = _cross_em(self, base, side, self.max_iterations)
             sb, sx = self.score(base), self.score(x)
@@ -86,17 +85,22 @@ class _Variant(_Recording):
                               f"{xit} iterations, score {sx:.3f}, purity {pur(x):.3f}")
             return (x, it + xit) if sx > sb else (base, it)
         held = self.fit_kept_halves(base, side, range(self.k)), self.fit_kept_halves(base, ~side, range(self.k))
-        x = _cross_assign(self, list(held), side, base)
+        x = _cross_assign(self, list(held), side)
         again, it2 = super().refine(x)
         self.notes.append(f"hard EM: purity {pur(base):.3f}; one cross-fitted pass {pur(x):.3f}; hard EM again "
                           f"({it2} iterations) {pur(again):.3f}")
         return again, it + it2
 
 
+def _firsts(e: EStep) -> np.ndarray:
+    """The index of each episode's first pair."""
+    return np.array([s for s, _ in e.bounds])
+
+
 def _from_truth(d, n: int, seed: int) -> None:
-    first = np.r_[0, np.flatnonzero(np.diff(d.episode)) + 1]
     torch.manual_seed(seed)
     e = EStep(d.obs, d.actions, d.episode, 2 * n, seed=seed, merge_threshold=1.0)
+    first = _firsts(e)
     labels = np.empty(len(d.labels), np.int64)
     seen: dict[int, int] = {}
     for s, t in e.bounds:
@@ -127,10 +131,9 @@ def main() -> None:
         t = time.time()
         e = _Variant(d.obs, d.actions, d.episode, 2 * int(n), seed=int(seed), merge_threshold=1.0)
         e.variant, e.skills, e.notes = args.variant, d.labels, []
-        e.first = np.r_[0, np.flatnonzero(np.diff(d.episode)) + 1]
         seg = e.run()
-        k0, p0 = _purity(e.before if e.before is not None else seg.labels, d.labels, e.first)
-        k1, p1 = _purity(seg.labels, d.labels, e.first)
+        k0, p0 = _purity(e.before if e.before is not None else seg.labels, d.labels, _firsts(e))
+        k1, p1 = _purity(seg.labels, d.labels, _firsts(e))
         nmi = normalized_mutual_info_score(d.labels, seg.labels)
         print(f"  before the merge {k0} groups, purity {p0:.3f}; after {k1}, {p1:.3f}; segmentation NMI {nmi:.2f}; "
               f"merged {seg.merged}; {time.time() - t:.0f} s", flush=True)
