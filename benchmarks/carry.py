@@ -11,10 +11,10 @@ command that makes the run's demos, their sha256 and the env steps done. It refu
 ``LIMIT_MB``. Commit the folder at most once every few hours of training; delete it in the commit that puts
 the run's result in the docs.
 
-``resume`` makes the demos where they are missing (the recorded command, checked against the recorded
-sha256), puts the checkpoint into the run's folder (its own ``--out`` unless ``--out`` is given) and runs
-``hirl discover --config ... --out ... --resume`` (with this Python's hirl): the run continues as if it had
-never stopped (a resume replays the episodes under way; tests/test_carry.py checks it bit for bit).
+``resume`` makes the demos where they are missing (the recorded command, its ``hirl`` this Python's, checked
+against the recorded sha256), puts the checkpoint into the run's folder (its own ``--out`` unless ``--out`` is
+given) and runs ``hirl discover --config ... --out ... --resume`` (with this Python's hirl): the run continues as
+if it had never stopped (a resume replays the episodes under way; tests/test_carry.py checks it bit for bit).
 """
 
 from __future__ import annotations
@@ -79,7 +79,10 @@ def resume(name: str, out: Path | None = None, root: Path = ROOT, extra: list[st
     demos = Path(meta["demos"])
     if not demos.exists():
         print(f"making the demos: {meta['demos_command']}", file=sys.stderr)
-        subprocess.run(shlex.split(meta["demos_command"]), check=True)
+        argv = shlex.split(meta["demos_command"])
+        if argv[:1] == ["hirl"]:  # this interpreter's hirl, on the PATH or not (a venv not activated)
+            argv = [sys.executable, "-m", "hirl.cli", *argv[1:]]
+        subprocess.run(argv, check=True)
     if _sha256(demos) != meta["demos_sha256"]:
         _fail(f"{demos}: not the demos the exported run trained on (their sha256 differs); move it away and rerun "
               "to make them with the recorded command")

@@ -46,12 +46,13 @@ def test_a_run_continued_from_its_exported_checkpoint_on_a_fresh_clone_is_the_ru
 
     carry = _carry()
     monkeypatch.chdir(tmp_path)
-    make = f"{shlex.quote(sys.executable)} -m hirl.cli demos --env hirl/PointMass-v0 --episodes 20 --seed 0 " \
-           "--no-progress --out runs/pm/demos.hdf5"
+    # the command as a user records it: `hirl`, which need not be on the PATH (a venv not activated)
+    make = "hirl demos --env hirl/PointMass-v0 --episodes 20 --seed 0 --no-progress --out runs/pm/demos.hdf5"
+    monkeypatch.setenv("PATH", str(Path(sys.executable).parent.parent / "nowhere"))
     demos_path = Path("runs/pm/demos.hdf5")
     demos_path.parent.mkdir(parents=True)
     from hirl.cli import main
-    assert main(shlex.split(make)[3:]) == 0
+    assert main(shlex.split(make)[1:]) == 0
     demos = load_demos(demos_path)
 
     def config(out: str):
