@@ -130,9 +130,11 @@ def _collect(env: Any, one: Callable[[int, int], dict[str, Any]],
              only_successful: bool, desc: str, progress: bool, control: Any = None) -> list[dict[str, Any]]:
     """Episodes ``one(index, seed + attempt)`` until ``episodes`` demos are kept (with ``only_successful``,
     those that passed); a :class:`HirlError` with ``give_up``'s message after 10 x episodes + 100 attempts.
-    ``env`` (the one ``one`` steps) is closed at the end, whatever happened."""
+    Each kept demo's ``replaced``: the failed episodes of its skill dropped just before it (its expert's
+    pass rate is what a file of demos that all pass does not show). ``env`` (the one ``one`` steps) is closed at
+    the end, whatever happened."""
     demos: list[dict[str, Any]] = []
-    attempt = 0
+    attempt = replaced = 0
     bar = tqdm(total=episodes, desc=desc, disable=not progress, unit="ep")
     try:
         while len(demos) < episodes and not getattr(control, "stop_requested", False):
@@ -141,8 +143,10 @@ def _collect(env: Any, one: Callable[[int, int], dict[str, Any]],
             demo = one(len(demos), seed + attempt)
             attempt += 1
             if only_successful and not demo["success"]:
+                replaced += 1
                 continue
-            demos.append(demo)
+            demos.append({**demo, "replaced": replaced})
+            replaced = 0
             bar.update(1)
     finally:
         bar.close()

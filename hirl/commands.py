@@ -177,7 +177,7 @@ def cmd_demos(cfg: DemosConfig) -> None:
     d = load_demos(cfg.out)
     passed = sum(bool(x["success"]) for x in demos)
     _say(f"wrote {d.num_episodes} demos ({len(d)} state-action pairs, skills {list(d.skill_names)}; {passed} passed "
-         f"their skill's test) to {cfg.out}")
+         f"their skill's test{_pass_rate(demos)}) to {cfg.out}")
     if control.stop_requested:
         raise Interrupted(f"hirl demos: stopped by a signal after {len(demos)} of {cfg.episodes} demos: {cfg.out} is a "
                           "valid demo file of those; make the rest into another --out (another --seed)")
@@ -362,3 +362,18 @@ def cmd_report(cfg: ReportConfig, *, figures: Any = None) -> Path:
     return path
 
 
+def _pass_rate(demos: list[dict[str, Any]]) -> str:
+    """How often the experts passed, where failed episodes were replaced: a file whose demos all pass hides
+    an expert (rough, say) that fails most of its episodes, and its demos are then that expert's lucky ones."""
+    replaced = sum(int(d.get("replaced", 0)) for d in demos)
+    if not replaced:
+        return ""
+    tried: dict[str, list[int]] = {}
+    for d in demos:
+        t = tried.setdefault(str(d["skill_name"]), [0, 0])
+        t[0] += 1
+        t[1] += 1 + int(d.get("replaced", 0))
+    per = ", ".join(f"{k} {kept} of {n}" for k, (kept, n) in tried.items())
+    total = len(demos) + replaced
+    return (f", {replaced} failed episodes replaced: the experts passed {len(demos)} of {total} "
+            f"({100 * len(demos) / total:.0f} %: {per})")

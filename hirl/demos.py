@@ -175,6 +175,8 @@ def write_demos(
             g.attrs["skill_name"] = str(d["skill_name"])
             g.attrs["seed"] = int(d["seed"])
             g.attrs["success"] = bool(d["success"])
+            if "replaced" in d:
+                g.attrs["replaced"] = int(d["replaced"])  # failed expert episodes dropped for this one
             total += len(d["actions"])
         data.attrs["total"] = total
         f.flush()

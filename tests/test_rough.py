@@ -69,3 +69,25 @@ def test_rough_demos_keep_the_intentions_asked_for_and_a_run_that_ends_with_fewe
 def test_the_rough_preset_is_what_the_help_says():
     assert (ROUGH.noise, ROUGH.pause, ROUGH.pause_steps, ROUGH.epsilon, ROUGH.detour, ROUGH.detour_steps) == (
         0.3, 0.03, (3, 9), 0.05, 0.02, (5, 10))
+
+
+def test_demos_of_an_expert_that_often_fails_say_how_often_it_passed(tmp_path, capsys):
+    """Failed expert episodes are replaced, so a file of rough demos that all pass hides how often the rough
+    expert failed (Reacher-2 --rough: about 1 in 4 passes). The file records, per demo, the failed episodes
+    dropped before it, and `hirl demos` prints the pass rate. Episode e resets with seed + e, so each demo's
+    seed tells how many episodes were tried before it, whatever the code counts."""
+    out = tmp_path / "rough.hdf5"
+    assert main(["demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes", "6",
+                 "--seed", "5", "--rough", "--out", str(out), "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    with h5py.File(out) as f:
+        seeds = [int(f[f"data/demo_{i}"].attrs["seed"]) for i in range(6)]
+        replaced = [int(f[f"data/demo_{i}"].attrs["replaced"]) for i in range(6)]
+    assert replaced == [s - prev - 1 for s, prev in zip(seeds, [4, *seeds[:-1]], strict=True)]
+    tried = seeds[-1] - 5 + 1
+    assert tried > 6  # the rough expert failed some episodes
+    assert f"{tried - 6} failed episodes replaced: the experts passed 6 of {tried} ({100 * 6 / tried:.0f} %: " in err
+    clean = tmp_path / "clean.hdf5"
+    assert main(["demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes", "4",
+                 "--out", str(clean), "--no-progress"]) == 0
+    assert "replaced" not in capsys.readouterr().err  # every episode passed: nothing to say
