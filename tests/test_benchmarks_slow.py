@@ -32,3 +32,19 @@ def test_benchmark_script_runs(script, args, tmp_path):
                        timeout=1800, cwd=tmp_path, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.strip(), "the script printed nothing"
+
+
+@pytest.mark.slow
+def test_imitation_ceiling_runs_both_ways(tmp_path):
+    """The ceiling benchmark needs a demo file whose demos record the episodes they replaced (rough ones)."""
+    demos = tmp_path / "rough.hdf5"
+    subprocess.run([sys.executable, "-m", "hirl.cli", "demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs",
+                    '{"num_targets": 2}', "--episodes", "4", "--rough", "--out", str(demos), "--no-progress"],
+                   check=True, capture_output=True, cwd=tmp_path)
+    for args in (["--steps", "50", "--episodes", "2", "--seeds", "0"],
+                 ["--gan", "--env-steps-per-skill", "1024", "--episodes", "2", "--seeds", "0"]):
+        r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "imitation_ceiling.py"), str(demos), *args],
+                           capture_output=True, text=True, timeout=900, cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-3000:]
+        rows = [line for line in r.stdout.splitlines() if line.startswith(f"| {demos}")]
+        assert len(rows) == 1 and " % (2/" in rows[0], r.stdout
