@@ -29,11 +29,13 @@ import argparse
 import json
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-from hirl.demos import load_demos
+from hirl.collect import pass_counts
+from hirl.demos import DemoSet, load_demos
 from hirl.envs import make_env
 from hirl.envs.base import skill_info
 
@@ -41,18 +43,21 @@ from hirl.envs.base import skill_info
 def _pass_rate(path: str, names: list[str]) -> str:
     import h5py
 
-    kept = dict.fromkeys(names, 0)
-    tried = dict.fromkeys(names, 0)
     with h5py.File(path, "r") as f:
-        for g in f["data"].values():
-            if "replaced" not in g.attrs:
-                return "not recorded"
-            name = str(g.attrs["skill_name"])
-            kept[name] += 1
-            tried[name] += 1 + int(g.attrs["replaced"])
-    total = sum(tried.values())
-    per = ", ".join(f"{kept[n]}/{tried[n]}" for n in names)
-    return f"{100 * sum(kept.values()) / total:.0f} % ({per})"
+        attrs = [g.attrs for g in f["data"].values()]
+        if not all("replaced" in a for a in attrs):
+            return "not recorded"
+        counts = pass_counts(attrs)
+    kept, tried = sum(k for k, _ in counts.values()), sum(n for _, n in counts.values())
+    return f"{100 * kept / tried:.0f} % ({', '.join(f'{counts[n][0]}/{counts[n][1]}' for n in names)})"
+
+
+def _load(path: str) -> tuple[DemoSet, gym.Env]:
+    """The demo file, checked against its own env as `hirl discover` checks it (once per file: every budget and
+    seed trains on it)."""
+    probe = load_demos(path)
+    env = make_env(probe.env_id, **probe.env_kwargs)
+    return load_demos(path, env=env), env
 
 
 def _clone(obs: np.ndarray, act: np.ndarray, steps: int, seed: int, loss_kind: str, hidden: int = 64) -> nn.Module:
@@ -91,8 +96,8 @@ def _success(env, skill: int, net: nn.Module, episodes: int) -> float:
     return wins / episodes
 
 
-def _gan(path: str, steps_per_skill: int, seed: int, episodes: int, settings: dict) -> list[float]:
-    """The default discover on ``path`` with the true labels as its E-step's; -> matched success per skill."""
+def _gan(demos: DemoSet, steps_per_skill: int, seed: int, episodes: int, settings: dict) -> list[float]:
+    """The default discover on ``demos`` with the true labels as its E-step's; -> matched success per skill."""
     import tempfile
 
     from hirl.config import DiscoverConfig, config_from_dict
@@ -102,13 +107,9 @@ def _gan(path: str, steps_per_skill: int, seed: int, episodes: int, settings: di
     from hirl.options.structure import DemoStructure
     from hirl.options.trainer import IntentionGAN
 
-    probe_d = load_demos(path)
-    env = make_env(probe_d.env_id, **probe_d.env_kwargs)
-    demos = load_demos(path, env=env)
-    env.close()
     n = len(demos.skill_names)
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = config_from_dict(DiscoverConfig, {"demos": path, "out": tmp, "intentions": n, "seed": seed,
+        cfg = config_from_dict(DiscoverConfig, {"demos": demos.path, "out": tmp, "intentions": n, "seed": seed,
                                                 "steps": max(steps_per_skill * n, 1), "progress": False,
                                                 "eval_episodes": 0, "force": True, **settings},
                                source="--discover")
@@ -140,10 +141,12 @@ def main() -> None:
               "success per skill | worst | time (s) |")
         print("|---|---|---|---|---|---|---|")
         for path in args.files:
-            rate = _pass_rate(path, list(load_demos(path).skill_names))
+            d, env = _load(path)
+            env.close()
+            rate = _pass_rate(path, list(d.skill_names))
             for seed in args.seeds:
                 t0 = time.time()
-                succ = _gan(path, args.env_steps_per_skill, seed, args.episodes, args.discover)
+                succ = _gan(d, args.env_steps_per_skill, seed, args.episodes, args.discover)
                 n = len(succ)
                 print(f"| {path} | {rate} | {args.env_steps_per_skill * n} | {seed} | "
                       f"{', '.join(f'{x:.2f}' for x in succ)} | {min(succ):.2f} | {time.time() - t0:.0f} |", flush=True)
@@ -152,9 +155,8 @@ def main() -> None:
           "worst | time (s) |")
     print("|---|---|---|---|---|---|---|")
     for path in args.files:
-        d = load_demos(path)
+        d, env = _load(path)
         names = list(d.skill_names)
-        env = make_env(d.env_id, **d.env_kwargs)
         rate = _pass_rate(path, names)
         for steps in args.steps:
             for seed in args.seeds:

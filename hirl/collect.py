@@ -4,7 +4,7 @@ recorded only in hidden per-step labels. :mod:`hirl.demos` writes them to a file
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -99,6 +99,17 @@ def collect_demos(
 
     return _collect(env, one, give_up, episodes=episodes, seed=seed, only_successful=only_successful,
                     desc=f"demos {env_id}", progress=progress, control=control)
+
+
+def pass_counts(demos: Iterable[Mapping[str, Any]]) -> dict[str, tuple[int, int]]:
+    """Per skill name, (demos kept, expert episodes tried), from each demo's ``skill_name`` and ``replaced`` (the
+    failed episodes dropped before it, :func:`collect_demos`): demo dicts, or a demo file's groups' attrs."""
+    counts: dict[str, list[int]] = {}
+    for d in demos:
+        c = counts.setdefault(str(d["skill_name"]), [0, 0])
+        c[0] += 1
+        c[1] += 1 + int(d.get("replaced", 0))
+    return {k: (kept, tried) for k, (kept, tried) in counts.items()}
 
 
 def _roughened(expert: Any, rough: Roughness | None, rng: np.random.Generator, env: Any) -> Any:

@@ -365,15 +365,12 @@ def cmd_report(cfg: ReportConfig, *, figures: Any = None) -> Path:
 def _pass_rate(demos: list[dict[str, Any]]) -> str:
     """How often the experts passed, where failed episodes were replaced: a file whose demos all pass hides
     an expert (rough, say) that fails most of its episodes, and its demos are then that expert's lucky ones."""
-    replaced = sum(int(d.get("replaced", 0)) for d in demos)
-    if not replaced:
+    from hirl.collect import pass_counts
+
+    counts = pass_counts(demos)
+    kept, tried = sum(k for k, _ in counts.values()), sum(n for _, n in counts.values())
+    if tried == kept:
         return ""
-    tried: dict[str, list[int]] = {}
-    for d in demos:
-        t = tried.setdefault(str(d["skill_name"]), [0, 0])
-        t[0] += 1
-        t[1] += 1 + int(d.get("replaced", 0))
-    per = ", ".join(f"{k} {kept} of {n}" for k, (kept, n) in tried.items())
-    total = len(demos) + replaced
-    return (f", {replaced} failed episodes replaced: the experts passed {len(demos)} of {total} "
-            f"({100 * len(demos) / total:.0f} %: {per})")
+    per = ", ".join(f"{name} {k} of {n}" for name, (k, n) in counts.items())
+    return (f", {tried - kept} failed episodes replaced: the experts passed {kept} of {tried} "
+            f"({100 * kept / tried:.0f} %: {per})")
