@@ -77,9 +77,17 @@ class Roughness:
         return cls(**kw)
 
 
-ROUGH = Roughness(noise=0.3, pause=0.03, epsilon=0.05, detour=0.02)
-"""``hirl demos --rough``: noise 0.3, a pause of 3-9 steps starting at 3 % of the steps, 5 % random actions,
-a detour of 5-10 steps starting at 2 % of the steps."""
+STRESS = Roughness(noise=0.3, pause=0.03, epsilon=0.05, detour=0.02)
+"""A stress level, far rougher than a person teleoperating: noise 0.3, a pause of 3-9 steps starting at 3 % of
+the steps, 5 % random actions, a detour of 5-10 steps starting at 2 % of the steps. Its demonstrator fails most
+of its episodes (on Reacher-2 it passes about 1 in 4), so its kept demos are the lucky few; ``hirl demos
+--roughness`` with these values makes them."""
+
+ROUGH = Roughness(noise=0.06, pause=0.006, epsilon=0.01, detour=0.004)
+"""``hirl demos --rough``: a fifth of :data:`STRESS` in every part (noise 0.06, a pause of 3-9 steps starting at
+0.6 % of the steps, 1 % random actions, a detour of 5-10 steps starting at 0.4 % of the steps): the roughest of
+1, 1/2, 1/3, 1/4 and 1/5 of it whose demonstrator still passes most of its episodes (at least 80 % on Reacher-2),
+as a person who demonstrates a skill mostly does it."""
 
 
 def roughen(expert: Expert, rough: Roughness, rng: np.random.Generator, low: np.ndarray, high: np.ndarray) -> Expert:

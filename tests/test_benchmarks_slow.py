@@ -4,12 +4,15 @@ that no longer runs against today's API."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from hirl.rough import STRESS
 
 ROOT = Path(__file__).parent.parent
 RUNS = [
@@ -39,7 +42,8 @@ def test_imitation_ceiling_runs_both_ways(tmp_path):
     """The ceiling benchmark needs a demo file whose demos record the episodes they replaced (rough ones)."""
     demos = tmp_path / "rough.hdf5"
     subprocess.run([sys.executable, "-m", "hirl.cli", "demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs",
-                    '{"num_targets": 2}', "--episodes", "4", "--rough", "--out", str(demos), "--no-progress"],
+                    '{"num_targets": 2}', "--episodes", "4", "--roughness", json.dumps(STRESS.to_dict()),
+                    "--out", str(demos), "--no-progress"],
                    check=True, capture_output=True, cwd=tmp_path)
     for args in (["--steps", "50", "--episodes", "2", "--seeds", "0"],
                  ["--gan", "--env-steps-per-skill", "1024", "--episodes", "2", "--seeds", "0"]):

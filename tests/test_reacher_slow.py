@@ -64,15 +64,15 @@ def test_the_estep_picks_a_pure_start_on_reacher(tmp_path, targets, seed):
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
 def test_the_estep_picks_its_start_by_the_pairs_that_show_the_skill_on_rough_demos(tmp_path):
-    """Reacher-4 with rough demos (`hirl demos --rough`, 100 per target, seed 0), the E-step at its default:
+    """Reacher-4 with stress-level rough demos (hirl.rough.STRESS, 100 per target, seed 0), the E-step at its default:
     the plain Gaussian held-out score picked the travel start (purity 0.885 after hard EM), the score with a
     5 % uniform share picks the whole-episode one (0.938), and the merge keeps 4 groups."""
     import numpy as np
 
     from hirl.options.segmentation import infer_intentions
-    from hirl.rough import ROUGH
+    from hirl.rough import STRESS
 
-    d = load_demos(_demos(tmp_path, 4, rough=ROUGH))
+    d = load_demos(_demos(tmp_path, 4, rough=STRESS))
     seg = infer_intentions(d.obs, d.actions, d.episode, 8, seed=0, merge_threshold=1.0, merge_floor=4)
     starts = np.r_[0, np.flatnonzero(np.diff(d.episode)) + 1]  # one label per episode
     g, y = seg.labels[starts], d.labels[starts]

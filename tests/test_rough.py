@@ -13,7 +13,7 @@ import pytest
 
 from hirl.cli import main
 from hirl.errors import ConfigError
-from hirl.rough import ROUGH, Roughness, roughen
+from hirl.rough import ROUGH, STRESS, Roughness, roughen
 
 
 def _steer(_obs):
@@ -66,19 +66,22 @@ def test_rough_demos_keep_the_intentions_asked_for_and_a_run_that_ends_with_fewe
             "its groups ") in three and "lower --merge-threshold" in three
 
 
-def test_the_rough_preset_is_what_the_help_says():
+def test_the_rough_presets_are_what_the_help_says():
     assert (ROUGH.noise, ROUGH.pause, ROUGH.pause_steps, ROUGH.epsilon, ROUGH.detour, ROUGH.detour_steps) == (
+        0.06, 0.006, (3, 9), 0.01, 0.004, (5, 10))
+    assert (STRESS.noise, STRESS.pause, STRESS.pause_steps, STRESS.epsilon, STRESS.detour, STRESS.detour_steps) == (
         0.3, 0.03, (3, 9), 0.05, 0.02, (5, 10))
 
 
 def test_demos_of_an_expert_that_often_fails_say_how_often_it_passed(tmp_path, capsys):
     """Failed expert episodes are replaced, so a file of rough demos that all pass hides how often the rough
-    expert failed (Reacher-2 --rough: about 1 in 4 passes). The file records, per demo, the failed episodes
+    expert failed (Reacher-2 at the stress level: about 1 in 4 passes). The file records, per demo, the failed episodes
     dropped before it, and `hirl demos` prints the pass rate. Episode e resets with seed + e, so each demo's
     seed tells how many episodes were tried before it, whatever the code counts."""
     out = tmp_path / "rough.hdf5"
     assert main(["demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes", "6",
-                 "--seed", "5", "--rough", "--out", str(out), "--no-progress"]) == 0
+                 "--seed", "5", "--roughness", json.dumps(STRESS.to_dict()), "--out", str(out),
+                 "--no-progress"]) == 0
     err = capsys.readouterr().err
     with h5py.File(out) as f:
         seeds = [int(f[f"data/demo_{i}"].attrs["seed"]) for i in range(6)]

@@ -45,8 +45,9 @@ class DemosConfig:
     """Keep expert episodes that fail their skill's test (each demo records its success); by default they
     are replaced by new episodes. For experts still in training, e.g. the humanoid's."""
     rough: bool = False
-    """Rough demos, as a person teleoperating gives: action noise 0.3, pauses of 3-9 steps (3 % of the
-    steps start one), 5 % random actions, detours of 5-10 steps (2 %). Recorded in the file."""
+    """Rough demos, as a person teleoperating gives: action noise 0.06, pauses of 3-9 steps (0.6 % of the
+    steps start one), 1 % random actions, detours of 5-10 steps (0.4 %); a demonstrator that passes most of its
+    episodes (hirl.rough.ROUGH; hirl.rough.STRESS is five times rougher). Recorded in the file."""
     roughness: str | None = None
     """JSON object of roughness settings over --rough's (or over none): noise, pause, pause_steps, epsilon,
     detour, detour_steps, e.g. '{"noise": 0.5, "pause": 0.1}'."""
