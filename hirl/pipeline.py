@@ -30,14 +30,43 @@ def run_main_job(cfg: RunConfig) -> Path:
 
     out = writable_dir(cfg.out, "--out")
     kw = parse_env_kwargs(cfg.env_kwargs) if cfg.env_kwargs is not None else dict(MAIN_JOB_KWARGS.get(cfg.env, {}))
+    clock = _StageClock()
     demos, reference = _demos_stage(cfg, out, kw)
+    clock.lap("demos")
     libs, todo = _discover_plan(cfg, out, kw, demos, reference)
     composed = cfg.compose and full_task_of(cfg.env) is not None  # the env has a full task to compose on
     ccfg = _compose_plan(cfg, out, libs[0]) if composed else None
     flat = _discover_stage(cfg, out, kw, todo, ccfg)
+    clock.lap("discovery")
     report = ReportConfig(libraries=tuple(libs), out=out / "report", compose=out / "compose" if composed else None)
     figures = _compose_stage(cfg, ccfg, flat, libs, report) if ccfg is not None else []
-    return cmd_report(report, figures=figures[0] if figures else None)
+    clock.lap("composition")
+    path = cmd_report(report, figures=figures[0] if figures else None)
+    clock.lap("report")
+    _say(clock.summary())
+    return path
+
+
+class _StageClock:
+    """Wall clock per stage of the main job, each from the end of the one before (a stage reused from an earlier
+    run takes ~0 s); work that runs beside a stage (flat PPO beside discovery) counts in the stage it ends in."""
+
+    def __init__(self) -> None:
+        import time
+
+        self._now = time.perf_counter
+        self._start = self._last = self._now()
+        self.laps: list[tuple[str, float]] = []
+
+    def lap(self, name: str) -> None:
+        t = self._now()
+        self.laps.append((name, t - self._last))
+        self._last = t
+
+    def summary(self) -> str:
+        total = self._last - self._start
+        parts = ", ".join(f"{name} {secs:.0f} s" for name, secs in self.laps)
+        return f"hirl run: {total // 60:.0f} min {total % 60:.0f} s ({parts})"
 
 
 def _demos_stage(cfg: RunConfig, out: Path, kw: dict[str, Any]) -> tuple[Path, Path]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -185,6 +186,13 @@ def test_sigterm_stops_the_main_jobs_discovery_pair_and_resume_finishes(tmp_path
     assert (out / "discover_paper" / "checkpoint.pt").exists()
     r = subprocess.run([*args, "--resume"], capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
+    # its last line: the job's wall clock and each stage's, which add up to it (to the rounding)
+    last = r.stderr.strip().splitlines()[-1]
+    m = re.fullmatch(r"hirl run: (\d+) min (\d+) s \(demos (\d+) s, discovery (\d+) s, composition (\d+) s, "
+                     r"report (\d+) s\)", last)
+    assert m, last
+    total, stages = 60 * int(m[1]) + int(m[2]), [int(x) for x in m.groups()[2:]]
+    assert stages[1] > 0 and stages[2] > 0 and abs(sum(stages) - total) <= 2, last
     summary = json.loads((out / "report" / "summary.json").read_text())
     assert [s["lambda_i"] for s in summary] == [0.5, 0.5]  # state-dependent intentions, the paper's beside
     assert (out / "discover_state" / "library" / "library.json").exists()
