@@ -1,8 +1,8 @@
-"""The robustness table from a sweep's kept metrics: discovery on Reacher-N (N = 2..6) in four columns of demos
-(all, half, a quarter, rough; ``benchmarks/sweeps/robustness.toml``) and the other envs with half the demos
-(``benchmarks/sweeps/robustness_envs.toml``), 3 seeds each.
+"""The robustness table from a sweep's kept metrics: discovery on Reacher-N (N = 2..6) in five columns of demos
+(all, half, a quarter: ``benchmarks/sweeps/robustness.toml``; rough and stress: ``robustness_rough.toml``) and the
+other envs with half the demos (``robustness_envs.toml``), 3 seeds each.
 
-    python benchmarks/robustness.py [KEPT ...]   # default: benchmarks/results/sweeps/robustness{,_envs}
+    python benchmarks/robustness.py [KEPT ...]   # default: benchmarks/results/sweeps/robustness{,_rough,_envs}
 
 ``KEPT`` is a folder of kept trials (``benchmarks/keep_metrics.py``) or a sweep's ``--out`` (its ``trials/``).
 Prints one markdown row per trial label: per seed the coverage, the worst skill, segmentation NMI and the
@@ -24,7 +24,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent / "results" / "sweeps"
 TARGET_SUCCESS, TARGET_NMI = 0.8, 0.9
-COLUMNS = ("all", "half", "quarter", "rough")
+COLUMNS = ("all", "half", "quarter", "rough", "stress")
 
 
 def trial_metrics(folder: Path) -> dict[str, dict]:
@@ -75,7 +75,8 @@ def _order(label: str) -> tuple:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("kept", nargs="*", type=Path, default=[ROOT / "robustness", ROOT / "robustness_envs"])
+    ap.add_argument("kept", nargs="*", type=Path, default=[ROOT / "robustness", ROOT / "robustness_rough",
+                                                              ROOT / "robustness_envs"])
     args = ap.parse_args()
     trials: dict[str, dict] = {}
     for folder in args.kept:
