@@ -94,3 +94,17 @@ def test_demos_of_an_expert_that_often_fails_say_how_often_it_passed(tmp_path, c
     assert main(["demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes", "4",
                  "--out", str(clean), "--no-progress"]) == 0
     assert "replaced" not in capsys.readouterr().err  # every episode passed: nothing to say
+
+
+def test_the_rough_demonstrator_passes_most_of_its_episodes_and_the_stress_one_few(tmp_path, capsys):
+    """`--rough` is a person who mostly does the skill (Reacher-2, 40 demos, seed 0: 80 % of its episodes pass;
+    86 % over 200), STRESS five times rougher (28 %): what the robustness table's rough and stress columns
+    stand for."""
+    def pass_rate(*how: str) -> float:
+        out = tmp_path / "d.hdf5"
+        assert main(["demos", "--env", "hirl/MultiReacher-v0", "--env-kwargs", '{"num_targets": 2}', "--episodes",
+                     "40", "--seed", "0", *how, "--out", str(out), "--force", "--no-progress"]) == 0
+        return float(re.search(r"the experts passed 40 of \d+ \((\d+) %", capsys.readouterr().err).group(1))
+
+    assert pass_rate("--rough") >= 75
+    assert pass_rate("--roughness", json.dumps(STRESS.to_dict())) <= 40
