@@ -4,6 +4,7 @@ configuration (two ``hirl discover`` processes, one core each), composition on t
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -52,21 +53,18 @@ class _StageClock:
     run takes ~0 s); work that runs beside a stage (flat PPO beside discovery) counts in the stage it ends in."""
 
     def __init__(self) -> None:
-        import time
-
-        self._now = time.perf_counter
-        self._start = self._last = self._now()
+        self._start = self._last = time.perf_counter()
         self.laps: list[tuple[str, float]] = []
 
     def lap(self, name: str) -> None:
-        t = self._now()
+        t = time.perf_counter()
         self.laps.append((name, t - self._last))
         self._last = t
 
     def summary(self) -> str:
-        total = self._last - self._start
+        total = round(self._last - self._start)  # whole seconds first: 59.7 s is "1 min 0 s", not "0 min 60 s"
         parts = ", ".join(f"{name} {secs:.0f} s" for name, secs in self.laps)
-        return f"hirl run: {total // 60:.0f} min {total % 60:.0f} s ({parts})"
+        return f"hirl run: {total // 60} min {total % 60} s ({parts})"
 
 
 def _demos_stage(cfg: RunConfig, out: Path, kw: dict[str, Any]) -> tuple[Path, Path]:
