@@ -125,6 +125,10 @@ def _train_experts(cfg: ExpertsConfig, kw: dict[str, Any], names: tuple[str, ...
             if cfg.init_from.resolve() == run.checkpoint_path.resolve():
                 raise HirlError(f"--init-from {cfg.init_from} is the checkpoint this run writes; copy it elsewhere")
             run.warm_start(cfg.init_from)
+            if cfg.refill:
+                ended = run.refill(cfg.refill)
+                _say(f"expert {names[k]}: replay buffer refilled with {cfg.refill} env steps of the warm-started "
+                     f"policy ({ended} episodes ended)")
         path = run.learn(resume=resume, progress=cfg.progress)
         tot = run.totals()
         _say(f"expert {names[k]}: {path} ({run.learner.num_timesteps} env steps, {run.wall_time:.0f} s; "

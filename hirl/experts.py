@@ -188,6 +188,36 @@ class ExpertRun:
         self.before = {"env_steps": int(before["env_steps"]) + int(ck["num_timesteps"]),
                        "wall_time": float(before["wall_time"]) + float(ck["wall_time"])}
 
+    def refill(self, steps: int, *, seed: int | None = None) -> int:
+        """Put ``steps`` env steps of the current policy (its stochastic actions, as SAC collects) in the replay
+        buffer, with no gradient step: after :meth:`warm_start`, whose buffer starts empty, SAC's first updates
+        then see the data of the policy they continue instead of a few thousand random actions. The steps and
+        wall seconds count with the warm start's in :meth:`totals`. Returns the episodes the refill ended."""
+        m = self.learner
+        buffer = m.replay_buffer
+        assert buffer is not None
+        env = SkillTaskWrapper(make_env(self.env_id, **{k: v for k, v in self.env_kwargs.items() if k != "experts"}),
+                               self.skill, label_in_obs=False)
+        t0, episodes = time.time(), 0
+        obs, _ = env.reset(seed=self.seed + 7_777 if seed is None else seed)
+        try:
+            for _ in range(int(steps)):
+                action, _ = m.predict(obs, deterministic=False)
+                next_obs, reward, terminated, truncated, _ = env.step(action)
+                # as SB3 stores a transition: the action scaled to [-1, 1], a time limit marked as no terminal
+                buffer.add(obs[None], next_obs[None], m.policy.scale_action(action)[None],
+                           np.array([reward], dtype=np.float32), np.array([terminated or truncated]),
+                           [{"TimeLimit.truncated": bool(truncated and not terminated)}])
+                obs = next_obs
+                if terminated or truncated:
+                    episodes += 1
+                    obs, _ = env.reset()
+        finally:
+            env.close()
+        self.before = {"env_steps": int(self.before["env_steps"]) + int(steps),
+                       "wall_time": float(self.before["wall_time"]) + time.time() - t0}
+        return episodes
+
     @property
     def stopped(self) -> bool:
         """Whether :meth:`learn` ended before ``steps`` because a stop was requested (see :attr:`stop_requested`)."""

@@ -280,3 +280,32 @@ def test_sigterm_stops_expert_training_with_a_checkpoint_that_resumes(tmp_path, 
     run = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=out, steps=n + 50)
     run.learn(resume=True, progress=False)
     assert run.learner.num_timesteps == n + 50 and not run.stopped
+
+
+def test_refill_puts_the_warm_started_policys_own_steps_in_the_fresh_buffer(tmp_path, capsys):
+    from hirl.cli import main
+
+    base = ["experts", "--skills", "0", "--eval-episodes", "0", "--no-progress"]
+    ship = tmp_path / "ship"
+    assert main([*base, "--steps", "300", "--learning-starts", "100", "--out", str(tmp_path / "a"),
+                 "--ship", str(ship)]) == 0
+    small = ship / "forward.ckpt"
+    assert main([*base, "--steps", "50", "--out", str(tmp_path / "x"), "--refill", "100"]) == 2
+    assert "--init-from" in capsys.readouterr().err
+    assert main([*base, "--steps", "50", "--learning-starts", "0", "--out", str(tmp_path / "b"),
+                 "--init-from", str(small), "--refill", "200"]) == 0
+    assert "in all 550 env steps" in capsys.readouterr().err  # the source's 300, the refill's 200, 50 trained
+
+    run = ExpertRun(env_id="hirl/MultiWalker-v0", env_kwargs={}, skill=0, out=tmp_path / "c", steps=10,
+                    learning_starts=0)
+    run.warm_start(small)
+    run.refill(400)
+    buf = run.learner.replay_buffer
+    assert buf is not None and buf.size() == 400 and run.totals()["env_steps"] == 700
+    obs, act = torch.as_tensor(buf.observations[:400, 0]), torch.as_tensor(buf.actions[:400, 0])
+    actor = run.learner.actor
+    with torch.no_grad():  # the stored actions are the actor's own draws, far likelier under it than random ones
+        mean, log_std, _ = actor.get_action_dist_params(obs)
+        dist = actor.action_dist.proba_distribution(mean, log_std)
+        uniform = torch.empty_like(act).uniform_(-0.999, 0.999, generator=torch.Generator().manual_seed(0))
+        assert dist.log_prob(act.clamp(-0.999, 0.999)).mean() > dist.log_prob(uniform).mean() + 0.3

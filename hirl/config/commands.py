@@ -146,13 +146,20 @@ class ExpertsConfig:
     """Start a new run from the networks of another run's checkpoint (<skill>.ckpt) of the same env and
     skill, e.g. after changing the skill's reward or from a --ship copy (fresh replay buffer and step count;
     the source's steps and wall time are carried into the expert's totals; one skill only)."""
+    refill: int = 0
+    """With --init-from: env steps of the warm-started policy (its own stochastic actions, no gradient steps)
+    put in the fresh replay buffer before training, so that SAC's first updates see the data of the policy it
+    continues; pair it with --learning-starts 0 (SAC's own warm-up takes random actions). 0 = off."""
     ship: Path | None = None
     """After training, also write <skill>.pt and <skill>.ckpt without its replay buffer (small enough for
     git) to this directory; a later run continues from it with --init-from."""
 
     def __post_init__(self) -> None:
         check_fields(self)
-        _need_all(self, steps=1, checkpoint_every=1, learning_starts=0, eval_episodes=0)
+        _need_all(self, steps=1, checkpoint_every=1, learning_starts=0, eval_episodes=0, refill=0)
+        if self.refill and self.init_from is None:
+            raise ConfigError(f"--refill {self.refill}: it refills the replay buffer of a run started with "
+                              "--init-from; pass --init-from CHECKPOINT, or leave --refill out")
         if self.eval_only and (self.eval_episodes < 1 or self.init_from is not None or self.ship is not None
                                or self.resume or self.force):
             raise ConfigError("--eval-only measures the experts in --out: it needs --eval-episodes >= 1 and takes "
