@@ -27,20 +27,18 @@ import torch
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 import hirl  # noqa: F401
-from hirl.config import DiscoverConfig
+from hirl.config import MAIN_JOB_KWARGS, DiscoverConfig, RunConfig
 from hirl.demos import collect_demos, load_demos, write_demos
+from hirl.envs import full_task_of
 from hirl.options.learners import make_intention_env
 from hirl.options.structure import ESTEP_FILE
 from hirl.options.trainer import IntentionGAN
-
-GRIPPER_KWARGS = {"carry_height": [0.01, 0.11], "carry_steps": 30}
-"""The main job's env kwargs (hirl.config.MAIN_JOB_KWARGS)."""
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--env", default="hirl/GripperPusher-v0")
-    ap.add_argument("--env-kwargs", default=json.dumps(GRIPPER_KWARGS))
+    ap.add_argument("--env-kwargs", default=json.dumps(MAIN_JOB_KWARGS["hirl/GripperPusher-v0"]))
     ap.add_argument("--demos", type=int, default=50, help="demo episodes to discover from")
     ap.add_argument("--rounds", type=int, default=8, help="timed rounds (each learner one chunk per round)")
     ap.add_argument("--n-envs", type=int, default=2)
@@ -49,9 +47,11 @@ def main() -> None:
     kw = json.loads(args.env_kwargs)
     tmp = Path(tempfile.mkdtemp())
     demos_path = tmp / "demos.hdf5"
+    main_job = RunConfig()  # the main job's demos: the grasp demos end after their hold, as `hirl run` records them
+    chained = full_task_of(args.env) is not None
     write_demos(demos_path, collect_demos(args.env, env_kwargs=kw, episodes=args.demos, seed=0, progress=False,
-                                          end_on_success=(0,) if "Gripper" in args.env else (),
-                                          after_success=10),
+                                          end_on_success=tuple(main_job.end_on_success) if chained else (),
+                                          after_success=main_job.after_success),
                 env_id=args.env, env_kwargs=kw)
     demos = load_demos(demos_path)
     cfg = DiscoverConfig(demos=demos_path, out=tmp / "dummy", env=args.env, env_kwargs=json.dumps(kw),

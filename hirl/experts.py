@@ -92,10 +92,10 @@ class ExpertRun:
                  checkpoint_every: int = 20_000, learning_starts: int = 10_000, net_arch: tuple[int, ...] = (256, 256)):
         self.env_id, self.env_kwargs, self.skill, self.out = env_id, dict(env_kwargs), int(skill), Path(out)
         self.steps, self.seed, self.checkpoint_every = int(steps), int(seed), int(checkpoint_every)
-        env = make_env(env_id, **{k: v for k, v in env_kwargs.items() if k != "experts"})
+        env = self._task_env()
         self.skill_name = skill_info(env).skill_names[self.skill]
         # SB3's episode monitor inside, the record of the episode under way outside (a checkpoint keeps it)
-        self.env = EpisodeRecorder(Monitor(SkillTaskWrapper(env, self.skill, label_in_obs=False)))
+        self.env = EpisodeRecorder(Monitor(env))
         self.net_arch = list(net_arch)
         self.learner = SAC("MlpPolicy", self.env, seed=seed, device="cpu", verbose=0, learning_starts=learning_starts,
                            tensorboard_log=str(self.out / "tb"), policy_kwargs={"net_arch": self.net_arch})
@@ -112,6 +112,16 @@ class ExpertRun:
         self.stop_requested = False
         """Set by SIGINT / SIGTERM during :meth:`learn` (:func:`~hirl.checkpoint.stop_on_signal`) or by the
         caller: stop at the next env step."""
+
+    def _task_env(self) -> SkillTaskWrapper:
+        """The env on this run's skill's task: its reward, no label in the observation."""
+        env = make_env(self.env_id, **{k: v for k, v in self.env_kwargs.items() if k != "experts"})
+        return SkillTaskWrapper(env, self.skill, label_in_obs=False)
+
+    def _count_before(self, env_steps: int, wall_time: float) -> None:
+        """Add env steps and wall seconds spent outside this run's SAC (a warm start's source, a refill)."""
+        self.before = {"env_steps": int(self.before["env_steps"]) + int(env_steps),
+                       "wall_time": float(self.before["wall_time"]) + float(wall_time)}
 
     @property
     def checkpoint_path(self) -> Path:
@@ -184,9 +194,8 @@ class ExpertRun:
         ck = load_checkpoint(path, kind=CHECKPOINT_KIND)
         self._load_networks(path, ck, "--init-from needs one of the same env and skill")
         self.init_from = str(path)
-        before = _before_of(ck)
-        self.before = {"env_steps": int(before["env_steps"]) + int(ck["num_timesteps"]),
-                       "wall_time": float(before["wall_time"]) + float(ck["wall_time"])}
+        self.before = _before_of(ck)
+        self._count_before(int(ck["num_timesteps"]), float(ck["wall_time"]))
 
     def refill(self, steps: int, *, seed: int | None = None) -> int:
         """Put ``steps`` env steps of the current policy (its stochastic actions, as SAC collects) in the replay
@@ -196,8 +205,7 @@ class ExpertRun:
         m = self.learner
         buffer = m.replay_buffer
         assert buffer is not None
-        env = SkillTaskWrapper(make_env(self.env_id, **{k: v for k, v in self.env_kwargs.items() if k != "experts"}),
-                               self.skill, label_in_obs=False)
+        env = self._task_env()
         t0, episodes = time.time(), 0
         obs, _ = env.reset(seed=self.seed + 7_777 if seed is None else seed)
         try:
@@ -214,8 +222,7 @@ class ExpertRun:
                     obs, _ = env.reset()
         finally:
             env.close()
-        self.before = {"env_steps": int(self.before["env_steps"]) + int(steps),
-                       "wall_time": float(self.before["wall_time"]) + time.time() - t0}
+        self._count_before(steps, time.time() - t0)
         return episodes
 
     @property
