@@ -72,7 +72,10 @@ class BCTerm:
         without the latent structure.
         """
         c = self.config
-        ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs), size=c.bc_batch))
+        rows = self.structure.bc_rows if c.lambda_i > 0 and self.mode == "segment" else None
+        ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs) if rows is None else len(rows), size=c.bc_batch))
+        if rows is not None:  # --skip-doubtful: the pairs of the episodes whose label is in doubt are left out
+            ei = rows[ei]
         s, a = self.expert_obs[ei], self.expert_act_learner[ei]
         if c.lambda_i > 0 and self.mode == "segment":
             return torch.cat([s, self.structure.codes()[ei]], 1), a, 1

@@ -200,6 +200,33 @@ class EStep:
         ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
         return heldout_score(ll, held, self.a.shape[1], self.log_uniform)
 
+    def doubtful_episodes(self, labels: np.ndarray) -> list[int]:
+        """The episodes whose label ``labels`` is in doubt: two fresh policies per intention, each fitted on one
+        half of its episodes (:meth:`fit_kept_halves`), score every episode with the half it was not fitted on
+        (so no policy scores an episode it learnt); an episode is in doubt where another intention's policy gives
+        its actions a higher mean log-likelihood per pair (Gaussian with the pick's uniform share) than its own
+        intention's. At most half of an intention's episodes, those its own policy loses most on; intentions of
+        fewer than 2 * MERGE_MIN_HALF episodes keep all theirs."""
+        ids = np.unique(labels).tolist()
+        seen = {j: sum(labels[s] == j for s, _ in self.bounds) for j in ids}
+        held = self.held_half(labels)
+        row = {j: r for r, j in enumerate(ids)}
+        lls = [self.pair_log_likelihood(self.fit_kept_halves(labels, h, ids)) for h in (held, ~held)]
+        ll = np.where(held[:, None], lls[0], lls[1])  # each pair scored by the policies fitted off its half
+        mixed = np.logaddexp(ll - 0.5 * self.a.shape[1] * np.log(2 * np.pi) + np.log1p(-PICK_OUTLIERS),
+                             self.log_uniform + np.log(PICK_OUTLIERS))
+        loss: dict[int, list[tuple[float, int]]] = {j: [] for j in ids}
+        for i, (s, e) in enumerate(self.bounds):
+            j = int(labels[s])
+            ep = mixed[s:e].mean(0)
+            gap = float(np.delete(ep, row[j]).max() - ep[row[j]]) if len(ids) > 1 else -np.inf
+            if gap > 0 and seen[j] >= 2 * MERGE_MIN_HALF:
+                loss[j].append((gap, i))
+        out: list[int] = []
+        for j, items in loss.items():
+            out += [i for _, i in sorted(items, reverse=True)[: seen[j] // 2]]
+        return sorted(out)
+
     def run(self) -> Segmentation:
         torch.manual_seed(self.seed)
         starts = [self.kmeans_labels(name) for name in self.starts] + [self.random_labels()

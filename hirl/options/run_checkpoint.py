@@ -91,6 +91,8 @@ def write_checkpoint(path: Path, state: RunState) -> Path:
     if st.labels is not None:
         payload["segment_labels"] = torch.as_tensor(st.labels)
         payload["segment_stats"] = json.dumps(st.stats)
+        if st.doubtful:
+            payload["segment_doubtful"] = json.dumps(st.doubtful)
     if st.prior is not None:
         payload["prior"] = st.prior.state_dict()
     save_checkpoint(path, payload, kind=CHECKPOINT_KIND)

@@ -26,6 +26,9 @@ class Segmentation:
     repeats its score) or the Viterbi objective (segments with switches, the first the equal parts)."""
     merged: list[list[int]] = field(default_factory=list)
     """The groups of intentions merged after the E-step (each into its first), e.g. [[0, 3], [1, 2, 5]]."""
+    doubtful: list[int] = field(default_factory=list)
+    """Episodes (by order in the demo set) whose label is in doubt (:meth:`EStep.doubtful_episodes`; empty
+    unless asked for)."""
 
     def __post_init__(self) -> None:
         if self.labels.ndim != 1:

@@ -46,6 +46,11 @@ START_PICK = ("held-out log-likelihood per pair, Gaussian with a uniform share o
 """How the E-step picks among its starts (:meth:`hirl.options.estep.EStep.score`)."""
 
 
+DOUBT_RULE = ("each episode scored by every group's policy fitted on the other half of that group's episodes; in "
+              "doubt where another group's beats its own, at most half of a group")
+"""How ``--skip-doubtful`` picks the episodes the BC warm start and term skip (part of the E-step cache's key)."""
+
+
 def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
     """The E-step's labels a checkpoint trained with (None: it has none), so a resume keeps the run's
     intentions whatever the E-step would give today."""
@@ -55,7 +60,8 @@ def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
     return Segmentation(labels=ck["segment_labels"].numpy().astype(np.int64),
                         log_likelihood=float(stats.get("estep/log_likelihood", float("nan"))),
                         iterations=int(stats.get("estep/iterations", 0)),
-                        merged=groups_of_text(str(stats.get("estep/merged", ""))))
+                        merged=groups_of_text(str(stats.get("estep/merged", ""))),
+                        doubtful=json.loads(ck.get("segment_doubtful") or "[]"))
 
 
 def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None = None) -> Segmentation:
@@ -68,7 +74,8 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
     key = json.dumps({"demos_sha256": demos.sha256(), "k": settings.estep_k, "floor": settings.intentions,
                       "seed": settings.seed,
                       "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE,
-                      "starts": list(STARTS), "pick": START_PICK})
+                      "starts": list(STARTS), "pick": START_PICK,
+                      **({"doubtful": DOUBT_RULE} if settings.skip_doubtful else {})})
     path = out / ESTEP_FILE if out is not None else None
     if path is not None and path.exists():
         with np.load(path) as f:
@@ -78,6 +85,13 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
         seg = infer_intentions(demos.obs, demos.actions, demos.episode, settings.estep_k, seed=settings.seed,
                                merge_threshold=settings.merge_threshold, merge_floor=settings.intentions)
     seg = dataclasses.replace(seg, labels=np.searchsorted(np.unique(seg.labels), seg.labels).astype(np.int64))
+    if settings.skip_doubtful:
+        from hirl.options.estep import EStep
+
+        with torch.random.fork_rng():
+            torch.manual_seed(settings.seed)
+            e = EStep(demos.obs, demos.actions, demos.episode, int(seg.labels.max()) + 1, seed=settings.seed)
+            seg = dataclasses.replace(seg, doubtful=e.doubtful_episodes(seg.labels))
     if path is not None:
         buf = io.BytesIO()
         meta = {f.name: getattr(seg, f.name) for f in dataclasses.fields(seg) if f.name != "labels"}
@@ -98,6 +112,9 @@ class DemoStructure:
         sets their number of intentions)."""
         self.config, self.demos, self.space, self.obs_dim, self.estep = config, demos, space, obs_dim, estep
         self.labels: np.ndarray | None = None
+        self.bc_rows: torch.Tensor | None = None
+        """The demo pairs the BC warm start and term draw from (``--skip-doubtful``: all but those of the
+        episodes in doubt); None: every pair."""
         self.stats: dict[str, float] = {}
         self.prior: Any = None
         """An :class:`~hirl.options.prior.IntentionPrior`, or None."""
@@ -148,6 +165,9 @@ class DemoStructure:
                                        self.space.num_intentions, seed=c.seed, switches=True,
                                        switch_cost=c.switch_cost)
             self.labels = seg.labels
+            self._set_doubtful(seg.doubtful)
+            if seg.doubtful:
+                stats["estep/doubtful_episodes"] = float(len(seg.doubtful))
             stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
                           "estep/clusters": float(c.estep_k),
                           "estep/intentions_used": float(len(np.unique(seg.labels)))})
@@ -168,10 +188,28 @@ class DemoStructure:
         """The structure a checkpoint holds (``prior_state``: g's weights)."""
         if labels is not None:
             self.labels, self.stats = labels, stats
+            self._set_doubtful(self.estep.doubtful if self.estep is not None else [])
         if prior_state is not None:
             self.prior = self._new_prior()
             self.prior.load_state_dict(prior_state)
         self.done = True
+
+    @property
+    def doubtful(self) -> list[int]:
+        """The episodes the BC warm start and term skip (``--skip-doubtful``; empty: none)."""
+        return list(self.estep.doubtful) if self.estep is not None and self.bc_rows is not None else []
+
+    def _set_doubtful(self, episodes: list[int]) -> None:
+        if not episodes:
+            self.bc_rows = None
+            return
+        from hirl.options.segments import episode_bounds
+
+        keep = np.ones(len(self.demos.obs), bool)
+        bounds = episode_bounds(self.demos.episode)
+        for i in episodes:
+            keep[bounds[i][0]:bounds[i][1]] = False
+        self.bc_rows = torch.as_tensor(np.flatnonzero(keep))
 
     def _new_prior(self) -> Any:
         from hirl.options.prior import IntentionPrior

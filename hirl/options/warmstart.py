@@ -88,11 +88,12 @@ def gmm_segments(obs: np.ndarray, act: np.ndarray, k: int, seed: int, n_init: in
 
 def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.ndarray, act: np.ndarray,
                space: IntentionSpace, *, mixture: bool, steps: int, batch: int, rng: np.random.Generator,
-               n_codes: int = 8, labels: np.ndarray | None = None) -> list[float]:
+               n_codes: int = 8, labels: np.ndarray | None = None, rows: torch.Tensor | None = None) -> list[float]:
     """Fit the policy's actor to the expert pairs; returns the loss curve (one value per 50 steps).
 
     ``labels``: clone each pair into the code of its label (``space.label_codes``: a category, or a continuous
-    intention's anchor for its group) instead of the mixture / plain BC objective.
+    intention's anchor for its group) instead of the mixture / plain BC objective. ``rows``: the pairs to draw
+    from (default: all).
     """
     log_prob = policy_log_prob(policy)
     codes = _codes(space, n_codes)
@@ -103,7 +104,10 @@ def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.nda
     curve: list[float] = []
     policy.set_training_mode(True)
     for step in range(steps):
-        idx = torch.as_tensor(rng.integers(0, len(obs_t), size=min(batch, len(obs_t))))
+        n = len(obs_t) if rows is None else len(rows)
+        idx = torch.as_tensor(rng.integers(0, n, size=min(batch, n)))
+        if rows is not None:
+            idx = rows[idx]
         if onehot is not None:
             loss = -log_prob(torch.cat([obs_t[idx], onehot[idx]], 1), act_t[idx]).mean()
         else:
