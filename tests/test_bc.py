@@ -181,3 +181,26 @@ def test_bc_every_k_calls_the_term_on_every_kth_step_only(tmp_path, pm_demos, mo
         counts.append(calls["n"])
     # 1024 steps = 2 rollouts of 512 pairs, 10 epochs of 8 minibatches of 64: 160 optimizer steps
     assert counts == [160, 40]
+
+
+def test_skip_doubtful_leaves_the_doubtful_episodes_out_of_every_bc_draw(tmp_path, pm_demos, pm_estep, monkeypatch):
+    """--skip-doubtful: the BC term's minibatches and the warm start draw no pair of an episode in doubt."""
+    import hirl.options.warmstart as ws
+    from hirl.options.segments import episode_bounds
+
+    demos = load_demos(pm_demos)
+    from discover_configs import default_config
+
+    gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos, bc_steps=50), demos=demos)
+    gan.infer_structure()
+    bounds = episode_bounds(demos.episode)
+    gan.structure._set_doubtful([0, 3])
+    out = np.concatenate([np.arange(*bounds[i]) for i in (0, 3)])
+    gan.bc.expert_obs = torch.arange(len(demos.obs), dtype=torch.float32)[:, None].repeat(1, demos.obs.shape[1])
+    seen = np.concatenate([gan.bc.batch()[0][:, 0].numpy().astype(int) for _ in range(20)])  # the rows drawn
+    assert len(np.unique(seen)) > 100 and not np.isin(out, seen).any()
+    drawn: list[torch.Tensor] = []
+    orig = ws.warm_start
+    monkeypatch.setattr(ws, "warm_start", lambda *a, rows=None, **k: drawn.append(rows) or orig(*a, rows=rows, **k))
+    gan.warm_start()
+    assert drawn and len(drawn[0]) == len(demos.obs) - len(out) and not np.isin(out, drawn[0].numpy()).any()

@@ -487,3 +487,48 @@ def test_the_starts_partition_and_held_halves_of_a_labelling():
     assert partition(labels, bounds) == partition(spread(np.array([0, 2, 0, 0]), bounds, 9), bounds) == (0, 1, 0, 0)
     assert partition(spread(np.array([0, 0, 1, 1]), bounds, 9), bounds) == (0, 0, 1, 1)
     assert held_half(labels, bounds).tolist() == [False] * 5 + [True] + [False] * 3  # intention 3's 2nd episode
+
+
+def _linear_skills(n: int = 40, length: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Two skills over the same states: the action follows the first state dimension (skill 0) or its negative
+    (skill 1); episodes alternate between them."""
+    rng = np.random.default_rng(3)
+    obs = rng.normal(size=(n * length, 3))
+    skill = np.repeat(np.arange(n) % 2, length)
+    act = np.where(skill == 0, 1.0, -1.0)[:, None] * obs[:, :1] + 0.1 * rng.normal(size=(n * length, 1))
+    return obs, act, np.repeat(np.arange(n), length), skill
+
+
+def test_the_episodes_a_label_puts_in_the_wrong_group_are_in_doubt():
+    """--skip-doubtful's pick: every episode scored by the policies fitted on the half of each group it is not
+    in; the episodes of skill 1 labelled with skill 0's group are the ones in doubt, and the rest are not."""
+    obs, act, ep, skill = _linear_skills()
+    labels = skill.copy()
+    wrong = [1, 5, 9, 13]  # four of skill 1's twenty episodes, labelled 0
+    for i in wrong:
+        labels[ep == i] = 0
+    e = EStep(obs, act, ep, 2, seed=0)
+    assert e.doubtful_episodes(labels) == wrong
+    assert e.doubtful_episodes(skill) == []  # the true labelling: nothing in doubt
+
+
+def test_the_bc_draws_skip_the_pairs_of_the_episodes_in_doubt(alike, tmp_path):
+    """The structure a run trains with leaves the doubtful episodes' pairs out of the rows the BC warm start and
+    term draw from, and keeps their labels for the posterior and g(i|s)."""
+    from discover_configs import default_config
+
+    from hirl.options.intention import IntentionSpace
+    from hirl.options.segmentation import Segmentation
+    from hirl.options.structure import DemoStructure
+
+    labels = alike.labels.copy()
+    bounds = episode_bounds(alike.episode)
+    seg = Segmentation(labels=labels, log_likelihood=0.0, iterations=1, doubtful=[2, 7])
+    st = DemoStructure(default_config(tmp_path, "demos.hdf5", skip_doubtful=True), alike.unlabelled(),
+                       IntentionSpace(num_intentions=2), alike.obs.shape[1], seg)
+    st.infer()
+    out = np.concatenate([np.arange(*bounds[i]) for i in (2, 7)])
+    rows = st.bc_rows.numpy()
+    assert len(rows) == len(labels) - len(out) and not np.isin(out, rows).any()
+    np.testing.assert_array_equal(st.labels, labels)
+    assert st.stats["estep/doubtful_episodes"] == 2 and st.doubtful == [2, 7]
