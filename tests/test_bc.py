@@ -183,8 +183,9 @@ def test_bc_every_k_calls_the_term_on_every_kth_step_only(tmp_path, pm_demos, mo
     assert counts == [160, 40]
 
 
-def test_skip_doubtful_leaves_the_doubtful_episodes_out_of_every_bc_draw(tmp_path, pm_demos, pm_estep, monkeypatch):
-    """--skip-doubtful: the BC term's minibatches and the warm start draw no pair of an episode in doubt."""
+def test_skip_doubtful_leaves_the_doubtful_episodes_out_of_every_draw_of_their_labels(tmp_path, pm_demos, pm_estep, monkeypatch):
+    """--skip-doubtful: the BC term's minibatches, the warm start and the posterior's training on the demos'
+    labels (before and during the GAN) draw no pair of an episode in doubt."""
     import hirl.options.warmstart as ws
     from hirl.options.segments import episode_bounds
 
@@ -202,5 +203,16 @@ def test_skip_doubtful_leaves_the_doubtful_episodes_out_of_every_bc_draw(tmp_pat
     drawn: list[torch.Tensor] = []
     orig = ws.warm_start
     monkeypatch.setattr(ws, "warm_start", lambda *a, rows=None, **k: drawn.append(rows) or orig(*a, rows=rows, **k))
+    labelled: list[torch.Tensor] = []  # the demo pairs the posterior's label loss sees
+    post = gan.adversary.posterior
+    loss = post.loss
+    monkeypatch.setattr(post, "loss", lambda o, a, c: labelled.append(o[:, 0].clone()) or loss(o, a, c))
+    gan.adversary.expert_obs = gan.bc.expert_obs
+    gan.expert_obs = gan.bc.expert_obs
     gan.warm_start()
     assert drawn and len(drawn[0]) == len(demos.obs) - len(out) and not np.isin(out, drawn[0].numpy()).any()
+    gan.update_networks(np.full((64, gan.learner.observation_space.shape[0]), -1.0, np.float32),
+                        np.zeros((64, demos.actions.shape[1]), np.float32), 0)
+    rows = torch.cat(labelled).numpy().astype(int)
+    rows = rows[rows >= 0]  # (the policy's pairs are marked -1)
+    assert len(labelled) > 50 and len(np.unique(rows)) > 100 and not np.isin(out, rows).any()

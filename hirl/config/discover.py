@@ -141,10 +141,10 @@ class DiscoverSettings:
     between either and any other group; below --intentions, only where both hold (with more intentions than
     skills the demos then use the effective number; the last two groups never join); 0: no merging."""
     skip_doubtful: bool = False
-    """--segment episodes: the BC warm start and the BC term skip the demo episodes whose E-step label is in doubt:
-    another group's policy, fitted on half of that group's episodes, explains the episode's actions better than
-    its own group's policy fitted on the other half (at most half of a group's episodes; the posterior, g(i|s)
-    and D still see every episode)."""
+    """--segment episodes: the BC warm start, the BC term and the posterior's training on the demos' labels skip
+    the demo episodes whose E-step label is in doubt: another group's policy, fitted on half of that group's
+    episodes, explains the episode's actions better than its own group's policy fitted on the other half (at
+    most half of a group's episodes; g(i|s) and D still see every episode)."""
     estep_clusters: int | None = None
     """--segment episodes: the intentions the E-step starts from (default: 2 K). Those interchangeable on each
     other's demos are merged (--merge-threshold), and the policy gets one intention per group left: as many as

@@ -41,10 +41,11 @@ class Adversary:
         return c.noise_start + frac * (c.noise_end - c.noise_start)
 
     def update(self, policy_obs: np.ndarray, actions: np.ndarray, step: int, rng: np.random.Generator,
-               anchor: torch.Tensor | None) -> dict[str, float]:
+               anchor: torch.Tensor | None, anchor_rows: torch.Tensor | None = None) -> dict[str, float]:
         """Train D (expert against policy pairs) and p(i|s,a) (the policy's pairs; with ``anchor``, the demo
         pairs' codes too: what each option's skill looks like where it is due) on a batch of the policy's
-        data, drawing the batches from ``rng``; the mean stats."""
+        data, drawing the batches from ``rng``; the mean stats. ``anchor_rows``: the demo pairs whose codes
+        train it (default: all; ``--skip-doubtful`` leaves the doubtful episodes' out)."""
         c = self.config
         obs_t = torch.as_tensor(policy_obs, dtype=torch.float32)
         s_all, code_all = self.reward_fn.split(obs_t)
@@ -68,7 +69,10 @@ class Adversary:
             gi = rng.integers(0, n, size=min(c.disc_batch, n))
             loss, st = self.posterior.loss(s_all[gi], a_all[gi], code_all[gi])
             if anchor is not None:
-                ej = torch.as_tensor(rng.integers(0, n_exp, size=len(gi)))
+                ej = torch.as_tensor(rng.integers(0, n_exp if anchor_rows is None else len(anchor_rows),
+                                                  size=len(gi)))
+                if anchor_rows is not None:
+                    ej = anchor_rows[ej]
                 e_loss, _ = self.posterior.loss(self.expert_obs[ej], self.expert_act[ej], anchor[ej])
                 loss = loss + e_loss
             _step(self.post_opt, loss, "posterior", step)

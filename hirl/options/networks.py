@@ -149,12 +149,16 @@ class IntentionPosterior(nn.Module):
         return loss, stats
 
     def fit_labels(self, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor, code: torch.Tensor, *,
-                   steps: int, batch: int, rng: np.random.Generator) -> dict[str, float]:
+                   steps: int, batch: int, rng: np.random.Generator, rows: torch.Tensor | None = None
+                   ) -> dict[str, float]:
         """Fit to a labelling of the pairs (``code``: each pair's intention code): ``steps`` steps of ``opt`` on
-        minibatches of ``batch`` drawn from ``rng``; the last step's stats."""
+        minibatches of ``batch`` drawn from ``rng`` (from ``rows`` only, if given); the last step's stats."""
         stats: dict[str, float] = {}
+        n = len(code) if rows is None else len(rows)
         for _ in range(steps):
-            idx = torch.as_tensor(rng.integers(0, len(code), size=min(batch, len(code))))
+            idx = torch.as_tensor(rng.integers(0, n, size=min(batch, n)))
+            if rows is not None:
+                idx = rows[idx]
             loss, stats = self.loss(obs[idx], act[idx], code[idx])
             opt.zero_grad()
             loss.backward()

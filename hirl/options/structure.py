@@ -48,7 +48,8 @@ START_PICK = ("held-out log-likelihood per pair, Gaussian with a uniform share o
 
 DOUBT_RULE = ("each episode scored by every group's policy fitted on the other half of that group's episodes; in "
               "doubt where another group's beats its own, at most half of a group")
-"""How ``--skip-doubtful`` picks the episodes the BC warm start and term skip (part of the E-step cache's key)."""
+"""How ``--skip-doubtful`` picks the episodes whose labels the BC warm start, the BC term and the posterior skip
+(part of the E-step cache's key)."""
 
 
 def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
@@ -113,8 +114,8 @@ class DemoStructure:
         self.config, self.demos, self.space, self.obs_dim, self.estep = config, demos, space, obs_dim, estep
         self.labels: np.ndarray | None = None
         self.bc_rows: torch.Tensor | None = None
-        """The demo pairs the BC warm start and term draw from (``--skip-doubtful``: all but those of the
-        episodes in doubt); None: every pair."""
+        """The demo pairs the BC warm start, the BC term and the posterior's label training draw from
+        (``--skip-doubtful``: all but those of the episodes in doubt); None: every pair."""
         self.stats: dict[str, float] = {}
         self.prior: Any = None
         """An :class:`~hirl.options.prior.IntentionPrior`, or None."""
@@ -196,7 +197,7 @@ class DemoStructure:
 
     @property
     def doubtful(self) -> list[int]:
-        """The episodes the BC warm start and term skip (``--skip-doubtful``; empty: none)."""
+        """The episodes whose labels the BC and the posterior skip (``--skip-doubtful``; empty: none)."""
         return list(self.estep.doubtful) if self.estep is not None and self.bc_rows is not None else []
 
     def _set_doubtful(self, episodes: list[int]) -> None:

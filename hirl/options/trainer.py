@@ -153,7 +153,8 @@ class IntentionGAN:
         """Train D and p(i|s,a) on a batch of the policy's data (:meth:`Adversary.update`; with g(i|s), the
         posterior also on the demo pairs' labels)."""
         anchor = self.structure.codes() if self.prior is not None else None
-        out = self.adversary.update(policy_obs, actions, step, self.rng, anchor)
+        out = self.adversary.update(policy_obs, actions, step, self.rng, anchor,
+                                    self.structure.bc_rows if anchor is not None else None)
         self.updates += 1
         self.last_stats = out
         return out
@@ -240,7 +241,7 @@ class IntentionGAN:
             codes = torch.as_tensor(self.space.label_codes(labels))
             self.structure.stats.update(self.adversary.posterior.fit_labels(
                 self.adversary.post_opt, self.expert_obs, self.expert_act, codes, steps=c.bc_steps,
-                batch=c.batch_size, rng=self.rng))
+                batch=c.batch_size, rng=self.rng, rows=self.structure.bc_rows))
         self.bc_curve = warm_start(policy, opt, self.demos.obs, self.bc.expert_act_learner.numpy(), self.space,
                                    labels=labels, mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size,
                                    rng=self.rng, rows=self.structure.bc_rows if labels is not None else None)
