@@ -183,9 +183,9 @@ def test_bc_every_k_calls_the_term_on_every_kth_step_only(tmp_path, pm_demos, mo
     assert counts == [160, 40]
 
 
-def test_skip_doubtful_leaves_the_doubtful_episodes_out_of_every_draw_of_their_labels(tmp_path, pm_demos, pm_estep,
+def test_doubtful_skip_leaves_the_episodes_in_doubt_out_of_every_draw_of_their_labels(tmp_path, pm_demos, pm_estep,
                                                                                       monkeypatch):
-    """--skip-doubtful: the BC term's minibatches, the warm start and the posterior's training on the demos'
+    """--doubtful skip: the BC term's minibatches, the warm start and the posterior's training on the demos'
     labels (before and during the GAN) draw no pair of an episode in doubt."""
     import hirl.options.warmstart as ws
     from hirl.options.segments import episode_bounds

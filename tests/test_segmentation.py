@@ -500,16 +500,40 @@ def _linear_skills(n: int = 40, length: int = 20) -> tuple[np.ndarray, np.ndarra
 
 
 def test_the_episodes_a_label_puts_in_the_wrong_group_are_in_doubt():
-    """--skip-doubtful's pick: every episode scored by the policies fitted on the half of each group it is not
-    in; the episodes of skill 1 labelled with skill 0's group are the ones in doubt, and the rest are not."""
+    """--doubtful's pick: every episode scored by the policies fitted on the half of each group it is not in; the
+    episodes of skill 1 labelled with skill 0's group are the ones in doubt, each best explained by skill 1's
+    group, and the rest are not in doubt."""
     obs, act, ep, skill = _linear_skills()
     labels = skill.copy()
     wrong = [1, 5, 9, 13]  # four of skill 1's twenty episodes, labelled 0
     for i in wrong:
         labels[ep == i] = 0
     e = EStep(obs, act, ep, 2, seed=0)
-    assert e.doubtful_episodes(labels) == wrong
-    assert e.doubtful_episodes(skill) == []  # the true labelling: nothing in doubt
+    assert e.doubtful_episodes(labels) == dict.fromkeys(wrong, 1)
+    assert e.doubtful_episodes(skill) == {}  # the true labelling: nothing in doubt
+
+
+@pytest.mark.parametrize("mode", ["skip", "relabel"])
+def test_a_runs_labels_of_the_episodes_in_doubt_are_kept_for_skip_and_moved_for_relabel(mode, monkeypatch):
+    """label_episodes with --doubtful: the E-step's labelling with four of skill 1's episodes in skill 0's group;
+    skip keeps the labels and names the four, relabel gives them skill 1's group's label."""
+    from hirl.config import DiscoverSettings
+    from hirl.demos import DemoSet
+    from hirl.options import structure
+    from hirl.options.segmentation import Segmentation
+
+    obs, act, ep, skill = _linear_skills()
+    labels = skill.copy()
+    wrong = [1, 5, 9, 13]
+    for i in wrong:
+        labels[ep == i] = 0
+    demos = DemoSet(obs=obs.astype(np.float32), actions=act.astype(np.float32), labels=np.full(len(ep), -1),
+                    episode=ep, skill_names=("a", "b"), env_id="none")
+    monkeypatch.setattr("hirl.options.segmentation.infer_intentions",
+                        lambda *a, **k: Segmentation(labels=labels, log_likelihood=0.0, iterations=1))
+    seg = structure.label_episodes(DiscoverSettings(intentions=2, doubtful=mode), demos)
+    assert seg.doubtful == wrong
+    np.testing.assert_array_equal(seg.labels, labels if mode == "skip" else skill)
 
 
 def test_the_bc_draws_skip_the_pairs_of_the_episodes_in_doubt(alike, tmp_path):
@@ -524,7 +548,7 @@ def test_the_bc_draws_skip_the_pairs_of_the_episodes_in_doubt(alike, tmp_path):
     labels = alike.labels.copy()
     bounds = episode_bounds(alike.episode)
     seg = Segmentation(labels=labels, log_likelihood=0.0, iterations=1, doubtful=[2, 7])
-    st = DemoStructure(default_config(tmp_path, "demos.hdf5", skip_doubtful=True), alike.unlabelled(),
+    st = DemoStructure(default_config(tmp_path, "demos.hdf5", doubtful="skip"), alike.unlabelled(),
                        IntentionSpace(num_intentions=2), alike.obs.shape[1], seg)
     st.infer()
     out = np.concatenate([np.arange(*bounds[i]) for i in (2, 7)])

@@ -15,6 +15,7 @@ from typing import Any
 
 from hirl.config.rules import (
     BCCodes,
+    Doubtful,
     Generator,
     OptionNets,
     Prior,
@@ -140,11 +141,12 @@ class DiscoverSettings:
     --intentions groups, two join where their cost is under half of this or at most 0.7 of the cheapest cost
     between either and any other group; below --intentions, only where both hold (with more intentions than
     skills the demos then use the effective number; the last two groups never join); 0: no merging."""
-    skip_doubtful: bool = False
-    """--segment episodes: the BC warm start, the BC term and the posterior's training on the demos' labels skip
-    the demo episodes whose E-step label is in doubt: another group's policy, fitted on half of that group's
-    episodes, explains the episode's actions better than its own group's policy fitted on the other half (at
-    most half of a group's episodes; g(i|s) and D still see every episode)."""
+    doubtful: Doubtful = "keep"
+    """--segment episodes: what becomes of the demo episodes whose E-step label is in doubt, those whose actions
+    another group's policy, fitted on half of that group's episodes, explains better than their own group's policy
+    fitted on the other half (at most half of a group's episodes): keep their labels; skip them in the BC warm
+    start, the BC term and the posterior's training on the demos' labels (g(i|s) and D still see them); or
+    relabel each with the group that explains it best."""
     estep_clusters: int | None = None
     """--segment episodes: the intentions the E-step starts from (default: 2 K). Those interchangeable on each
     other's demos are merged (--merge-threshold), and the policy gets one intention per group left: as many as

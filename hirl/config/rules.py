@@ -82,6 +82,7 @@ BCCodes = Literal["posterior", "policy", "segment"]
 Segment = Literal["episodes", "switches", "none", "gmm"]
 Prior = Literal["state", "uniform"]
 OptionNets = Literal["separate", "shared"]
+Doubtful = Literal["keep", "skip", "relabel"]
 
 
 def settings_dict(cfg: Any) -> dict[str, Any]:

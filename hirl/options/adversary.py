@@ -45,7 +45,7 @@ class Adversary:
         """Train D (expert against policy pairs) and p(i|s,a) (the policy's pairs; with ``anchor``, the demo
         pairs' codes too: what each option's skill looks like where it is due) on a batch of the policy's
         data, drawing the batches from ``rng``; the mean stats. ``anchor_rows``: the demo pairs whose codes
-        train it (default: all; ``--skip-doubtful`` leaves the doubtful episodes' out)."""
+        train it (default: all; ``--doubtful skip`` leaves the doubtful episodes' out)."""
         c = self.config
         obs_t = torch.as_tensor(policy_obs, dtype=torch.float32)
         s_all, code_all = self.reward_fn.split(obs_t)

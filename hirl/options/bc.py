@@ -74,7 +74,7 @@ class BCTerm:
         c = self.config
         rows = self.structure.bc_rows if c.lambda_i > 0 and self.mode == "segment" else None
         ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs) if rows is None else len(rows), size=c.bc_batch))
-        if rows is not None:  # --skip-doubtful: the pairs of the episodes whose label is in doubt are left out
+        if rows is not None:  # --doubtful skip: the pairs of the episodes whose label is in doubt are left out
             ei = rows[ei]
         s, a = self.expert_obs[ei], self.expert_act_learner[ei]
         if c.lambda_i > 0 and self.mode == "segment":

@@ -200,13 +200,14 @@ class EStep:
         ll = self.pair_log_likelihood(models)[np.arange(len(labels)), labels]
         return heldout_score(ll, held, self.a.shape[1], self.log_uniform)
 
-    def doubtful_episodes(self, labels: np.ndarray) -> list[int]:
-        """The episodes whose label ``labels`` is in doubt: two fresh policies per intention, each fitted on one
-        half of its episodes (:meth:`fit_kept_halves`), score every episode with the half it was not fitted on
-        (so no policy scores an episode it learnt); an episode is in doubt where another intention's policy gives
-        its actions a higher mean log-likelihood per pair (Gaussian with the pick's uniform share) than its own
-        intention's. At most half of an intention's episodes, those its own policy loses most on; intentions of
-        fewer than 2 * MERGE_MIN_HALF episodes keep all theirs."""
+    def doubtful_episodes(self, labels: np.ndarray) -> dict[int, int]:
+        """The episodes whose label ``labels`` is in doubt, each with the intention that explains it best: two
+        fresh policies per intention, each fitted on one half of its episodes (:meth:`fit_kept_halves`), score
+        every episode with the half it was not fitted on (so no policy scores an episode it learnt); an episode
+        is in doubt where another intention's policy gives its actions a higher mean log-likelihood per pair
+        (Gaussian with the pick's uniform share) than its own intention's. At most half of an intention's
+        episodes, those its own policy loses most on; intentions of fewer than 2 * MERGE_MIN_HALF episodes keep
+        all theirs."""
         ids = np.unique(labels).tolist()
         seen = {j: sum(labels[s] == j for s, _ in self.bounds) for j in ids}
         held = self.held_half(labels)
@@ -215,17 +216,21 @@ class EStep:
         ll = np.where(held[:, None], lls[0], lls[1])  # each pair scored by the policies fitted off its half
         mixed = np.logaddexp(ll - 0.5 * self.a.shape[1] * np.log(2 * np.pi) + np.log1p(-PICK_OUTLIERS),
                              self.log_uniform + np.log(PICK_OUTLIERS))
-        loss: dict[int, list[tuple[float, int]]] = {j: [] for j in ids}
+        loss: dict[int, list[tuple[float, int, int]]] = {j: [] for j in ids}
         for i, (s, e) in enumerate(self.bounds):
             j = int(labels[s])
+            if len(ids) < 2 or seen[j] < 2 * MERGE_MIN_HALF:
+                continue
             ep = mixed[s:e].mean(0)
-            gap = float(np.delete(ep, row[j]).max() - ep[row[j]]) if len(ids) > 1 else -np.inf
-            if gap > 0 and seen[j] >= 2 * MERGE_MIN_HALF:
-                loss[j].append((gap, i))
-        out: list[int] = []
+            other = ep.copy()
+            other[row[j]] = -np.inf
+            best = int(other.argmax())
+            if other[best] > ep[row[j]]:
+                loss[j].append((float(other[best] - ep[row[j]]), i, ids[best]))
+        out: dict[int, int] = {}
         for j, items in loss.items():
-            out += [i for _, i in sorted(items, reverse=True)[: seen[j] // 2]]
-        return sorted(out)
+            out.update({i: to for _, i, to in sorted(items, reverse=True)[: seen[j] // 2]})
+        return dict(sorted(out.items()))
 
     def run(self) -> Segmentation:
         torch.manual_seed(self.seed)

@@ -27,8 +27,9 @@ class Segmentation:
     merged: list[list[int]] = field(default_factory=list)
     """The groups of intentions merged after the E-step (each into its first), e.g. [[0, 3], [1, 2, 5]]."""
     doubtful: list[int] = field(default_factory=list)
-    """Episodes (by order in the demo set) whose label is in doubt (:meth:`EStep.doubtful_episodes`; empty
-    unless asked for)."""
+    """Episodes (by order in the demo set) whose label was in doubt (:meth:`EStep.doubtful_episodes`; empty
+    unless asked for): left out of the BC and the posterior's label training (``--doubtful skip``) or given the
+    label that explains them best (``relabel``: ``labels`` hold the new one)."""
 
     def __post_init__(self) -> None:
         if self.labels.ndim != 1:

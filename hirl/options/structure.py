@@ -48,8 +48,7 @@ START_PICK = ("held-out log-likelihood per pair, Gaussian with a uniform share o
 
 DOUBT_RULE = ("each episode scored by every group's policy fitted on the other half of that group's episodes; in "
               "doubt where another group's beats its own, at most half of a group")
-"""How ``--skip-doubtful`` picks the episodes whose labels the BC warm start, the BC term and the posterior skip
-(part of the E-step cache's key)."""
+"""How ``--doubtful skip`` / ``relabel`` picks the episodes in doubt (part of the E-step cache's key)."""
 
 
 def checkpoint_segmentation(ck: dict[str, Any]) -> Segmentation | None:
@@ -76,7 +75,7 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
                       "seed": settings.seed,
                       "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE,
                       "starts": list(STARTS), "pick": START_PICK,
-                      **({"doubtful": DOUBT_RULE} if settings.skip_doubtful else {})})
+                      **({"doubtful": [settings.doubtful, DOUBT_RULE]} if settings.doubtful != "keep" else {})})
     path = out / ESTEP_FILE if out is not None else None
     if path is not None and path.exists():
         with np.load(path) as f:
@@ -86,13 +85,18 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
         seg = infer_intentions(demos.obs, demos.actions, demos.episode, settings.estep_k, seed=settings.seed,
                                merge_threshold=settings.merge_threshold, merge_floor=settings.intentions)
     seg = dataclasses.replace(seg, labels=np.searchsorted(np.unique(seg.labels), seg.labels).astype(np.int64))
-    if settings.skip_doubtful:
+    if settings.doubtful != "keep":
         from hirl.options.estep import EStep
 
         with torch.random.fork_rng():
             torch.manual_seed(settings.seed)
             e = EStep(demos.obs, demos.actions, demos.episode, int(seg.labels.max()) + 1, seed=settings.seed)
-            seg = dataclasses.replace(seg, doubtful=e.doubtful_episodes(seg.labels))
+            moves = e.doubtful_episodes(seg.labels)
+        labels = seg.labels.copy()
+        if settings.doubtful == "relabel":
+            for i, to in moves.items():
+                labels[e.bounds[i][0]:e.bounds[i][1]] = to
+        seg = dataclasses.replace(seg, labels=labels, doubtful=list(moves))
     if path is not None:
         buf = io.BytesIO()
         meta = {f.name: getattr(seg, f.name) for f in dataclasses.fields(seg) if f.name != "labels"}
@@ -115,7 +119,7 @@ class DemoStructure:
         self.labels: np.ndarray | None = None
         self.bc_rows: torch.Tensor | None = None
         """The demo pairs the BC warm start, the BC term and the posterior's label training draw from
-        (``--skip-doubtful``: all but those of the episodes in doubt); None: every pair."""
+        (``--doubtful skip``: all but those of the episodes in doubt); None: every pair."""
         self.stats: dict[str, float] = {}
         self.prior: Any = None
         """An :class:`~hirl.options.prior.IntentionPrior`, or None."""
@@ -166,7 +170,7 @@ class DemoStructure:
                                        self.space.num_intentions, seed=c.seed, switches=True,
                                        switch_cost=c.switch_cost)
             self.labels = seg.labels
-            self._set_doubtful(seg.doubtful)
+            self._set_doubtful(seg.doubtful if c.doubtful == "skip" else [])
             if seg.doubtful:
                 stats["estep/doubtful_episodes"] = float(len(seg.doubtful))
             stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
@@ -189,7 +193,8 @@ class DemoStructure:
         """The structure a checkpoint holds (``prior_state``: g's weights)."""
         if labels is not None:
             self.labels, self.stats = labels, stats
-            self._set_doubtful(self.estep.doubtful if self.estep is not None else [])
+            self._set_doubtful(self.estep.doubtful if self.estep is not None and self.config.doubtful == "skip"
+                               else [])
         if prior_state is not None:
             self.prior = self._new_prior()
             self.prior.load_state_dict(prior_state)
@@ -197,7 +202,7 @@ class DemoStructure:
 
     @property
     def doubtful(self) -> list[int]:
-        """The episodes whose labels the BC and the posterior skip (``--skip-doubtful``; empty: none)."""
+        """The episodes whose labels the BC and the posterior skip (``--doubtful skip``; empty: none)."""
         return list(self.estep.doubtful) if self.estep is not None and self.bc_rows is not None else []
 
     def _set_doubtful(self, episodes: list[int]) -> None:
