@@ -21,6 +21,14 @@ def test_gmm_segment_needs_categories():
         DiscoverConfig(segment="gmm", continuous=True)
 
 
+@pytest.mark.parametrize("kw", [{"doubtful": "drop"}, {"doubtful": "skip", "prior": "uniform"},
+                                {"doubtful": "relabel", "segment": "switches"}])
+def test_doubtful_needs_a_known_value_and_the_episodes_estep(kw):
+    with pytest.raises(ConfigError, match="doubtful"):
+        DiscoverConfig(**kw)
+    DiscoverConfig(doubtful=kw["doubtful"] if kw["doubtful"] != "drop" else "keep")  # with the default E-step
+
+
 def test_bc_term_refused_for_trpo():
     with pytest.raises(ConfigError, match="bc_coef"):
         DiscoverConfig(generator="trpo", bc_coef=0.5)

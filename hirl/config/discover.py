@@ -199,6 +199,10 @@ class DiscoverSettings:
         need(0 <= self.explore < 1, "explore", f"must be in [0, 1), got {self.explore}")
         need(self.option_networks != "separate" or (not self.continuous and self.generator != "sac"),
              "option_networks", "separate networks need categorical intentions and ppo or trpo")
+        need(self.doubtful in ("keep", "skip", "relabel"), "doubtful", f"keep, skip or relabel, got {self.doubtful!r}")
+        need(self.doubtful == "keep" or self.segment_mode == "episodes", "doubtful",
+             f"{self.doubtful} checks the E-step's labels of the demo episodes: it needs --segment episodes (the "
+             "default with --prior state)")
         need(self.switch_cost >= 0, "switch_cost", f"must be >= 0, got {self.switch_cost}")
         need(self.merge_threshold >= 0, "merge_threshold", f"must be >= 0, got {self.merge_threshold}")
         need(self.estep_clusters is None or self.estep_clusters >= 1, "estep_clusters",
