@@ -246,7 +246,10 @@ def cmd_discover(cfg: DiscoverConfig) -> Path:
         _say(f"labels of the demos ({cfg.segment_mode})"
              + (f": NMI vs their hidden labels {nmi:.2f} (scoring only)" if nmi is not None else "")
              + (f"; g(i|s) held-out accuracy {st['prior/heldout_accuracy']:.2f}, entropy at the demos' starts "
-                f"{st['prior/start_entropy']:.2f} (log K = {st['prior/log_k']:.2f})" if "prior/log_k" in st else ""))
+                f"{st['prior/start_entropy']:.2f} (log K = {st['prior/log_k']:.2f})" if "prior/log_k" in st else "")
+             + (f"; {st['estep/doubtful_episodes']:.0f} episodes in doubt, "
+                + ("left out of the BC and the posterior's labels" if cfg.doubtful == "skip" else "relabelled")
+                if "estep/doubtful_episodes" in st else ""))
     lib = gan.to_library()
     lib.save(lib_dir)
     if cfg.eval_episodes:

@@ -171,7 +171,7 @@ class DemoStructure:
                                        switch_cost=c.switch_cost)
             self.labels = seg.labels
             self._set_doubtful(seg.doubtful if c.doubtful == "skip" else [])
-            if seg.doubtful:
+            if c.doubtful != "keep" and mode == "episodes":
                 stats["estep/doubtful_episodes"] = float(len(seg.doubtful))
             stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
                           "estep/clusters": float(c.estep_k),
