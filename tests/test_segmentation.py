@@ -499,17 +499,23 @@ def _linear_skills(n: int = 40, length: int = 20) -> tuple[np.ndarray, np.ndarra
     return obs, act, np.repeat(np.arange(n), length), skill
 
 
+WRONG = [1, 5, 9, 13]
+"""Four of :func:`_linear_skills`' skill-1 episodes, labelled with skill 0 by :func:`_mislabelled`."""
+
+
+def _mislabelled(skill: np.ndarray, ep: np.ndarray) -> np.ndarray:
+    labels = skill.copy()
+    labels[np.isin(ep, WRONG)] = 0
+    return labels
+
+
 def test_the_episodes_a_label_puts_in_the_wrong_group_are_in_doubt():
     """--doubtful's pick: every episode scored by the policies fitted on the half of each group it is not in; the
     episodes of skill 1 labelled with skill 0's group are the ones in doubt, each best explained by skill 1's
     group, and the rest are not in doubt."""
     obs, act, ep, skill = _linear_skills()
-    labels = skill.copy()
-    wrong = [1, 5, 9, 13]  # four of skill 1's twenty episodes, labelled 0
-    for i in wrong:
-        labels[ep == i] = 0
     e = EStep(obs, act, ep, 2, seed=0)
-    assert e.doubtful_episodes(labels) == dict.fromkeys(wrong, 1)
+    assert e.doubtful_episodes(_mislabelled(skill, ep)) == dict.fromkeys(WRONG, 1)
     assert e.doubtful_episodes(skill) == {}  # the true labelling: nothing in doubt
 
 
@@ -523,16 +529,13 @@ def test_a_runs_labels_of_the_episodes_in_doubt_are_kept_for_skip_and_moved_for_
     from hirl.options.segmentation import Segmentation
 
     obs, act, ep, skill = _linear_skills()
-    labels = skill.copy()
-    wrong = [1, 5, 9, 13]
-    for i in wrong:
-        labels[ep == i] = 0
+    labels = _mislabelled(skill, ep)
     demos = DemoSet(obs=obs.astype(np.float32), actions=act.astype(np.float32), labels=np.full(len(ep), -1),
                     episode=ep, skill_names=("a", "b"), env_id="none")
     monkeypatch.setattr("hirl.options.segmentation.infer_intentions",
                         lambda *a, **k: Segmentation(labels=labels, log_likelihood=0.0, iterations=1))
     seg = structure.label_episodes(DiscoverSettings(intentions=2, doubtful=mode), demos)
-    assert seg.doubtful == wrong
+    assert seg.doubtful == WRONG
     np.testing.assert_array_equal(seg.labels, labels if mode == "skip" else skill)
 
 

@@ -10,7 +10,7 @@ import torch
 from hirl.config import DiscoverConfig
 from hirl.errors import NonFiniteError
 from hirl.options.intention import IntentionSpace
-from hirl.options.networks import Discriminator, IntentionPosterior
+from hirl.options.networks import Discriminator, IntentionPosterior, draw_rows
 from hirl.options.reward import LearnedReward
 
 
@@ -69,10 +69,7 @@ class Adversary:
             gi = rng.integers(0, n, size=min(c.disc_batch, n))
             loss, st = self.posterior.loss(s_all[gi], a_all[gi], code_all[gi])
             if anchor is not None:
-                ej = torch.as_tensor(rng.integers(0, n_exp if anchor_rows is None else len(anchor_rows),
-                                                  size=len(gi)))
-                if anchor_rows is not None:
-                    ej = anchor_rows[ej]
+                ej = draw_rows(rng, n_exp, len(gi), anchor_rows)
                 e_loss, _ = self.posterior.loss(self.expert_obs[ej], self.expert_act[ej], anchor[ej])
                 loss = loss + e_loss
             _step(self.post_opt, loss, "posterior", step)

@@ -19,7 +19,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from hirl.config import DiscoverConfig
 from hirl.errors import HirlError, NonFiniteError
 from hirl.options.intention import IntentionSpace
-from hirl.options.networks import IntentionPosterior
+from hirl.options.networks import IntentionPosterior, draw_rows
 from hirl.options.policies import FoldedBCPolicy
 from hirl.options.structure import DemoStructure
 
@@ -72,12 +72,11 @@ class BCTerm:
         without the latent structure.
         """
         c = self.config
-        rows = self.structure.bc_rows if c.lambda_i > 0 and self.mode == "segment" else None
-        ei = torch.as_tensor(self.rng.integers(0, len(self.expert_obs) if rows is None else len(rows), size=c.bc_batch))
-        if rows is not None:  # --doubtful skip: the pairs of the episodes whose label is in doubt are left out
-            ei = rows[ei]
+        segment = c.lambda_i > 0 and self.mode == "segment"
+        # --doubtful skip: the pairs of the episodes whose label is in doubt are left out of a segment code's draws
+        ei = draw_rows(self.rng, len(self.expert_obs), c.bc_batch, self.structure.bc_rows if segment else None)
         s, a = self.expert_obs[ei], self.expert_act_learner[ei]
-        if c.lambda_i > 0 and self.mode == "segment":
+        if segment:
             return torch.cat([s, self.structure.codes()[ei]], 1), a, 1
         if c.lambda_i > 0 and self.mode == "posterior":
             return torch.cat([s, self.posterior_codes()[ei]], 1), a, 1

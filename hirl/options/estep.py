@@ -13,7 +13,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hirl.options.estep_score import PICK_OUTLIERS, held_half, heldout_score
+from hirl.options.estep_score import PICK_OUTLIERS, held_half, heldout_score, with_outliers
 from hirl.options.estep_starts import STARTS, kmeans_start, partition, random_start, spread
 from hirl.options.merge import (
     MERGE_APART,
@@ -209,17 +209,18 @@ class EStep:
         episodes, those its own policy loses most on; intentions of fewer than 2 * MERGE_MIN_HALF episodes keep
         all theirs."""
         ids = np.unique(labels).tolist()
-        seen = {j: sum(labels[s] == j for s, _ in self.bounds) for j in ids}
+        if len(ids) < 2:  # no other intention to explain an episode better
+            return {}
+        seen = np.bincount([labels[s] for s, _ in self.bounds])  # episodes per intention
         held = self.held_half(labels)
         row = {j: r for r, j in enumerate(ids)}
         lls = [self.pair_log_likelihood(self.fit_kept_halves(labels, h, ids)) for h in (held, ~held)]
         ll = np.where(held[:, None], lls[0], lls[1])  # each pair scored by the policies fitted off its half
-        mixed = np.logaddexp(ll - 0.5 * self.a.shape[1] * np.log(2 * np.pi) + np.log1p(-PICK_OUTLIERS),
-                             self.log_uniform + np.log(PICK_OUTLIERS))
+        mixed = with_outliers(ll, self.a.shape[1], self.log_uniform)
         loss: dict[int, list[tuple[float, int, int]]] = {j: [] for j in ids}
         for i, (s, e) in enumerate(self.bounds):
             j = int(labels[s])
-            if len(ids) < 2 or seen[j] < 2 * MERGE_MIN_HALF:
+            if seen[j] < 2 * MERGE_MIN_HALF:
                 continue
             ep = mixed[s:e].mean(0)
             other = ep.copy()

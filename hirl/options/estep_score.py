@@ -23,11 +23,16 @@ def held_half(labels: np.ndarray, bounds: Bounds) -> np.ndarray:
     return held
 
 
-def heldout_score(gaussian_ll: np.ndarray, held: np.ndarray, act_dim: int, log_uniform: float) -> float:
-    """Mean log-likelihood per held-out pair (in-sample where nothing is held out: one episode per intention),
-    from each pair's Gaussian log-likelihood without its constant (``gaussian_ll``) mixed with the uniform of
+def with_outliers(gaussian_ll: np.ndarray, act_dim: int, log_uniform: float) -> np.ndarray:
+    """Each pair's Gaussian log-likelihood without its constant (``gaussian_ll``) mixed with the uniform of
     log-density ``log_uniform`` (``PICK_OUTLIERS`` of it): a rough demo's pause or random action costs a
     bounded amount."""
-    ll = np.logaddexp(gaussian_ll - 0.5 * act_dim * np.log(2 * np.pi) + np.log1p(-PICK_OUTLIERS),
-                      log_uniform + np.log(PICK_OUTLIERS))
+    return np.logaddexp(gaussian_ll - 0.5 * act_dim * np.log(2 * np.pi) + np.log1p(-PICK_OUTLIERS),
+                        log_uniform + np.log(PICK_OUTLIERS))
+
+
+def heldout_score(gaussian_ll: np.ndarray, held: np.ndarray, act_dim: int, log_uniform: float) -> float:
+    """Mean log-likelihood per held-out pair (in-sample where nothing is held out: one episode per intention),
+    each pair's :func:`with_outliers`."""
+    ll = with_outliers(gaussian_ll, act_dim, log_uniform)
     return float(ll[held].mean() if held.any() else ll.mean())

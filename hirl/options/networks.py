@@ -27,6 +27,14 @@ def mlp(inp: int, hidden: Sequence[int], out: int, activation: type[nn.Module] =
     return nn.Sequential(*layers)
 
 
+def draw_rows(rng: np.random.Generator, n: int, size: int, rows: torch.Tensor | None = None) -> torch.Tensor:
+    """``size`` row indices drawn from ``rng`` among ``n`` rows, or among ``rows`` only where given (``--doubtful
+    skip``: the demo pairs whose labels train); the same draws as ``rng.integers(0, n, size)`` without ``rows``."""
+    if rows is None:
+        return torch.as_tensor(rng.integers(0, n, size=size))
+    return rows[torch.as_tensor(rng.integers(0, len(rows), size=size))]
+
+
 class InputNormalizer(nn.Module):
     """Fixed affine normalisation ``(x - mean) / std`` with statistics from the expert pairs."""
 
@@ -156,9 +164,7 @@ class IntentionPosterior(nn.Module):
         stats: dict[str, float] = {}
         n = len(code) if rows is None else len(rows)
         for _ in range(steps):
-            idx = torch.as_tensor(rng.integers(0, n, size=min(batch, n)))
-            if rows is not None:
-                idx = rows[idx]
+            idx = draw_rows(rng, len(code), min(batch, n), rows)
             loss, stats = self.loss(obs[idx], act[idx], code[idx])
             opt.zero_grad()
             loss.backward()

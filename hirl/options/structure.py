@@ -170,8 +170,8 @@ class DemoStructure:
                                        self.space.num_intentions, seed=c.seed, switches=True,
                                        switch_cost=c.switch_cost)
             self.labels = seg.labels
-            self._set_doubtful(seg.doubtful if c.doubtful == "skip" else [])
-            if c.doubtful != "keep" and mode == "episodes":
+            self._skip_doubtful()
+            if c.doubtful != "keep":  # (only with --segment episodes: the config says so)
                 stats["estep/doubtful_episodes"] = float(len(seg.doubtful))
             stats.update({"estep/log_likelihood": seg.log_likelihood, "estep/iterations": float(seg.iterations),
                           "estep/clusters": float(c.estep_k),
@@ -193,8 +193,7 @@ class DemoStructure:
         """The structure a checkpoint holds (``prior_state``: g's weights)."""
         if labels is not None:
             self.labels, self.stats = labels, stats
-            self._set_doubtful(self.estep.doubtful if self.estep is not None and self.config.doubtful == "skip"
-                               else [])
+            self._skip_doubtful()
         if prior_state is not None:
             self.prior = self._new_prior()
             self.prior.load_state_dict(prior_state)
@@ -204,6 +203,11 @@ class DemoStructure:
     def doubtful(self) -> list[int]:
         """The episodes whose labels the BC and the posterior skip (``--doubtful skip``; empty: none)."""
         return list(self.estep.doubtful) if self.estep is not None and self.bc_rows is not None else []
+
+    def _skip_doubtful(self) -> None:
+        """``--doubtful skip``: leave the E-step's doubtful episodes out of :attr:`bc_rows` (a labelling that is
+        not the episodes' E-step's has none)."""
+        self._set_doubtful(self.estep.doubtful if self.estep is not None and self.config.doubtful == "skip" else [])
 
     def _set_doubtful(self, episodes: list[int]) -> None:
         if not episodes:

@@ -31,6 +31,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.sac.policies import SACPolicy
 
 from hirl.options.intention import IntentionSpace
+from hirl.options.networks import draw_rows
 
 LogProbFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -103,11 +104,9 @@ def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.nda
         onehot = torch.as_tensor(space.label_codes(labels))
     curve: list[float] = []
     policy.set_training_mode(True)
+    n = len(obs_t) if rows is None else len(rows)
     for step in range(steps):
-        n = len(obs_t) if rows is None else len(rows)
-        idx = torch.as_tensor(rng.integers(0, n, size=min(batch, n)))
-        if rows is not None:
-            idx = rows[idx]
+        idx = draw_rows(rng, len(obs_t), min(batch, n), rows)
         if onehot is not None:
             loss = -log_prob(torch.cat([obs_t[idx], onehot[idx]], 1), act_t[idx]).mean()
         else:
