@@ -12,7 +12,7 @@ from sklearn.metrics import normalized_mutual_info_score as nmi
 
 from hirl.demos import load_demos
 from hirl.evaluate import boundary_error
-from hirl.options.estep import _OptionBC, _OptionBCs
+from hirl.options.estep import _OptionBC, _OptionBCs, tanh
 from hirl.options.intention import IntentionSpace, IntentionWrapper
 from hirl.options.prior import IntentionPrior
 from hirl.options.segmentation import (
@@ -289,6 +289,22 @@ def test_overlaps_tell_one_skill_split_in_two_from_two_skills():
     near = own[::-1].copy()
     near[30:40] = -0.05  # group 0's second held-out episode explained nearly as well by group 1's policy
     assert merge_overlaps(labels, held, {0: own, 1: near}, bounds)[(0, 1)] == 0.5
+
+
+def test_the_esteps_tanh_is_torchs_in_value_and_gradient():
+    """The E-step's policies use tanh as 2 sigmoid(2x) - 1 (a vectorised kernel): the same values and gradients
+    as torch.tanh to float32's rounding, from saturation to 0."""
+    import torch
+
+    x = torch.cat([torch.linspace(-30, 30, 2001), torch.tensor([0.0, 1e-8, -1e-8, 1e-4])]).requires_grad_()
+    ref = x.detach().clone().requires_grad_()
+    y, y_ref = tanh(x), torch.tanh(ref)
+    torch.testing.assert_close(y, y_ref, rtol=0, atol=1e-6)
+    g = torch.randn_like(y)
+    y.backward(g)
+    y_ref.backward(g)
+    assert x.grad is not None and ref.grad is not None
+    torch.testing.assert_close(x.grad, ref.grad, rtol=0, atol=1e-5)
 
 
 def test_models_fitted_together_get_the_steps_each_would_get_alone(alike):

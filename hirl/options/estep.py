@@ -26,6 +26,28 @@ from hirl.options.merge import (
 from hirl.options.segments import Segmentation, episode_bounds
 
 
+class _Tanh(torch.autograd.Function):
+    """tanh(x) as 2 sigmoid(2x) - 1, its gradient from its output as tanh's is: the same function to float32's
+    rounding, at a fraction of the cost on a CPU where torch's tanh kernel is not vectorised and its sigmoid is
+    (``python benchmarks/estep_speed.py``)."""
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(x * 2).mul_(2).sub_(1)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return grad * (1 - y * y)
+
+
+def tanh(x: torch.Tensor) -> torch.Tensor:
+    """The activation of the E-step's policies (:class:`_Tanh`)."""
+    return _Tanh.apply(x)  # type: ignore[no-any-return]
+
+
 class _OptionBC(nn.Module):
     """pi_k(a|s): a Gaussian with an MLP mean and a learned state-independent log std, one per intention."""
 
@@ -67,7 +89,7 @@ class _OptionBCs(nn.Module):
         for d, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = F.linear(h, w[j], b[j])
             if d < len(self.weights) - 1:
-                h = torch.tanh(h)
+                h = tanh(h)
         return _gaussian_log_prob(a, h, self.log_std[j])
 
 def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
@@ -132,8 +154,8 @@ class EStep:
     def _optimizer(models: _OptionBCs) -> torch.optim.Optimizer:
         """One Adam over the stacked parameters: the same steps as one Adam per model (Adam works element by
         element; the models of a fit step together, and a model that never gets pairs gets zero gradients, which
-        leave its parameters as they are)."""
-        return torch.optim.Adam(models.parameters(), lr=1e-3, foreach=True)
+        leave its parameters as they are); fused, one kernel for all of them."""
+        return torch.optim.Adam(models.parameters(), lr=1e-3, fused=True)
 
     @torch.no_grad()
     def pair_log_likelihood(self, models: _OptionBCs) -> np.ndarray:
@@ -324,7 +346,7 @@ class EStep:
             for k in range(layers):
                 h = torch.baddbmm(rows_of(models.biases[k])[:, None, :], h, rows_of(models.weights[k]).transpose(1, 2))
                 if k < layers - 1:
-                    h = torch.tanh(h)
+                    h = tanh(h)
             log_std = rows_of(models.log_std)[:, None, :]
             loss = -(weight * _gaussian_log_prob(a, h, log_std)).sum()
             opt.zero_grad()
