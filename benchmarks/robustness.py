@@ -3,11 +3,14 @@
 other envs with half the demos (``robustness_envs.toml``), 3 seeds each.
 
     python benchmarks/robustness.py [KEPT ...]   # default: benchmarks/results/sweeps/robustness{,_rough,_envs}
+    python benchmarks/robustness.py KEPT ... --against BASE ...   # each cell as BASE's -> KEPT's
 
 ``KEPT`` is a folder of kept trials (``benchmarks/keep_metrics.py``) or a sweep's ``--out`` (its ``trials/``).
 Prints one markdown row per trial label: per seed the coverage, the worst skill, segmentation NMI and the
 effective K (`hirl evaluate`'s: the intentions the library's labelling of the demos uses,
 those that act alike counted once), and how many seeds meet the target: coverage N/N, worst skill >= 0.8, NMI >= 0.9.
+With ``--against``, the trials of both sets, each cell the worst skill and NMI of the base's run and then of
+this one's (the same trial and seed), and the seeds at the target in each.
 
 The worst skill is each skill's success as the library serves it: by its single matched intention, or, where
 the skill has two or more intentions (its demos in two styles: each of those intentions does that skill more
@@ -73,22 +76,56 @@ def _order(label: str) -> tuple:
     return (0, COLUMNS.index(n.group(2)), int(n.group(1))) if n else (1, 0, label)
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("kept", nargs="*", type=Path, default=[ROOT / "robustness", ROOT / "robustness_rough",
-                                                              ROOT / "robustness_envs"])
-    args = ap.parse_args()
+def _by_label(folders: list[Path]) -> tuple[dict[str, dict[int, dict]], set[str]]:
+    """{trial label: {seed: metrics}} over the kept folders, and the commits they were trained at."""
     trials: dict[str, dict] = {}
-    for folder in args.kept:
+    for folder in folders:
         if folder.exists():
             trials.update(trial_metrics(folder))
     by_label: dict[str, dict[int, dict]] = {}
     for name, m in trials.items():
         label, seed = name.rsplit(",seed=", 1)
         by_label.setdefault(label, {})[int(seed)] = m
+    return by_label, {str(m["code"]) for m in trials.values()}
+
+
+def short(m: dict) -> str:
+    """The worst skill as served (marked where only g's pick reaches the target) and the segmentation NMI."""
+    vals, by_pick = served(m)
+    text = f"{min(vals):.2f}" + (" (g)" if any(by_pick) else "") + f", {m['segmentation_nmi']:.2f}"
+    return f"**{text}**" if meets(m) else text
+
+
+def compare(by_label: dict[str, dict[int, dict]], base: dict[str, dict[int, dict]]) -> None:
+    """One row per trial both sets hold: per seed the base's cell -> this one's, and the seeds at the target."""
+    seeds = sorted({s for runs in by_label.values() for s in runs})
+    print("| trial | " + " | ".join(f"seed {s}" for s in seeds) + " | seeds at the target |")
+    print("|---|" + "---|" * len(seeds) + "---|")
+    for label in sorted(set(by_label) & set(base), key=_order):
+        runs, was = by_label[label], base[label]
+        cells = [f"{short(was[s])} → {short(runs[s])}" if s in runs and s in was else "–" for s in seeds]
+        both = [s for s in seeds if s in runs and s in was]
+        print(f"| {label} | " + " | ".join(cells) + f" | {sum(meets(was[s]) for s in both)} → "
+              f"{sum(meets(runs[s]) for s in both)} of {len(both)} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("kept", nargs="*", type=Path, default=[ROOT / "robustness", ROOT / "robustness_rough",
+                                                              ROOT / "robustness_envs"])
+    ap.add_argument("--against", nargs="+", type=Path, default=None,
+                    help="kept folders of the base each cell is compared with")
+    args = ap.parse_args()
+    by_label, codes = _by_label(args.kept)
+    if args.against:
+        base, base_codes = _by_label(args.against)
+        print("cell: the worst skill and segmentation NMI, the base's -> this one's; **bold**: the target met")
+        print(f"base at {', '.join(sorted(base_codes))}; this at {', '.join(sorted(codes))}\n")
+        compare(by_label, base)
+        return
     seeds = sorted({s for runs in by_label.values() for s in runs})
     print("cell: coverage, worst skill, segmentation NMI, the effective K; **bold**: the target met")
-    print(f"hirl at {', '.join(sorted({str(m['code']) for m in trials.values()}))}\n")
+    print(f"hirl at {', '.join(sorted(codes))}\n")
     print("| trial | " + " | ".join(f"seed {s}" for s in seeds) + " | seeds at the target |")
     print("|---|" + "---|" * len(seeds) + "---|")
     for label in sorted(by_label, key=_order):
