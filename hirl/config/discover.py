@@ -159,6 +159,11 @@ class DiscoverSettings:
     ppo and sac only (pass 0 with trpo)."""
     bc_batch: int = 256
     """Expert pairs per BC minibatch (one per generator gradient step)."""
+    bc_obs_noise: float = 0.0
+    """Gaussian noise on the states of the expert pairs the BC warm start and the BC term clone, in units of each
+    state dimension's standard deviation over the demos (0 = off): a policy that normalises its inputs by the
+    demos' statistics can tell demo episodes apart by a dimension that varies little (a target's position), and
+    clone each episode's own detours; the noise blurs them."""
     bc_every: int = 1
     """Add the BC term at every k-th generator gradient step only, with k times the weight (fewer BC calls:
     the term's cost is per call)."""
@@ -220,6 +225,7 @@ class DiscoverSettings:
         need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
         need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
         need(self.bc_coef >= 0, "bc_coef", f"must be >= 0 (0 = off), got {self.bc_coef}")
+        need(self.bc_obs_noise >= 0, "bc_obs_noise", f"must be >= 0 (0 = off), got {self.bc_obs_noise}")
         need(self.generator != "trpo" or self.bc_coef == (self.bc_coef_end or 0) == 0, "bc_coef",
              "the BC term needs ppo or sac (TRPO's actor moves by line search): pass --bc-coef 0 with trpo")
         need(self.bc_coef_end is None or self.bc_coef_end >= 0, "bc_coef_end",

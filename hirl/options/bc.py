@@ -19,7 +19,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from hirl.config import DiscoverConfig
 from hirl.errors import HirlError, NonFiniteError
 from hirl.options.intention import IntentionSpace
-from hirl.options.networks import IntentionPosterior, draw_rows
+from hirl.options.networks import IntentionPosterior, draw_rows, noisy, obs_noise_scale
 from hirl.options.policies import FoldedBCPolicy
 from hirl.options.structure import DemoStructure
 
@@ -46,6 +46,8 @@ class BCTerm:
         self._pending: list[torch.Tensor] = []  # BC losses since the last stats() (checked there)
         self._codes_cache: tuple[tuple[int, ...], torch.Tensor] | None = None
         self._calls = 0  # the actor's gradient steps so far (the term joins one in bc_every)
+        self.obs_noise = obs_noise_scale(expert_obs, config.bc_obs_noise)
+        """Per state dimension, the std of the noise on the BC pairs' states (--bc-obs-noise; None: off)."""
 
     def learner_actions(self, act: torch.Tensor) -> torch.Tensor:
         """Env actions -> the units the learner's distribution is over (SAC: scaled to [-1, 1] by SB3's own
@@ -75,7 +77,7 @@ class BCTerm:
         segment = c.lambda_i > 0 and self.mode == "segment"
         # --doubtful skip: the pairs of the episodes whose label is in doubt are left out of a segment code's draws
         ei = draw_rows(self.rng, len(self.expert_obs), c.bc_batch, self.structure.bc_rows if segment else None)
-        s, a = self.expert_obs[ei], self.expert_act_learner[ei]
+        s, a = noisy(self.expert_obs[ei], self.obs_noise, self.rng), self.expert_act_learner[ei]
         if segment:
             return torch.cat([s, self.structure.codes()[ei]], 1), a, 1
         if c.lambda_i > 0 and self.mode == "posterior":

@@ -27,6 +27,22 @@ def mlp(inp: int, hidden: Sequence[int], out: int, activation: type[nn.Module] =
     return nn.Sequential(*layers)
 
 
+def obs_noise_scale(obs: torch.Tensor | np.ndarray, scale: float) -> torch.Tensor | None:
+    """The std of ``--bc-obs-noise``'s noise per state dimension: ``scale`` times the dimension's std over the demo
+    states ``obs`` (floored at 1e-3, as the policy's normaliser floors it); None where ``scale`` is 0."""
+    if scale <= 0:
+        return None
+    return scale * torch.as_tensor(obs, dtype=torch.float32).std(0).clamp_min(1e-3)
+
+
+def noisy(obs: torch.Tensor, std: torch.Tensor | None, rng: np.random.Generator) -> torch.Tensor:
+    """``obs`` plus Gaussian noise of ``std`` per dimension, drawn from ``rng`` (``obs`` itself where ``std`` is None:
+    no draw, so a run without the noise draws what it drew before the setting existed)."""
+    if std is None:
+        return obs
+    return obs + std * torch.as_tensor(rng.standard_normal(obs.shape), dtype=obs.dtype)
+
+
 def draw_rows(rng: np.random.Generator, n: int, size: int, rows: torch.Tensor | None = None) -> torch.Tensor:
     """``size`` row indices drawn from ``rng`` among ``n`` rows, or among ``rows`` only where given (``--doubtful
     skip``: the demo pairs whose labels train); the same draws as ``rng.integers(0, n, size)`` without ``rows``."""

@@ -31,7 +31,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.sac.policies import SACPolicy
 
 from hirl.options.intention import IntentionSpace
-from hirl.options.networks import draw_rows
+from hirl.options.networks import draw_rows, noisy, obs_noise_scale
 
 LogProbFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -89,16 +89,19 @@ def gmm_segments(obs: np.ndarray, act: np.ndarray, k: int, seed: int, n_init: in
 
 def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.ndarray, act: np.ndarray,
                space: IntentionSpace, *, mixture: bool, steps: int, batch: int, rng: np.random.Generator,
-               n_codes: int = 8, labels: np.ndarray | None = None, rows: torch.Tensor | None = None) -> list[float]:
+               n_codes: int = 8, labels: np.ndarray | None = None, rows: torch.Tensor | None = None,
+               obs_noise: float = 0.0) -> list[float]:
     """Fit the policy's actor to the expert pairs; returns the loss curve (one value per 50 steps).
 
     ``labels``: clone each pair into the code of its label (``space.label_codes``: a category, or a continuous
     intention's anchor for its group) instead of the mixture / plain BC objective. ``rows``: the pairs to draw
-    from (default: all).
+    from (default: all). ``obs_noise``: Gaussian noise on the drawn states, in units of each dimension's std over
+    ``obs`` (:func:`~hirl.options.networks.noisy`; 0: none).
     """
     log_prob = policy_log_prob(policy)
     codes = _codes(space, n_codes)
     obs_t, act_t = torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(act, dtype=torch.float32)
+    noise = obs_noise_scale(obs_t, obs_noise)
     onehot = None
     if labels is not None:
         onehot = torch.as_tensor(space.label_codes(labels))
@@ -107,10 +110,11 @@ def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.nda
     n = len(obs_t) if rows is None else len(rows)
     for step in range(steps):
         idx = draw_rows(rng, len(obs_t), min(batch, n), rows)
+        s = noisy(obs_t[idx], noise, rng)
         if onehot is not None:
-            loss = -log_prob(torch.cat([obs_t[idx], onehot[idx]], 1), act_t[idx]).mean()
+            loss = -log_prob(torch.cat([s, onehot[idx]], 1), act_t[idx]).mean()
         else:
-            loss = bc_loss(log_prob, obs_t[idx], act_t[idx], codes, mixture)
+            loss = bc_loss(log_prob, s, act_t[idx], codes, mixture)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
