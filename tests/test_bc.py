@@ -217,3 +217,36 @@ def test_doubtful_skip_leaves_the_episodes_in_doubt_out_of_every_draw_of_their_l
     rows = torch.cat(labelled).numpy().astype(int)
     rows = rows[rows >= 0]  # (the policy's pairs are marked -1)
     assert len(labelled) > 50 and len(np.unique(rows)) > 100 and not np.isin(out, rows).any()
+
+
+@pytest.mark.parametrize("scale", [0.0, 0.5])
+def test_bc_obs_noise_blurs_the_states_the_bc_term_and_the_warm_start_clone(tmp_path, pm_demos, pm_estep,
+                                                                           monkeypatch, scale):
+    """--bc-obs-noise: the BC term's states are the demo states plus Gaussian noise of that many demo stds per
+    dimension, and the warm start's too; at 0 they are the demo states themselves."""
+    from discover_configs import default_config
+
+    import hirl.options.warmstart as ws
+
+    demos = load_demos(pm_demos)
+    gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos, bc_steps=20, bc_obs_noise=scale),
+                       demos=demos)
+    gan.infer_structure()
+    dim = demos.obs.shape[1]
+    std = torch.as_tensor(demos.obs).std(0)
+    gan.bc.expert_obs = torch.zeros_like(gan.bc.expert_obs)  # what a drawn state holds beyond its row: the noise
+    drawn = torch.cat([gan.bc.batch()[0][:, :dim] for _ in range(40)])
+    if scale == 0:
+        assert torch.equal(drawn, torch.zeros_like(drawn))
+    else:
+        torch.testing.assert_close(drawn.std(0), scale * std, rtol=0.1, atol=1e-3)
+    noise: list[torch.Tensor] = []
+    orig = ws.noisy
+    monkeypatch.setattr(ws, "noisy", lambda obs, s, rng: noise.append(orig(obs, s, rng) - obs) or noise[-1] + obs)
+    gan.warm_start()
+    assert len(noise) == 20
+    got = torch.cat(noise)
+    if scale == 0:
+        assert torch.equal(got, torch.zeros_like(got))
+    else:
+        torch.testing.assert_close(got.std(0), scale * std, rtol=0.15, atol=1e-3)
