@@ -1,6 +1,7 @@
 """The E-step's time beside the E-step of an earlier commit, side by side in one process, on demo files: each case
-runs both E-steps (as a run calls them: from 2N intentions, merge threshold 1), one after the other, ``--repeat``
-times, and prints the two wall clocks, their ratio, and whether the two labellings are the same.
+runs both E-steps (as a run calls them: from 2N intentions, merge threshold 1) ``--repeat`` times, in turn and
+in alternating order (this machine's speed drifts from minute to minute), and prints the median wall clock of
+each, the median and range of the ratios of the pairs, and whether the two labellings are the same.
 
     python benchmarks/estep_speed.py FILE:N [FILE:N ...] [--seeds 0] [--before REV] [--repeat 1]
 
@@ -55,7 +56,7 @@ def main() -> None:
     ap.add_argument("cases", nargs="+", help="FILE:N, a demo file and its number of skills")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--before", default="0388078")
-    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     torch.set_num_threads(1)
     before = _module_at(args.before)
@@ -63,7 +64,7 @@ def main() -> None:
     t_torch, t_now = _per_call(torch.tanh, x), _per_call(now.tanh, x)
     print(f"activation on (12, 256, 64): torch.tanh {t_torch:.0f} us, the E-step's {t_now:.0f} us "
           f"({t_torch / t_now:.1f}x); largest difference {float((torch.tanh(x) - now.tanh(x)).abs().max()):.1e}")
-    print(f"| demos | N | seed | E-step at {args.before} (s) | E-step here (s) | ratio | same labels |")
+    print(f"| demos | N | seed | E-step at {args.before} (s) | E-step here (s) | ratio (median, range) | same labels |")
     print("|---|---|---|---|---|---|---|")
     for case in args.cases:
         path, n = case.rsplit(":", 1)
@@ -71,17 +72,19 @@ def main() -> None:
         for seed in args.seeds:
             times: dict[str, list[float]] = {"before": [], "now": []}
             labels: dict[str, np.ndarray] = {}
-            for _ in range(args.repeat):
-                for name, mod in (("before", before), ("now", now)):
+            for r in range(args.repeat):
+                for name, mod in (("before", before), ("now", now))[:: 1 if r % 2 == 0 else -1]:
                     t = time.perf_counter()
                     e = mod.EStep(d.obs, d.actions, d.episode, 2 * int(n), seed=seed, merge_threshold=1.0,
                                   merge_floor=int(n))
                     labels[name] = e.run().labels
                     times[name].append(time.perf_counter() - t)
-            tb, tn = min(times["before"]), min(times["now"])
+            tb, tn = float(np.median(times["before"])), float(np.median(times["now"]))
+            ratios = np.array(times["before"]) / np.array(times["now"])
             same = "yes" if np.array_equal(labels["before"], labels["now"]) else (
                 f"no ({int((labels['before'] != labels['now']).sum())} pairs differ)")
-            print(f"| {Path(path).name} | {n} | {seed} | {tb:.1f} | {tn:.1f} | {tb / tn:.2f} | {same} |", flush=True)
+            spread = f"{np.median(ratios):.2f} ({ratios.min():.2f}-{ratios.max():.2f})"
+            print(f"| {Path(path).name} | {n} | {seed} | {tb:.1f} | {tn:.1f} | {spread} | {same} |", flush=True)
 
 
 if __name__ == "__main__":
