@@ -164,7 +164,7 @@ class DiscoverSettings:
     state dimension's standard deviation over the demos (0 = off): a policy that normalises its inputs by the
     demos' statistics can tell demo episodes apart by a dimension that varies little (a target's position), and
     clone each episode's own detours; the noise blurs them, but on Reacher it also costs the options their
-    precision (worse at 0.3: docs/results.md, "What the normalisation does to a cloned policy")."""
+    precision (worse at 0.3 and 0.1: docs/results.md, "What the normalisation does to a cloned policy")."""
     bc_every: int = 1
     """Add the BC term at every k-th generator gradient step only, with k times the weight (fewer BC calls:
     the term's cost is per call)."""
