@@ -64,7 +64,7 @@ class _OptionBC(nn.Module):
 class _OptionBCs(nn.Module):
     """K :class:`_OptionBC` policies held as one stack: each layer's weights and biases, and the log stds, one
     (K, ...) tensor each, so a batched fit steps 7 tensors, not 7 K. Model ``j`` computes what its own
-    :class:`_OptionBC` computes, on the same numbers."""
+    :class:`_OptionBC` computes, on the same numbers (its tanh, :func:`tanh`, to float32's rounding)."""
 
     def __init__(self, models: Sequence[_OptionBC]):
         super().__init__()
