@@ -41,6 +41,11 @@ class DemoNormalizedExtractor(BaseFeaturesExtractor):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
+def demo_std(x: torch.Tensor) -> torch.Tensor:
+    """Each dimension's std over the demo rows ``x``, floored at 1e-3 (a dimension the demos hold constant)."""
+    return x.std(0).clamp_min(1e-3)
+
+
 @torch.no_grad()
 def set_policy_normalizer(policy: BasePolicy, obs: np.ndarray) -> int:
     """Set every :class:`DemoNormalizedExtractor` in ``policy`` to ``obs``'s statistics; returns how many."""
@@ -49,6 +54,6 @@ def set_policy_normalizer(policy: BasePolicy, obs: np.ndarray) -> int:
     for m in policy.modules():
         if isinstance(m, DemoNormalizedExtractor):
             m.mean[: m.obs_dim] = x.mean(0)
-            m.std[: m.obs_dim] = x.std(0).clamp_min(1e-3)
+            m.std[: m.obs_dim] = demo_std(x)
             n += 1
     return n

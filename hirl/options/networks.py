@@ -14,6 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from hirl.options.features import demo_std
+
 REWARD_FORMS = ("gail", "logd", "logit")
 
 
@@ -29,10 +31,10 @@ def mlp(inp: int, hidden: Sequence[int], out: int, activation: type[nn.Module] =
 
 def obs_noise_scale(obs: torch.Tensor | np.ndarray, scale: float) -> torch.Tensor | None:
     """The std of ``--bc-obs-noise``'s noise per state dimension: ``scale`` times the dimension's std over the demo
-    states ``obs`` (floored at 1e-3, as the policy's normaliser floors it); None where ``scale`` is 0."""
+    states ``obs`` (:func:`~hirl.options.features.demo_std`, the policy's normaliser's); None where ``scale`` is 0."""
     if scale <= 0:
         return None
-    return scale * torch.as_tensor(obs, dtype=torch.float32).std(0).clamp_min(1e-3)
+    return scale * demo_std(torch.as_tensor(obs, dtype=torch.float32))
 
 
 def noisy(obs: torch.Tensor, std: torch.Tensor | None, rng: np.random.Generator) -> torch.Tensor:
@@ -65,7 +67,7 @@ class InputNormalizer(nn.Module):
     @torch.no_grad()
     def fit(self, x: torch.Tensor) -> None:
         self.mean.copy_(x.mean(0))
-        self.std.copy_(x.std(0).clamp_min(1e-3))
+        self.std.copy_(demo_std(x))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.mean) / self.std

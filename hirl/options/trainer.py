@@ -245,7 +245,7 @@ class IntentionGAN:
         self.bc_curve = warm_start(policy, opt, self.demos.obs, self.bc.expert_act_learner.numpy(), self.space,
                                    labels=labels, mixture=c.lambda_i > 0, steps=c.bc_steps, batch=c.batch_size,
                                    rng=self.rng, rows=self.structure.bc_rows if labels is not None else None,
-                                   obs_noise=c.bc_obs_noise)
+                                   obs_noise=self.bc.obs_noise)
         return self.bc_curve
 
     def stop_due(self, step: int) -> bool:

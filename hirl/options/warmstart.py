@@ -31,7 +31,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, BasePolicy
 from stable_baselines3.sac.policies import SACPolicy
 
 from hirl.options.intention import IntentionSpace
-from hirl.options.networks import draw_rows, noisy, obs_noise_scale
+from hirl.options.networks import draw_rows, noisy
 
 LogProbFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -90,18 +90,17 @@ def gmm_segments(obs: np.ndarray, act: np.ndarray, k: int, seed: int, n_init: in
 def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.ndarray, act: np.ndarray,
                space: IntentionSpace, *, mixture: bool, steps: int, batch: int, rng: np.random.Generator,
                n_codes: int = 8, labels: np.ndarray | None = None, rows: torch.Tensor | None = None,
-               obs_noise: float = 0.0) -> list[float]:
+               obs_noise: torch.Tensor | None = None) -> list[float]:
     """Fit the policy's actor to the expert pairs; returns the loss curve (one value per 50 steps).
 
     ``labels``: clone each pair into the code of its label (``space.label_codes``: a category, or a continuous
     intention's anchor for its group) instead of the mixture / plain BC objective. ``rows``: the pairs to draw
-    from (default: all). ``obs_noise``: Gaussian noise on the drawn states, in units of each dimension's std over
-    ``obs`` (:func:`~hirl.options.networks.noisy`; 0: none).
+    from (default: all). ``obs_noise``: the std of Gaussian noise on the drawn states, per dimension
+    (:func:`~hirl.options.networks.obs_noise_scale`; None: none).
     """
     log_prob = policy_log_prob(policy)
     codes = _codes(space, n_codes)
     obs_t, act_t = torch.as_tensor(obs, dtype=torch.float32), torch.as_tensor(act, dtype=torch.float32)
-    noise = obs_noise_scale(obs_t, obs_noise)
     onehot = None
     if labels is not None:
         onehot = torch.as_tensor(space.label_codes(labels))
@@ -110,7 +109,7 @@ def warm_start(policy: BasePolicy, optimizer: torch.optim.Optimizer, obs: np.nda
     n = len(obs_t) if rows is None else len(rows)
     for step in range(steps):
         idx = draw_rows(rng, len(obs_t), min(batch, n), rows)
-        s = noisy(obs_t[idx], noise, rng)
+        s = noisy(obs_t[idx], obs_noise, rng)
         if onehot is not None:
             loss = -log_prob(torch.cat([s, onehot[idx]], 1), act_t[idx]).mean()
         else:
