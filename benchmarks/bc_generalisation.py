@@ -1,10 +1,11 @@
 """Behaviour cloning on half of each skill's demo episodes, scored on the other half: how well a cloned policy
 generalises to episodes it was not fitted on, with its inputs normalised by the demos' statistics (as discover's
-policy normalises them), raw, normalised with Gaussian noise on the states (``--bc-obs-noise``), or normalised
-but for some dimensions left raw. A diagnostic: it reads the demos' hidden skill labels on purpose (one policy
+policy normalises them), raw, normalised with Gaussian noise on the states (``--bc-obs-noise``), normalised
+but for some dimensions left raw, or normalised with each std floored at the median of the dimensions' stds
+(``--obs-std-floor median``). A diagnostic: it reads the demos' hidden skill labels on purpose (one policy
 per skill), as ``imitation_ceiling.py`` does; nothing here trains a library.
 
-    python benchmarks/bc_generalisation.py FILE [FILE ...] [--noise 0.3] [--raw-dims 8:16] [--steps 3000]
+    python benchmarks/bc_generalisation.py FILE [FILE ...] [--noise 0.3] [--raw-dims 8:16] [--median-floor] [--steps 3000]
 
 Per file and variant: the mean squared error of the policy's action on the pairs of the episodes it was fitted
 on and on the held-out episodes (the mean over the skills), and their ratio. The policy is discover's actor's
@@ -49,6 +50,8 @@ def main() -> None:
     ap.add_argument("files", nargs="+", type=Path)
     ap.add_argument("--noise", type=float, default=0.3, help="the noise variant's std, in demo stds")
     ap.add_argument("--raw-dims", default=None, help="START:STOP, dimensions the last variant leaves raw")
+    ap.add_argument("--median-floor", action="store_true",
+                    help="add a variant whose stds are floored at the median of the varying dimensions' stds")
     ap.add_argument("--steps", type=int, default=3000)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -65,6 +68,9 @@ def main() -> None:
             part = (obs - mean) / std
             part[:, lo:hi] = obs[:, lo:hi]
             variants.append((f"normalised but dims {lo}:{hi} raw", part, 0.0))
+        if args.median_floor:
+            floor = np.median(std[std > 1e-3]) if (std > 1e-3).any() else 1e-3
+            variants.append(("normalised, stds floored at their median", (obs - mean) / np.maximum(std, floor), 0.0))
         for name, x, noise in variants:
             scores = []
             split = np.random.default_rng(0)

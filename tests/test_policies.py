@@ -91,3 +91,28 @@ def test_rollout_forward_gives_sb3s_actions_values_and_log_probs_exactly(options
     torch.manual_seed(0)
     _, _, log_prob = policy(obs)
     assert log_prob.requires_grad
+
+
+@pytest.mark.parametrize("floor", [0.0, 1.0])
+def test_obs_std_floor_scales_a_dimension_that_varies_little_like_the_median_one(tmp_path, pm_demos, pm_estep,
+                                                                                 floor):
+    """--obs-std-floor: the policy's normaliser divides each state dimension by its demo std floored at that
+    multiple of the median demo std of the varying dimensions; at 0, by its demo std itself (floored at 1e-3)."""
+    from discover_configs import default_config
+
+    from hirl.demos import load_demos
+    from hirl.options.features import DemoNormalizedExtractor
+    from hirl.options.trainer import IntentionGAN
+
+    demos = load_demos(pm_demos)
+    dim = demos.obs.shape[1]
+    std = torch.as_tensor(demos.obs).std(0)
+    varying = std[std > 1e-3]
+    assert varying.min() < 0.9 * varying.median()  # a dimension varies less than the median varying one
+    gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos, obs_std_floor=floor), demos=demos)
+    extractors = [m for m in gan.learner.policy.modules() if isinstance(m, DemoNormalizedExtractor)]
+    assert extractors
+    want = std.clamp_min(floor * float(varying.median())).clamp_min(1e-3)
+    for m in extractors:
+        torch.testing.assert_close(m.std[:dim], want)
+        assert torch.equal(m.std[dim:], torch.ones_like(m.std[dim:]))

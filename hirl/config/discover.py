@@ -94,6 +94,11 @@ class DiscoverSettings:
     """Discount factor (0.9: short-horizon credit, which precise reaching needs)."""
     normalize_obs: bool = True
     """Normalise the policy's env observation with fixed statistics of the demonstrations."""
+    obs_std_floor: float = 0.0
+    """With normalize_obs: floor each state dimension's std in the policy's normaliser at this multiple of the
+    median std of the dimensions the demos vary (0 = off: only a 1e-3 floor). Normalised to unit variance, a
+    dimension that varies little from episode to episode (a target's position) is as large an input as any, and
+    the cloned policy can tell the demo episodes apart by it; floored, it keeps its size relative to the rest."""
     gae_lambda: float = 0.95
     """ppo/trpo: GAE lambda."""
     ent_coef: float = 0.0
@@ -226,6 +231,7 @@ class DiscoverSettings:
         need(self.noise_start >= 0 and self.noise_end >= 0, "noise_start", "noise stds must be >= 0")
         need(0 < self.noise_anneal <= 1, "noise_anneal", f"must be in (0, 1], got {self.noise_anneal}")
         need(self.bc_coef >= 0, "bc_coef", f"must be >= 0 (0 = off), got {self.bc_coef}")
+        need(self.obs_std_floor >= 0, "obs_std_floor", f"must be >= 0 (0 = off), got {self.obs_std_floor}")
         need(self.bc_obs_noise >= 0, "bc_obs_noise", f"must be >= 0 (0 = off), got {self.bc_obs_noise}")
         need(self.generator != "trpo" or self.bc_coef == (self.bc_coef_end or 0) == 0, "bc_coef",
              "the BC term needs ppo or sac (TRPO's actor moves by line search): pass --bc-coef 0 with trpo")

@@ -46,7 +46,7 @@ class BCTerm:
         self._pending: list[torch.Tensor] = []  # BC losses since the last stats() (checked there)
         self._codes_cache: tuple[tuple[int, ...], torch.Tensor] | None = None
         self._calls = 0  # the actor's gradient steps so far (the term joins one in bc_every)
-        self.obs_noise = obs_noise_scale(expert_obs, config.bc_obs_noise)
+        self.obs_noise = obs_noise_scale(expert_obs, config.bc_obs_noise, config.obs_std_floor)
         """Per state dimension, the std of the noise on the BC pairs' states (--bc-obs-noise; None: off)."""
 
     def learner_actions(self, act: torch.Tensor) -> torch.Tensor:

@@ -41,19 +41,28 @@ class DemoNormalizedExtractor(BaseFeaturesExtractor):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
-def demo_std(x: torch.Tensor) -> torch.Tensor:
-    """Each dimension's std over the demo rows ``x``, floored at 1e-3 (a dimension the demos hold constant)."""
-    return x.std(0).clamp_min(1e-3)
+def demo_std(x: torch.Tensor, median_floor: float = 0.0) -> torch.Tensor:
+    """Each dimension's std over the demo rows ``x``, floored at 1e-3 (a dimension the demos hold constant) and,
+    where ``median_floor`` > 0, at that multiple of the median std of the dimensions the demos vary (over 1e-3):
+    a dimension that varies little from episode to episode (a target's position) is then scaled no more than
+    the typical one, instead of being blown up to unit variance."""
+    std = x.std(0)
+    if median_floor > 0:
+        varying = std[std > 1e-3]
+        if len(varying):
+            std = std.clamp_min(median_floor * float(varying.median()))
+    return std.clamp_min(1e-3)
 
 
 @torch.no_grad()
-def set_policy_normalizer(policy: BasePolicy, obs: np.ndarray) -> int:
-    """Set every :class:`DemoNormalizedExtractor` in ``policy`` to ``obs``'s statistics; returns how many."""
+def set_policy_normalizer(policy: BasePolicy, obs: np.ndarray, median_floor: float = 0.0) -> int:
+    """Set every :class:`DemoNormalizedExtractor` in ``policy`` to ``obs``'s statistics (the stds floored as
+    :func:`demo_std` does with ``median_floor``); returns how many."""
     x = torch.as_tensor(obs, dtype=torch.float32)
     n = 0
     for m in policy.modules():
         if isinstance(m, DemoNormalizedExtractor):
             m.mean[: m.obs_dim] = x.mean(0)
-            m.std[: m.obs_dim] = demo_std(x)
+            m.std[: m.obs_dim] = demo_std(x, median_floor)
             n += 1
     return n

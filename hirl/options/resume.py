@@ -18,7 +18,7 @@ from hirl.envs.start_cache import offers_start_cache
 
 LEGACY_VALUES: dict[str, Any] = {"prior": "uniform", "termination": 0.1, "explore": 0.0, "switch_cost": 20.0,
                                  "option_networks": None, "start_cache": 0, "doubtful": "keep",
-                                 "bc_obs_noise": 0.0}
+                                 "bc_obs_noise": 0.0, "obs_std_floor": 0.0}
 """What a checkpoint from before a setting existed ran with (the paper's configuration)."""
 
 

@@ -104,7 +104,7 @@ class IntentionGAN:
         tb = str(self.out / "tb")
         self.learner = build_learner(config, self.venv, tb, self.obs_dim, self.space)
         if config.normalize_obs:
-            set_policy_normalizer(self.learner.policy, demos.obs)
+            set_policy_normalizer(self.learner.policy, demos.obs, config.obs_std_floor)
 
         self.expert_obs = torch.as_tensor(demos.obs)
         self.expert_act = torch.as_tensor(demos.actions)
