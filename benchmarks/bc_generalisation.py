@@ -2,10 +2,11 @@
 generalises to episodes it was not fitted on, with its inputs normalised by the demos' statistics (as discover's
 policy normalises them), raw, normalised with Gaussian noise on the states (``--bc-obs-noise``), normalised
 but for some dimensions left raw, or normalised with each std floored at the median of the dimensions' stds
-(``--obs-std-floor median``). A diagnostic: it reads the demos' hidden skill labels on purpose (one policy
+(discover's ``--obs-std-floor 1``). A diagnostic: it reads the demos' hidden skill labels on purpose (one policy
 per skill), as ``imitation_ceiling.py`` does; nothing here trains a library.
 
-    python benchmarks/bc_generalisation.py FILE [FILE ...] [--noise 0.3] [--raw-dims 8:16] [--median-floor] [--steps 3000]
+    python benchmarks/bc_generalisation.py FILE [FILE ...] [--noise 0.3] [--raw-dims 8:16] [--median-floor]
+        [--steps 3000]
 
 Per file and variant: the mean squared error of the policy's action on the pairs of the episodes it was fitted
 on and on the held-out episodes (the mean over the skills), and their ratio. The policy is discover's actor's

@@ -43,6 +43,7 @@ def main() -> None:
     ap.add_argument("--merge-threshold", type=float, default=1.0)
     ap.add_argument("--hidden", type=int, default=64, help="the BC policies' hidden width (0: linear)")
     ap.add_argument("--no-overlap", action="store_true", help="the merge without its overlap test (MERGE_OVERLAP)")
+    ap.add_argument("--obs-std-floor", type=float, default=0.0, help="discover's --obs-std-floor (0: off)")
     args = ap.parse_args()
     print("| demos | N | seed | before the merge: groups, purity | after: groups, purity | segmentation NMI | merged | "
           "E-step (s) |")
@@ -54,7 +55,8 @@ def main() -> None:
         for seed in args.seeds:
             t = time.time()
             e = _Recording(d.obs, d.actions, d.episode, 2 * int(n), seed=seed, merge_threshold=args.merge_threshold,
-                           merge_overlap=not args.no_overlap, hidden=args.hidden)
+                           merge_overlap=not args.no_overlap, hidden=args.hidden,
+                           obs_std_floor=args.obs_std_floor)
             seg = e.run()
             k0, p0 = _purity(e.before if e.before is not None else seg.labels, d.labels, starts)
             k1, p1 = _purity(seg.labels, d.labels, starts)

@@ -355,6 +355,57 @@ def test_a_runs_estep_sets_its_intentions_and_is_read_back_on_resume(alike, tmp_
     assert again.merged == seg.merged and again.log_likelihood == seg.log_likelihood
     with pytest.raises(AssertionError, match="ran again"):  # other settings: not the cached labelling
         structure.label_episodes(dataclasses.replace(s, merge_threshold=0.5), alike, tmp_path)
+    with pytest.raises(AssertionError, match="ran again"):
+        structure.label_episodes(dataclasses.replace(s, obs_std_floor=1.0), alike, tmp_path)
+
+
+def test_a_runs_obs_std_floor_reaches_its_estep(alike, monkeypatch):
+    """--obs-std-floor is the E-step's too: label_episodes builds its EStep with the run's floor."""
+    from hirl.config import DiscoverSettings
+    from hirl.options import segmentation, structure
+
+    seen: list[float] = []
+
+    class Recording(EStep):
+        def __init__(self, *a, **k):
+            seen.append(k.get("obs_std_floor", 0.0))
+            super().__init__(*a, **{**k, "fit_steps": 20, "max_iterations": 1, "starts": ("whole",)})
+
+    monkeypatch.setattr(segmentation, "EStep", Recording)
+    structure.label_episodes(DiscoverSettings(intentions=2, seed=0, obs_std_floor=0.7), alike)
+    assert seen == [0.7]
+
+
+def _jittered_episodes(n: int = 40, length: int = 30) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Two skills told apart by one state dimension's level (+1 or -1, under noise of std 1), beside four noise
+    dimensions, the time, and three dimensions that are constant through an episode and vary a little from one
+    to the next (std 0.01, as a target's position does): standardised to unit variance, those three are larger
+    than the skill's."""
+    rng = np.random.default_rng(0)
+    obs, act, ep, lab = [], [], [], []
+    t = np.arange(length) / length
+    for i in range(n):
+        sign = 1.0 if i % 2 == 0 else -1.0
+        jitter = np.repeat(0.01 * rng.normal(size=(1, 3)), length, 0)
+        obs.append(np.column_stack([sign + rng.normal(size=length), t, rng.normal(size=(length, 4)), jitter]))
+        act.append(0.1 * rng.normal(size=(length, 1)))
+        ep.append(np.full(length, i))
+        lab.append(np.full(length, int(sign < 0)))
+    o, a, e, y = (np.concatenate(p) for p in (obs, act, ep, lab))
+    return o, a, e, y
+
+
+def test_obs_std_floor_keeps_the_kmeans_start_off_dimensions_that_only_tell_episodes_apart():
+    """Unfloored, k-means over the episodes' standardised summaries splits them by the three jitter dimensions;
+    with --obs-std-floor 1 those are scaled like the median dimension, and the start finds the skills. The BC
+    policies' inputs are floored alike."""
+    obs, act, ep, lab = _jittered_episodes()
+    plain, floored = EStep(obs, act, ep, 2, seed=0), EStep(obs, act, ep, 2, seed=0, obs_std_floor=1.0)
+    assert nmi(lab, plain.kmeans_labels("whole")) < 0.2
+    assert nmi(lab, floored.kmeans_labels("whole")) == 1.0
+    assert float(plain.x[:, 6:].std(0).min()) > 0.8  # unit variance, less the 1e-3 added to each std
+    np.testing.assert_allclose(floored.x[:, 6:].std(0).numpy(), obs[:, 6:].std(0) / np.sort(obs.std(0))[4],
+                               rtol=1e-3)  # torch.std is over n - 1
 
 
 @pytest.mark.parametrize("env_id, env_kwargs, episodes", [

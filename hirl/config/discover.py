@@ -95,10 +95,12 @@ class DiscoverSettings:
     normalize_obs: bool = True
     """Normalise the policy's env observation with fixed statistics of the demonstrations."""
     obs_std_floor: float = 0.0
-    """With normalize_obs: floor each state dimension's std in the policy's normaliser at this multiple of the
-    median std of the dimensions the demos vary (0 = off: only a 1e-3 floor). Normalised to unit variance, a
-    dimension that varies little from episode to episode (a target's position) is as large an input as any, and
-    the cloned policy can tell the demo episodes apart by it; floored, it keeps its size relative to the rest."""
+    """Floor each state dimension's std, wherever the demo states are standardised (the E-step's BC policies and
+    k-means summaries; with normalize_obs, the policy's normaliser), at this multiple of the median std of the
+    dimensions the demos vary (0 = off: only a tiny floor). Standardised to unit variance, a dimension that
+    varies little from episode to episode (a target's position) is as large an input as any: k-means then
+    groups the episodes by it and a cloned policy tells the demo episodes apart by it; floored, it keeps its
+    size relative to the rest."""
     gae_lambda: float = 0.95
     """ppo/trpo: GAE lambda."""
     ent_coef: float = 0.0

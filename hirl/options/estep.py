@@ -15,6 +15,7 @@ from torch.nn import functional as F
 
 from hirl.options.estep_score import PICK_OUTLIERS, held_half, heldout_score, with_outliers
 from hirl.options.estep_starts import STARTS, kmeans_start, partition, random_start, spread
+from hirl.options.features import median_std_floor
 from hirl.options.merge import (
     MERGE_APART,
     MERGE_MIN_HALF,
@@ -108,7 +109,8 @@ class EStep:
     def __init__(self, obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, k: int, *, seed: int = 0,
                  hidden: int = 64, fit_steps: int = 300, batch: int = 256, max_iterations: int = 15,
                  restarts: int = 0, merge_threshold: float = 0.0, merge_apart: float = MERGE_APART,
-                 merge_floor: int | None = None, starts: Sequence[str] = STARTS, merge_overlap: bool = True):
+                 merge_floor: int | None = None, starts: Sequence[str] = STARTS, merge_overlap: bool = True,
+                 obs_std_floor: float = 0.0):
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         if not starts or set(starts) - set(STARTS):
@@ -122,13 +124,17 @@ class EStep:
         self.merge_overlap = bool(merge_overlap)
         self.merge_floor = max(1, self.k // 2) if merge_floor is None else int(merge_floor)
         self.bounds = episode_bounds(np.asarray(episode))
-        mean, std = obs.mean(0), obs.std(0) + 1e-3
-        self.x = torch.as_tensor((obs - mean) / std, dtype=torch.float32)
+        # --obs-std-floor: no standardised dimension larger than the typical one (features.median_std_floor), in
+        # the BC policies' inputs and in the k-means starts' summaries
+        std = obs.std(0)
+        std = np.maximum(std + 1e-3, median_std_floor(std, obs_std_floor))
+        self.x = torch.as_tensor((obs - obs.mean(0)) / std, dtype=torch.float32)
         self.a = torch.as_tensor(actions, dtype=torch.float32)
         span = np.ptp(np.asarray(actions, np.float64), axis=0)
         self.log_uniform = float(-np.log(np.maximum(span, 1e-6)).sum())  # a uniform over the demos' actions
         z = np.concatenate([obs, actions], 1).astype(np.float64)
-        self.z = (z - z.mean(0)) / (z.std(0) + 1e-6)
+        zs = z.std(0)
+        self.z = (z - z.mean(0)) / np.maximum(zs + 1e-6, median_std_floor(zs, obs_std_floor))
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
     # -- initial labellings (hirl.options.estep_starts) --------------------------------------------------------

@@ -41,28 +41,36 @@ class DemoNormalizedExtractor(BaseFeaturesExtractor):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
 
-def demo_std(x: torch.Tensor, median_floor: float = 0.0) -> torch.Tensor:
-    """Each dimension's std over the demo rows ``x``, floored at 1e-3 (a dimension the demos hold constant) and,
-    where ``median_floor`` > 0, at that multiple of the median std of the dimensions the demos vary (over 1e-3):
-    a dimension that varies little from episode to episode (a target's position) is then scaled no more than
-    the typical one, instead of being blown up to unit variance."""
+def median_std_floor(std: np.ndarray | torch.Tensor, factor: float) -> float:
+    """``factor`` times the median of the stds ``std`` over 1e-3 (the dimensions the demos vary; of an even
+    number, the lower of the middle two, as ``torch.median``); 0.0 where
+    ``factor`` is 0 or no dimension varies. The floor ``--obs-std-floor`` puts under each dimension's std
+    wherever hirl standardises the demo states: a dimension that varies little from episode to episode (a
+    target's position) is then scaled no more than the typical one, instead of being blown up to unit variance,
+    where it would tell the demo episodes apart by itself."""
+    if factor <= 0:
+        return 0.0
+    s = np.asarray(std, dtype=np.float64)
+    varying = s[s > 1e-3]
+    return float(factor * np.sort(varying)[(len(varying) - 1) // 2]) if len(varying) else 0.0
+
+
+def demo_std(x: torch.Tensor, floor: float = 0.0) -> torch.Tensor:
+    """Each dimension's std over the demo rows ``x``, floored at 1e-3 (a dimension the demos hold constant) and at
+    :func:`median_std_floor` with ``floor``."""
     std = x.std(0)
-    if median_floor > 0:
-        varying = std[std > 1e-3]
-        if len(varying):
-            std = std.clamp_min(median_floor * float(varying.median()))
-    return std.clamp_min(1e-3)
+    return std.clamp_min(max(1e-3, median_std_floor(std, floor)))
 
 
 @torch.no_grad()
-def set_policy_normalizer(policy: BasePolicy, obs: np.ndarray, median_floor: float = 0.0) -> int:
+def set_policy_normalizer(policy: BasePolicy, obs: np.ndarray, floor: float = 0.0) -> int:
     """Set every :class:`DemoNormalizedExtractor` in ``policy`` to ``obs``'s statistics (the stds floored as
-    :func:`demo_std` does with ``median_floor``); returns how many."""
+    :func:`demo_std` floors them with ``floor``); returns how many."""
     x = torch.as_tensor(obs, dtype=torch.float32)
     n = 0
     for m in policy.modules():
         if isinstance(m, DemoNormalizedExtractor):
             m.mean[: m.obs_dim] = x.mean(0)
-            m.std[: m.obs_dim] = demo_std(x, median_floor)
+            m.std[: m.obs_dim] = demo_std(x, floor)
             n += 1
     return n

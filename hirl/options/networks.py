@@ -29,13 +29,13 @@ def mlp(inp: int, hidden: Sequence[int], out: int, activation: type[nn.Module] =
     return nn.Sequential(*layers)
 
 
-def obs_noise_scale(obs: torch.Tensor | np.ndarray, scale: float, median_floor: float = 0.0) -> torch.Tensor | None:
+def obs_noise_scale(obs: torch.Tensor | np.ndarray, scale: float, floor: float = 0.0) -> torch.Tensor | None:
     """The std of ``--bc-obs-noise``'s noise per state dimension: ``scale`` times the dimension's std over the demo
-    states ``obs`` (:func:`~hirl.options.features.demo_std` with ``median_floor``, the policy's normaliser's); None
+    states ``obs`` (:func:`~hirl.options.features.demo_std` with ``floor``, the policy's normaliser's); None
     where ``scale`` is 0."""
     if scale <= 0:
         return None
-    return scale * demo_std(torch.as_tensor(obs, dtype=torch.float32), median_floor)
+    return scale * demo_std(torch.as_tensor(obs, dtype=torch.float32), floor)
 
 
 def noisy(obs: torch.Tensor, std: torch.Tensor | None, rng: np.random.Generator) -> torch.Tensor:

@@ -75,7 +75,8 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
                       "seed": settings.seed,
                       "merge_threshold": settings.merge_threshold, "merge": MERGE_RULE,
                       "starts": list(STARTS), "pick": START_PICK,
-                      **({"doubtful": [settings.doubtful, DOUBT_RULE]} if settings.doubtful != "keep" else {})})
+                      **({"doubtful": [settings.doubtful, DOUBT_RULE]} if settings.doubtful != "keep" else {}),
+                      **({"obs_std_floor": settings.obs_std_floor} if settings.obs_std_floor else {})})
     path = out / ESTEP_FILE if out is not None else None
     if path is not None and path.exists():
         with np.load(path) as f:
@@ -83,14 +84,16 @@ def label_episodes(settings: DiscoverSettings, demos: DemoSet, out: Path | None 
                 return Segmentation(labels=f["labels"].astype(np.int64), **json.loads(str(f["meta"])))
     with torch.random.fork_rng():
         seg = infer_intentions(demos.obs, demos.actions, demos.episode, settings.estep_k, seed=settings.seed,
-                               merge_threshold=settings.merge_threshold, merge_floor=settings.intentions)
+                               merge_threshold=settings.merge_threshold, merge_floor=settings.intentions,
+                               obs_std_floor=settings.obs_std_floor)
     seg = dataclasses.replace(seg, labels=np.searchsorted(np.unique(seg.labels), seg.labels).astype(np.int64))
     if settings.doubtful != "keep":
         from hirl.options.estep import EStep
 
         with torch.random.fork_rng():
             torch.manual_seed(settings.seed)
-            e = EStep(demos.obs, demos.actions, demos.episode, int(seg.labels.max()) + 1, seed=settings.seed)
+            e = EStep(demos.obs, demos.actions, demos.episode, int(seg.labels.max()) + 1, seed=settings.seed,
+                      obs_std_floor=settings.obs_std_floor)
             moves = e.doubtful_episodes(seg.labels)
         labels = seg.labels.copy()
         if settings.doubtful == "relabel":
