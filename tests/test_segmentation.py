@@ -626,3 +626,15 @@ def test_the_bc_draws_skip_the_pairs_of_the_episodes_in_doubt(alike, tmp_path):
     assert len(rows) == len(labels) - len(out) and not np.isin(out, rows).any()
     np.testing.assert_array_equal(st.labels, labels)
     assert st.stats["estep/doubtful_episodes"] == 2 and st.doubtful == [2, 7]
+
+
+@pytest.mark.heavy
+def test_obs_std_floor_labels_few_reacher_demos_by_their_targets(demo_file_factory):
+    """Reacher-5, 12 demos per target: each target's position varies a little from episode to episode, and 10 of
+    the 30 state dimensions hold those positions. Standardised to unit variance they mislead the E-step (NMI
+    0.62 at seed 0 without the floor: the regression this guards against); floored at the median std, its
+    labelling follows the targets (0.78)."""
+    d = load_demos(demo_file_factory("reacher5_60.hdf5", "hirl/MultiReacher-v0", 60, {"num_targets": 5}))
+    seg = infer_intentions(d.obs, d.actions, d.episode, 10, seed=0, merge_threshold=1.0, merge_floor=5,
+                           obs_std_floor=1.0)
+    assert nmi(d.labels, seg.labels) > 0.72
