@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from hirl.demos import load_demos
+from hirl.options.features import median_std_floor
 
 
 def fit_and_score(obs: np.ndarray, act: np.ndarray, train: np.ndarray, test: np.ndarray, *, steps: int,
@@ -52,7 +53,7 @@ def main() -> None:
     ap.add_argument("--noise", type=float, default=0.3, help="the noise variant's std, in demo stds")
     ap.add_argument("--raw-dims", default=None, help="START:STOP, dimensions the last variant leaves raw")
     ap.add_argument("--median-floor", action="store_true",
-                    help="add a variant whose stds are floored at the median of the varying dimensions' stds")
+                    help="add a variant whose stds are floored as --obs-std-floor 1 floors them")
     ap.add_argument("--steps", type=int, default=3000)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -70,7 +71,7 @@ def main() -> None:
             part[:, lo:hi] = obs[:, lo:hi]
             variants.append((f"normalised but dims {lo}:{hi} raw", part, 0.0))
         if args.median_floor:
-            floor = np.median(std[std > 1e-3]) if (std > 1e-3).any() else 1e-3
+            floor = median_std_floor(obs.std(0, ddof=1), 1.0)  # discover's --obs-std-floor 1
             variants.append(("normalised, stds floored at their median", (obs - mean) / np.maximum(std, floor), 0.0))
         for name, x, noise in variants:
             scores = []
