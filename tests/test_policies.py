@@ -94,8 +94,7 @@ def test_rollout_forward_gives_sb3s_actions_values_and_log_probs_exactly(options
 
 
 @pytest.mark.parametrize("floor", [0.0, 1.0])
-def test_obs_std_floor_scales_a_dimension_that_varies_little_like_the_median_one(tmp_path, pm_demos, pm_estep,
-                                                                                 floor):
+def test_obs_std_floor_scales_a_dimension_that_varies_little_like_the_median_one(tmp_path, pm_demos, floor):
     """--obs-std-floor: the policy's normaliser divides each state dimension by its demo std floored at that
     multiple of the median demo std of the varying dimensions; at 0, by its demo std itself (floored at 1e-3)."""
     from discover_configs import default_config
@@ -109,7 +108,8 @@ def test_obs_std_floor_scales_a_dimension_that_varies_little_like_the_median_one
     std = torch.as_tensor(demos.obs).std(0)
     varying = std[std > 1e-3]
     assert varying.min() < 0.9 * varying.median()  # a dimension varies less than the median varying one
-    gan = IntentionGAN(config=default_config(pm_estep(tmp_path), pm_demos, obs_std_floor=floor), demos=demos)
+    # the paper's uniform intention: no E-step to run (the floor's part in it: tests/test_segmentation.py)
+    gan = IntentionGAN(config=default_config(tmp_path, pm_demos, obs_std_floor=floor, prior="uniform"), demos=demos)
     extractors = [m for m in gan.learner.policy.modules() if isinstance(m, DemoNormalizedExtractor)]
     assert extractors
     want = std.clamp_min(floor * float(varying.median())).clamp_min(1e-3)
