@@ -42,12 +42,13 @@ class DemoNormalizedExtractor(BaseFeaturesExtractor):
 
 
 def median_std_floor(std: np.ndarray | torch.Tensor, factor: float) -> float:
-    """``factor`` times the median of the stds ``std`` over 1e-3 (the dimensions the demos vary; of an even
-    number, the lower of the middle two, as ``torch.median``); 0.0 where
-    ``factor`` is 0 or no dimension varies. The floor ``--obs-std-floor`` puts under each dimension's std
-    wherever hirl standardises the demo states: a dimension that varies little from episode to episode (a
-    target's position) is then scaled no more than the typical one, instead of being blown up to unit variance,
-    where it would tell the demo episodes apart by itself."""
+    """``factor`` times the median of the stds ``std`` over 1e-3 (the dimensions the demos vary; of an even number,
+    the lower of the middle two, as ``torch.median``); 0.0 where ``factor`` is 0 or no dimension varies.
+
+    The floor ``--obs-std-floor`` puts under each dimension's std wherever hirl standardises the demo states: a
+    dimension that varies little from episode to episode (a target's position) is then scaled no more than the
+    typical one, instead of being blown up to unit variance, where it would tell the demo episodes apart by
+    itself."""
     if factor <= 0:
         return 0.0
     s = np.asarray(std, dtype=np.float64)

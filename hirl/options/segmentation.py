@@ -79,7 +79,8 @@ def infer_intentions(obs: np.ndarray, actions: np.ndarray, episode: np.ndarray, 
     if switches:
         kwargs.pop("merge_threshold", None)
         kwargs.pop("merge_floor", None)
-        kwargs.pop("obs_std_floor", None)  # its linear options are fitted by least squares: scale-free
+        # its linear options are least squares with a 1e-3 ridge, nearly blind to the inputs' scale (not measured)
+        kwargs.pop("obs_std_floor", None)
         return ChainEStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]
     kwargs.pop("switch_cost", None)
     return EStep(obs, actions, episode, k, seed=seed, **kwargs).run()  # type: ignore[arg-type]
