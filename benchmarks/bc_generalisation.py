@@ -71,7 +71,7 @@ def main() -> None:
             part[:, lo:hi] = obs[:, lo:hi]
             variants.append((f"normalised but dims {lo}:{hi} raw", part, 0.0))
         if args.median_floor:
-            floor = median_std_floor(obs.std(0, ddof=1), 1.0)  # discover's --obs-std-floor 1
+            floor = median_std_floor(std, 1.0)  # discover's --obs-std-floor 1 (std: already floored at 1e-3)
             variants.append(("normalised, stds floored at their median", (obs - mean) / np.maximum(std, floor), 0.0))
         for name, x, noise in variants:
             scores = []

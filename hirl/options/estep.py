@@ -102,6 +102,13 @@ def _gaussian_log_prob(a: torch.Tensor, mean: torch.Tensor, log_std: torch.Tenso
 __all__ = ["PICK_OUTLIERS", "STARTS", "EStep"]
 
 
+def _standardised(v: np.ndarray, eps: float, floor: float) -> np.ndarray:
+    """``v``'s columns less their means, over their stds plus ``eps``, each std floored at
+    :func:`~hirl.options.features.median_std_floor` with ``floor``."""
+    std = v.std(0)
+    return (v - v.mean(0)) / np.maximum(std + eps, median_std_floor(std, floor))
+
+
 class EStep:
     """Hard EM over the demos' episodes, one intention per episode (module docstring); ``merge_floor``: the
     intentions asked for (:func:`complete_linkage`; default ``k // 2``, a run's 2 K start)."""
@@ -126,15 +133,12 @@ class EStep:
         self.bounds = episode_bounds(np.asarray(episode))
         # --obs-std-floor: no standardised dimension larger than the typical one (features.median_std_floor), in
         # the BC policies' inputs and in the k-means starts' summaries
-        std = obs.std(0)
-        std = np.maximum(std + 1e-3, median_std_floor(std, obs_std_floor))
-        self.x = torch.as_tensor((obs - obs.mean(0)) / std, dtype=torch.float32)
+        self.x = torch.as_tensor(_standardised(obs, 1e-3, obs_std_floor), dtype=torch.float32)
         self.a = torch.as_tensor(actions, dtype=torch.float32)
         span = np.ptp(np.asarray(actions, np.float64), axis=0)
         self.log_uniform = float(-np.log(np.maximum(span, 1e-6)).sum())  # a uniform over the demos' actions
         z = np.concatenate([obs, actions], 1).astype(np.float64)
-        zs = z.std(0)
-        self.z = (z - z.mean(0)) / np.maximum(zs + 1e-6, median_std_floor(zs, obs_std_floor))
+        self.z = _standardised(z, 1e-6, obs_std_floor)
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xE57]))
 
     # -- initial labellings (hirl.options.estep_starts) --------------------------------------------------------
